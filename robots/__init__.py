@@ -1,0 +1,1 @@
+"""Cadence robots: Pinocchio kinematics, MuJoCo models and closed-loop simulation."""
