@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 from importlib import resources
+from typing import Any
 
 import numpy as np
 
@@ -21,8 +22,9 @@ __all__ = ["load_hammer", "load_letters", "LETTERS_DT"]
 LETTERS_DT = 0.01
 
 
-def _open(name: str):  # type: ignore[no-untyped-def]
-    return np.load(resources.files("core").joinpath("data", name), allow_pickle=False)
+def _open(name: str) -> Any:
+    with resources.as_file(resources.files("core").joinpath("data", name)) as path:
+        return np.load(path, allow_pickle=False)
 
 
 def load_hammer(*, with_orientation: bool = True) -> list[Demonstration]:

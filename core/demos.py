@@ -327,13 +327,12 @@ def preprocess(
         on_grid = np.empty((n_grid, stacked.shape[1]))
         for j in range(stacked.shape[1]):
             on_grid[:, j] = np.interp(grid, vt, vx[:, j])
-        # A grid point is missing if the nearest valid source sample is more than ~one period away on either side.
+        # A grid point is missing when it falls inside a source step longer than 1.5 periods (and is not on a sample).
         pos = np.searchsorted(vt, grid)
         left = vt[np.clip(pos - 1, 0, len(vt) - 1)]
         right = vt[np.clip(pos, 0, len(vt) - 1)]
-        exact = np.isclose(right, grid, rtol=0, atol=1e-9 * max(period, 1.0))
-        bracket = np.where(exact, 0.0, right - left)
-        missing = bracket > 1.5 * period + 1e-12
+        nearest = np.minimum(np.abs(grid - left), np.abs(right - grid))
+        missing = (right - left > 1.5 * period) & (nearest > 1e-6 * period)
         on_grid[missing] = np.nan
     n_filled = int(missing.sum())
     filled = _fill_gaps(on_grid, missing, int(max_gap), where, "the recording")
