@@ -1,0 +1,184 @@
+"""Latency profile of the planning stack.
+
+Scenario (the issue's targets): a 6-phase UAV skill learned from synthetic demonstrations, asked for a 10 s
+trajectory at 50 Hz
+
+- without obstacles (target p95 ≤ 50 ms),
+- with two spherical obstacles on the learned path (OMPL + optimisation + Ruckig; target p95 ≤ 300 ms),
+- and one receding-horizon MPC step (horizon 25, target median ≤ 10 ms).
+
+Cold calls (first use of a CasADi formulation, OMPL import) are reported separately from the warm medians/p95.
+Usage: ``python -m benchmarks.profile_planning [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from typing import Any
+
+import numpy as np
+
+from core.demos import Demonstration
+from core.skill import learn_skill
+from planning import Limits, PlanRequest, RecedingHorizonController, Sphere, plan
+from planning.executable import PlanOptions
+from planning.mpc import DoubleIntegrator
+from planning.reference import build_reference
+
+SEED = 7
+
+
+def six_phase_demos(m: int = 10, dt: float = 0.05, seed: int = SEED) -> list[Demonstration]:
+    """Six minimum-jerk legs through jittered waypoints (3-D), ~10 s per demonstration."""
+    rng = np.random.default_rng(seed)
+    way = np.array(
+        [[0, 0, 0], [0, 0, 1.5], [2, 0.5, 1.5], [3, 2, 1.8], [5, 2, 1.5], [6, 0.5, 1.5], [6, 0.5, 0.2]]
+    )
+    base = np.array([1.5, 2.0, 1.5, 2.0, 1.5, 1.5])
+    out = []
+    for i in range(m):
+        lens = np.maximum((base * rng.uniform(0.85, 1.15, 6) / dt).astype(int), 5)
+        pts = way + rng.normal(0, 0.1, way.shape)
+        segs = []
+        for k in range(6):
+            u = np.linspace(0, 1, lens[k], endpoint=False)
+            segs.append(pts[k] + (10 * u**3 - 15 * u**4 + 6 * u**5)[:, None] * (pts[k + 1] - pts[k]))
+        y = np.concatenate(segs + [pts[-1][None]])
+        out.append(Demonstration(y + rng.normal(0, 0.003, y.shape), dt=dt, name=f"six[{i}]"))
+    return out
+
+
+def _stats(values: list[float]) -> dict[str, float]:
+    arr = np.asarray(values) * 1e3
+    return {
+        "median_ms": float(np.median(arr)),
+        "p95_ms": float(np.percentile(arr, 95)),
+        "max_ms": float(arr.max()),
+        "n": int(arr.size),
+    }
+
+
+def profile_planning(quick: bool = True) -> dict[str, Any]:
+    """Measure the three latencies; returns medians/p95 (ms) and per-stage breakdowns."""
+    repeats = 5 if quick else 20
+    t0 = time.perf_counter()
+    skill = learn_skill(
+        six_phase_demos(), n_phases=6, primitive="promp", learn_weights=False, random_state=SEED
+    )
+    learn_time = time.perf_counter() - t0
+    scale = 10.0 / float(np.sum(skill.phase_durations))
+    start, goal = [0.0, 0.0, 0.0], [6.2, 0.8, 0.2]
+    limits = Limits(velocity=4.0, acceleration=8.0, jerk=80.0)
+    free = PlanRequest(start=start, goal=goal, duration_scale=scale, dt=0.02, limits=limits)
+    ref = build_reference(skill, free)
+    T = ref.t.size
+    obstacles = (Sphere(ref.mean[int(0.35 * T)], 0.25), Sphere(ref.mean[int(0.7 * T)], 0.25))
+    blocked = PlanRequest(
+        start=start,
+        goal=goal,
+        duration_scale=scale,
+        dt=0.02,
+        limits=limits,
+        obstacles=obstacles,
+        planning_time=0.2,
+    )
+    opts = PlanOptions(seed=SEED)
+    out: dict[str, Any] = {
+        "skill": repr(skill),
+        "learn_time_s": learn_time,
+        "duration_s": float(ref.t[-1]),
+        "samples": int(T),
+    }
+
+    def run(request, n):
+        cold_t = time.perf_counter()
+        cold = plan(skill, request, options=opts)
+        cold_t = time.perf_counter() - cold_t
+        times, stages, feasible = [], {}, [cold.feasible]
+        for _ in range(n):
+            s = time.perf_counter()
+            tr = plan(skill, request, options=opts)
+            times.append(time.perf_counter() - s)
+            feasible.append(tr.feasible)
+            for k, v in tr.diagnostics.items():
+                if k.startswith("time_") and isinstance(v, float):
+                    stages.setdefault(k, []).append(v)
+        return {
+            "cold_ms": cold_t * 1e3,
+            **_stats(times),
+            "feasible_fraction": float(np.mean(feasible)),
+            "stages_median_ms": {k: float(np.median(v) * 1e3) for k, v in stages.items()},
+        }
+
+    out["plan_no_obstacles"] = run(free, repeats)
+    out["plan_two_obstacles"] = run(blocked, max(3, repeats // 2))
+
+    tr = plan(skill, free, options=opts)
+    ctrl = RecedingHorizonController(
+        tr.t,
+        tr.position,
+        tr.covariance,
+        velocity=tr.velocity,
+        model=DoubleIntegrator(3),
+        horizon=25,
+        dt=0.05,
+        limits=limits,
+    )
+    A, B = DoubleIntegrator(3).matrices(0.02)
+    x = np.concatenate([tr.position[0], tr.velocity[0]])
+    walls = []
+    n_steps = 100 if quick else 400
+    for k in range(min(n_steps, tr.t.size - 1)):
+        s = time.perf_counter()
+        u = ctrl.control(tr.t[k], x)
+        walls.append(time.perf_counter() - s)
+        x = A @ x + B @ u
+    out["mpc_step_h25"] = {
+        **_stats(walls[1:]),
+        "solver_median_ms": float(np.median(ctrl.stats.solve_times[1:]) * 1e3),
+        "cold_ms": walls[0] * 1e3,
+        "failures": ctrl.stats.failures,
+    }
+    out["targets"] = {
+        "plan_no_obstacles_p95_ms": 50.0,
+        "plan_two_obstacles_p95_ms": 300.0,
+        "mpc_step_median_ms": 10.0,
+    }
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repeats")
+    parser.add_argument("--json", action="store_true", help="print the raw dict as JSON")
+    args = parser.parse_args(argv)
+    res = profile_planning(quick=args.quick)
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return 0
+    print(
+        f"skill: {res['skill']} (learned in {res['learn_time_s']:.1f} s); "
+        f"{res['duration_s']:.2f} s at 50 Hz, "
+        f"{res['samples']} samples"
+    )
+    for key, target in (("plan_no_obstacles", 50.0), ("plan_two_obstacles", 300.0)):
+        r = res[key]
+        print(
+            f"{key:20s} median {r['median_ms']:7.1f} ms  p95 {r['p95_ms']:7.1f} ms  "
+            f"(target p95 ≤ {target:.0f})"
+            f"  cold {r['cold_ms']:.0f} ms  feasible {r['feasible_fraction']:.0%}"
+        )
+        print("    stages: " + ", ".join(f"{k[5:]} {v:.1f}" for k, v in r["stages_median_ms"].items()))
+    m = res["mpc_step_h25"]
+    print(
+        f"{'mpc_step_h25':20s} median {m['median_ms']:7.2f} ms  p95 {m['p95_ms']:7.2f} ms  "
+        "(target median ≤ 10)"
+        f"  solver {m['solver_median_ms']:.2f} ms  failures {m['failures']}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

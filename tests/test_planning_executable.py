@@ -1,0 +1,249 @@
+"""End to end: a UAV skill learned from synthetic demos, planned around two obstacles under limits."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from core.demos import Demonstration
+from core.errors import ConfigurationError
+from core.skill import learn_skill
+from planning import Limits, PlanRequest, Sphere, plan
+from planning.executable import PlanOptions, plan_reference, plot_plan
+from planning.reference import build_reference, reference_from_arrays
+from planning.risk import z_quantile
+
+SEED = 2026
+LIMITS = Limits(velocity=4.0, acceleration=8.0, jerk=80.0)
+
+
+def uav_demos(m: int = 12, seed: int = SEED, dt: float = 0.05) -> list[Demonstration]:
+    """Take-off, cruise with a sideways bulge, landing (3-D, three phases of jittered duration)."""
+    rng = np.random.default_rng(seed)
+    way = np.array([[0, 0, 0], [0, 0, 1.5], [4, 1.0, 1.5], [4, 1.0, 0.2]], float)
+    out = []
+    for i in range(m):
+        lens = (np.array([2.0, 4.0, 2.0]) * rng.uniform(0.9, 1.1, 3) / dt).astype(int)
+        pts = way + rng.normal(0, 0.12, way.shape)
+        segs = []
+        for k in range(3):
+            u = np.linspace(0, 1, lens[k], endpoint=False)
+            seg = pts[k] + (10 * u**3 - 15 * u**4 + 6 * u**5)[:, None] * (pts[k + 1] - pts[k])
+            if k == 1:
+                seg[:, 1] += 0.4 * np.sin(np.pi * u) * rng.uniform(0.5, 1.5)
+            segs.append(seg)
+        y = np.concatenate(segs + [pts[3][None]])
+        out.append(Demonstration(y + rng.normal(0, 0.003, y.shape), dt=dt, name=f"uav[{i}]"))
+    return out
+
+
+@pytest.fixture(scope="module")
+def skill():
+    return learn_skill(uav_demos(), n_phases=3, primitive="promp", learn_weights=False, random_state=SEED)
+
+
+@pytest.fixture(scope="module")
+def showcase(skill):
+    start, goal = [0.0, 0.0, 0.0], [4.5, 0.5, 0.2]
+    ref = build_reference(skill, PlanRequest(start=start, goal=goal, dt=0.02))
+    T = ref.t.size
+    obstacles = (Sphere(ref.mean[int(0.4 * T)], 0.25), Sphere(ref.mean[int(0.6 * T)], 0.2))
+    request = PlanRequest(
+        start=start,
+        goal=goal,
+        dt=0.02,
+        limits=LIMITS,
+        obstacles=obstacles,
+        risk=0.05,
+        planning_time=0.5,
+        robot="uav",
+    )
+    return ref, request, plan(skill, request, options=PlanOptions(seed=SEED))
+
+
+def test_showcase_is_feasible_and_reaches_the_goal(showcase) -> None:
+    ref, request, tr = showcase
+    assert tr.feasible, tr.reasons
+    assert tr.diagnostics["n_detours"] >= 1
+    np.testing.assert_allclose(tr.position[0], request.start, atol=1e-7)
+    np.testing.assert_allclose(tr.position[-1], request.goal, atol=1e-6)
+    np.testing.assert_allclose(tr.velocity[-1], 0.0, atol=1e-7)
+    assert tr.duration == pytest.approx(ref.t[-1], rel=0.01)
+    assert tr.phase.min() == 0 and tr.phase.max() == 2 and np.all(np.diff(tr.phase) >= 0)
+
+
+def test_showcase_avoids_both_obstacles_with_the_tightened_margin(showcase) -> None:
+    _, request, tr = showcase
+    z = z_quantile(request.risk)
+    for ob in request.obstacles:
+        c = np.asarray(ob.center)
+        diff = tr.position - c
+        dist = np.linalg.norm(diff, axis=1)
+        n = diff / dist[:, None]
+        margin = z * np.sqrt(np.einsum("ti,tij,tj->t", n, tr.covariance, n))
+        assert np.all(dist >= ob.radius + margin - 1e-6)
+        assert margin.max() > 0.0
+        # the learned mean goes through the obstacle: avoiding it is the planner's work
+        assert np.min(np.linalg.norm(tr.reference_mean - c, axis=1)) < ob.radius
+    assert tr.risk.min_clearance >= -1e-6
+    assert tr.risk.max_violation_probability <= request.risk + 1e-6
+
+
+def test_showcase_respects_limits_by_finite_differences(showcase) -> None:
+    _, _, tr = showcase
+    h = np.diff(tr.t)
+    assert np.allclose(h[:-1], 0.02)
+    vmax, amax, jmax = LIMITS.arrays(3)
+    p = tr.position[:-1]  # the last sample closes the duration (shorter step)
+    v = np.diff(p, axis=0) / 0.02
+    a = np.diff(p, n=2, axis=0) / 0.02**2
+    j = np.diff(p, n=3, axis=0) / 0.02**3
+    assert np.abs(v).max() <= vmax.max() * (1 + 1e-6)
+    assert np.abs(a).max() <= amax.max() * (1 + 1e-6) + 1e-6
+    assert np.abs(j).max() <= jmax.max() * (1 + 1e-6) + 1e-3
+    assert np.abs(tr.velocity).max() <= 4.0 + 1e-9 and np.abs(tr.acceleration).max() <= 8.0 + 1e-9
+
+
+def test_showcase_stays_in_the_2sigma_envelope_where_obstacles_allow(showcase) -> None:
+    _, request, tr = showcase
+    z = z_quantile(request.risk)
+    k = 2.0
+    # samples whose 2σ box around the learned mean keeps clear of every inflated obstacle (plus 0.5 s)
+    sig = np.sqrt(np.linalg.eigvalsh(tr.covariance)[:, -1])
+    free = np.ones(tr.t.size, dtype=bool)
+    for ob in request.obstacles:
+        reach = ob.radius + z * sig + k * np.linalg.norm(tr.std, axis=1)
+        blocked = np.linalg.norm(tr.reference_mean - np.asarray(ob.center), axis=1) <= reach
+        for i in np.nonzero(blocked)[0]:
+            free[np.abs(tr.t - tr.t[i]) <= 0.5] = False
+    # the conditioned mean does not start or end at rest (|v| ≈ 0.15 m/s) while the envelope there is only a
+    # few mm wide; the executable trajectory starts and ends at rest, so the first and last 0.3 s are excluded
+    free &= (tr.t > 0.3) & (tr.t < tr.t[-1] - 0.3)
+    assert free.mean() > 0.25
+    inside = np.all(np.abs(tr.position - tr.reference_mean) <= k * tr.std + 1e-9, axis=1)
+    assert inside[free].all(), np.nonzero(free & ~inside)[0]
+    assert tr.risk.fraction_inside_envelope >= inside[free].sum() / tr.t.size - 1e-12
+
+
+def test_showcase_serialises_and_plots(showcase, tmp_path) -> None:
+    _, _, tr = showcase
+    payload = tr.to_dict()
+    text = json.dumps(payload, allow_nan=False)
+    back = json.loads(text)
+    assert len(back["t"]) == tr.t.size and back["feasible"] is True
+    assert len(back["position"][0]) == 3 and len(back["covariance"][0]) == 3
+    assert back["risk"]["max_mahalanobis"] == pytest.approx(tr.risk.max_mahalanobis)
+    out = tmp_path / "plan.png"
+    fig = plot_plan(tr, limits=LIMITS, path=str(out))
+    assert out.stat().st_size > 10_000
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def test_without_obstacles_the_plan_follows_the_mean(skill) -> None:
+    tr = plan(skill, PlanRequest(goal=[4.2, 1.2, 0.3], dt=0.02, limits=LIMITS))
+    assert tr.feasible, tr.reasons
+    assert tr.risk.fraction_inside_envelope == 1.0
+    assert tr.risk.max_violation_probability == 0.0 and tr.detour_paths == []
+    assert tr.diagnostics["mpc_status"] == "solved"
+
+
+def test_obstacle_on_the_goal_is_infeasible(skill) -> None:
+    goal = [4.5, 0.5, 0.2]
+    tr = plan(skill, PlanRequest(goal=goal, limits=LIMITS, obstacles=[Sphere(goal, 0.3)]))
+    assert not tr.feasible and tr.t.size == 0
+    assert any("goal" in r and "obstacle 0" in r for r in tr.reasons)
+    json.dumps(tr.to_dict(), allow_nan=False)
+
+
+def test_limits_too_tight_for_the_duration(skill) -> None:
+    tr = plan(skill, PlanRequest(limits=Limits(velocity=0.3, acceleration=0.5, jerk=2.0)))
+    assert not tr.feasible
+    assert any("too tight" in r for r in tr.reasons)
+
+
+def test_request_validation_says_what_to_change(skill) -> None:
+    with pytest.raises(ConfigurationError, match="goal must have 3 entries"):
+        plan(skill, PlanRequest(goal=[1.0, 2.0]))
+    with pytest.raises(ConfigurationError, match="finite"):
+        plan(skill, PlanRequest(start=[0.0, np.nan, 0.0]))
+    with pytest.raises(ConfigurationError, match=r"phase must be an integer in \[0, 3\)"):
+        plan(skill, PlanRequest(via_points=[{"phase": 3, "s": 0.5, "position": [1, 1, 1]}]))
+    with pytest.raises(ConfigurationError, match=r"s must lie in \[0, 1\]"):
+        plan(skill, PlanRequest(via_points=[{"phase": 1, "s": 1.5, "position": [1, 1, 1]}]))
+    with pytest.raises(ConfigurationError, match="after the end"):
+        plan(skill, PlanRequest(via_points=[{"t": 100.0, "position": [1, 1, 1]}]))
+    with pytest.raises(ConfigurationError, match="risk"):
+        plan(skill, PlanRequest(risk=0.7))
+    with pytest.raises(ConfigurationError, match="2-D skill"):
+        plan(skill, PlanRequest(robot="car"))
+
+
+def test_via_point_is_passed(skill) -> None:
+    via = [2.0, 1.4, 1.5]
+    tr = plan(
+        skill, PlanRequest(via_points=[{"phase": 1, "s": 0.5, "position": via}], dt=0.02, limits=LIMITS)
+    )
+    assert tr.feasible, tr.reasons
+    assert np.min(np.linalg.norm(tr.position - np.asarray(via), axis=1)) < 0.05
+
+
+def test_panda_gets_joint_trajectories_and_unreachable_targets_are_reported() -> None:
+    t = np.arange(0, 2.0 + 1e-9, 0.02)
+    s = t / 2.0
+    mj = (10 * s**3 - 15 * s**4 + 6 * s**5)[:, None]
+    cov = np.tile(1e-4 * np.eye(3), (t.size, 1, 1))
+    reach = reference_from_arrays(t, [0.45, -0.15, 0.45] + mj * [0.0, 0.3, 0.1], cov)
+    tr = plan_reference(
+        reach, PlanRequest(robot="panda", limits=Limits(velocity=0.5, acceleration=2.0, jerk=10.0))
+    )
+    assert tr.joints is not None and tr.joints.shape == (tr.t.size, 7)
+    assert tr.feasible, tr.reasons
+    far = reference_from_arrays(t, [0.45, 0.0, 0.45] + mj * [1.5, 0.0, 0.0], cov)
+    tr2 = plan_reference(
+        far, PlanRequest(robot="panda", limits=Limits(velocity=2.0, acceleration=4.0, jerk=20.0))
+    )
+    assert not tr2.feasible
+    assert any("reach" in r for r in tr2.reasons)
+
+
+def test_car_plan_in_the_plane_with_a_box() -> None:
+    from planning.reference import Box
+
+    t = np.arange(0, 8.0 + 1e-9, 0.05)
+    s = t / 8.0
+    mean = np.column_stack([40.0 * (10 * s**3 - 15 * s**4 + 6 * s**5), np.zeros_like(s)])
+    cov = np.einsum("t,ij->tij", (0.3 + 0.5 * np.sin(np.pi * s)) ** 2, np.eye(2))
+    ref = reference_from_arrays(t, mean, cov)
+    box = Box([20.0, 0.0], [2.0, 1.0])
+    lim = Limits(velocity=[12.0, 6.0], acceleration=6.0, jerk=30.0)
+    tr = plan_reference(
+        ref,
+        PlanRequest(robot="car", limits=lim, obstacles=[box], planning_time=0.5),
+        options=PlanOptions(seed=SEED, workspace_margin=3.0),
+    )
+    assert tr.feasible, tr.reasons
+    assert np.all(box.signed_distance(tr.position) > 0)
+    assert tr.position.shape[1] == 2 and tr.diagnostics["n_detours"] == 1
+
+
+def test_optimiser_limit_stage_is_exact_and_smoother(skill, showcase) -> None:
+    _, request, ruck = showcase
+    tr = plan(skill, request, options=PlanOptions(seed=SEED, limit_stage="optimiser"))
+    assert tr.feasible, tr.reasons
+    h = 0.02
+    p = tr.position[:-1]
+    vmax, amax, jmax = LIMITS.arrays(3)
+    assert np.abs(np.diff(p, axis=0) / h).max() <= vmax.max()
+    assert np.abs(np.diff(p, n=2, axis=0) / h**2).max() <= amax.max() + 1e-6
+    j = np.abs(np.diff(p, n=3, axis=0) / h**3)
+    assert j.max() <= jmax.max() + 1e-3
+    for ob in request.obstacles:
+        assert np.all(ob.signed_distance(tr.position) > 0)
+    j_ruckig = np.abs(np.diff(ruck.position[:-1], n=3, axis=0) / h**3)
+    assert j.mean() < j_ruckig.mean()
+    with pytest.raises(ConfigurationError, match="limit_stage"):
+        plan(skill, request, options=PlanOptions(limit_stage="spline"))
