@@ -1,0 +1,523 @@
+"""Demonstrations → phases: the glue of Sec 2.2–2.3 (pre-processing, saliency, keyframes, HSMM, selection).
+
+The pipeline is split so that the weight calibration of Sec 2.2.4 can re-run only what depends on w:
+
+1. :func:`build_inputs` (once): :func:`core.demos.prepare` on all demonstrations, the kinematic feature
+   streams of :func:`core.features.kinematic_features`, and the w-independent observation columns,
+   standardised.
+2. :func:`align` (once per candidate w, what an SOD objective calls): saliency Score(t; w) (Eq 6), keyframes
+   (:func:`core.keyframes.extract_keyframes`), initial boundaries from the keyframes, joint-EM HSMM (Eq 12–17)
+   and Viterbi boundaries per demonstration.
+3. :func:`segment`: the whole chain, with model selection over N (:mod:`core.selection`) and optional weight
+   learning (:func:`core.calibration.calibrate_weights`).
+
+Observations o_t (Sec 2.3.1; our choice, configurable with ``observation=``).  Available parts:
+``"positions"`` (smoothed P̃, d columns), ``"features"`` (the four min–max-normalised descriptors speed,
+acceleration, curvature, DCR), ``"speed"`` (only the first of them), ``"saliency"`` (the fused Score(t; w))
+and ``"channels"`` (the demonstrations' extra channels, e.g. orientation).  Every column is standardised with
+the mean and standard deviation pooled over all demonstrations (so demonstrations stay comparable; a constant
+column gets std 1).  The default is ``("positions", "saliency", "channels")``:
+
+- positions carry *where* a phase happens, which is what aligns phases across demonstrations;
+- the saliency column makes the alignment itself depend on w (besides the keyframe initialisation), which the
+  weight calibration of Sec 2.2.4 needs — with only keyframe-initialised EM, w would matter only through a
+  local optimum;
+- speed is not in the default: it does separate moving from dwelling, but with a Gaussian per phase it also
+  makes every acceleration and settling ramp its own state, so BIC(N) keeps falling and the selected N
+  over-segments (on data sampled from a known 4-phase HSMM, N* = 6 with speed, 4 without);
+- all four descriptors *and* the saliency would make the saliency an exact linear combination of other columns
+  — a singular full covariance held up only by the δI floor — so if you add "features", drop "saliency" or
+  use ``covariance="diag"``.
+
+Initial boundaries from keyframes (:func:`keyframe_boundaries`).  Each demonstration's keyframes K = {t_1 < …
+< t_K} are candidate phase boundaries; we choose N − 1 of them, in order, that are closest (in total absolute
+distance, by dynamic programming) to the equal-split positions k·T/N, k = 1..N − 1.  The equal split is the
+prior "phase k of every demonstration occupies the same fraction of it", and the keyframes move each boundary
+onto a nearby salient event.  With fewer than N − 1 keyframes the missing boundaries are the equal-split
+positions farthest from every keyframe.  EM then refines all boundaries jointly.
+
+Shortest phase.  Unless ``min_duration`` is given, the HSMM gets D_min = δ = max(5 frames, 0.2 s)
+(:func:`core.metrics.boundary_tolerance`, the resolution at which boundaries are scored), capped at
+T_min / (2 N_max) so that every candidate N stays feasible.  A phase is a macro-action: without D_min the
+5–10-sample acceleration ramps between dwells (widened by the Savitzky–Golay smoothing, and salient by
+construction) become phases of their own, BIC keeps falling and the selected N over-segments; on data
+sampled from a known 4-phase HSMM, N* is 7 without D_min and 4 with it.
+
+Learning w with automatic N (``segment(n_phases="auto", learn_weights=True)``): N* is selected with equal
+weights w = (¼, ¼, ¼, ¼) first (the weights change the saliency, not the number of macro-actions), then w is
+calibrated at N*, then the demonstrations are re-aligned with the learned w at N*.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from core.demos import Demonstration, PreparedDemonstration, prepare
+from core.errors import ConfigurationError, DemonstrationError
+from core.features import FeatureStreams, fuse, kinematic_features, validate_weights
+from core.hsmm import HSMM, HSMMPath
+from core.keyframes import Keyframes, extract_keyframes
+from core.metrics import boundary_tolerance
+from core.selection import DEFAULT_N_VALUES, SelectionResult, select_n_phases
+
+__all__ = [
+    "OBSERVATION_PARTS",
+    "DEFAULT_OBSERVATION",
+    "EQUAL_WEIGHTS",
+    "SegmentationInputs",
+    "Alignment",
+    "PhaseDuration",
+    "Segmentation",
+    "build_inputs",
+    "keyframe_boundaries",
+    "align",
+    "segment",
+]
+
+logger = logging.getLogger(__name__)
+
+OBSERVATION_PARTS = ("positions", "features", "speed", "saliency", "channels")
+DEFAULT_OBSERVATION: tuple[str, ...] = ("positions", "saliency", "channels")
+EQUAL_WEIGHTS = np.full(4, 0.25)
+
+
+def _standardise(columns: list[np.ndarray]) -> list[np.ndarray]:
+    """Z-score every column with statistics pooled over all demonstrations."""
+    pooled = np.concatenate(columns, axis=0)
+    mean = pooled.mean(axis=0)
+    std = pooled.std(axis=0)
+    std = np.where(std > 1e-12 * np.maximum(1.0, np.abs(mean)), std, 1.0)
+    return [(c - mean) / std for c in columns]
+
+
+@dataclass(frozen=True, eq=False)
+class SegmentationInputs:
+    """Everything of the pipeline that does not depend on the weights w, computed once by
+    :func:`build_inputs`.
+
+    Attributes
+    ----------
+    demos : list of PreparedDemonstration     on one common period ``dt``
+    features : list of FeatureStreams         (T_m, 4) raw and normalised descriptors per demonstration
+    base_observations : list of ndarray (T_m, k0)   the standardised w-independent observation columns
+    observation : tuple of str                which parts o_t is made of, in column order (saliency last)
+    dt : float
+    """
+
+    demos: list[PreparedDemonstration]
+    features: list[FeatureStreams]
+    base_observations: list[np.ndarray]
+    observation: tuple[str, ...]
+    dt: float
+
+    @property
+    def n_demos(self) -> int:
+        return len(self.demos)
+
+    @property
+    def lengths(self) -> list[int]:
+        return [d.n_samples for d in self.demos]
+
+    def saliency(self, weights: np.ndarray | Sequence[float] | None = None) -> list[np.ndarray]:
+        """Score(t; w) (Eq 6) of every demonstration, (T_m,) each."""
+        w = EQUAL_WEIGHTS if weights is None else validate_weights(weights)
+        return [fuse(f.normalised, w) for f in self.features]
+
+    def observations(
+        self, weights: np.ndarray | Sequence[float] | None = None, scores: list[np.ndarray] | None = None
+    ) -> list[np.ndarray]:
+        """HSMM observations o_t (T_m, k) for weights w: the cached columns plus the standardised saliency."""
+        if "saliency" not in self.observation:
+            return [b.copy() for b in self.base_observations]
+        scores = self.saliency(weights) if scores is None else scores
+        sal = _standardise([s[:, None] for s in scores])
+        return [np.concatenate([b, s], axis=1) for b, s in zip(self.base_observations, sal)]
+
+
+def build_inputs(
+    demos: Sequence[Demonstration] | Sequence[PreparedDemonstration],
+    *,
+    observation: Sequence[str] = DEFAULT_OBSERVATION,
+    v_min: float | None = None,
+    **preprocess_options: Any,
+) -> SegmentationInputs:
+    """Prepare demonstrations once and cache everything that does not depend on w.
+
+    Parameters
+    ----------
+    demos : list of Demonstration (pre-processed here by :func:`core.demos.prepare`) or of
+    PreparedDemonstration
+        (used as they are; they must share one period).
+    observation : sequence of str
+        Parts of o_t, from ``OBSERVATION_PARTS`` (module docstring); default ``DEFAULT_OBSERVATION``.
+    v_min : float, optional
+        Speed gate of the curvature/DCR features (:func:`core.features.kinematic_features`).
+    **preprocess_options
+        ``dt``, ``window``, ``polyorder``, ``max_gap``, ``min_demos`` of :func:`core.demos.prepare`.
+    """
+    parts = tuple(observation)
+    unknown = [p for p in parts if p not in OBSERVATION_PARTS]
+    if unknown or not parts:
+        raise ConfigurationError(
+            f"observation parts must be a non-empty selection of {OBSERVATION_PARTS}, got {list(parts)}"
+        )
+    items = list(demos)
+    if not items:
+        raise DemonstrationError("segmentation needs at least one demonstration")
+    if all(isinstance(d, PreparedDemonstration) for d in items):
+        prepared: list[PreparedDemonstration] = list(items)  # type: ignore[arg-type]
+        periods = {round(p.dt, 12) for p in prepared}
+        if len(periods) > 1:
+            raise DemonstrationError(
+                f"prepared demonstrations have different periods {sorted(periods)}; prepare them together"
+            )
+    else:
+        prepared = prepare(items, **preprocess_options)  # type: ignore[arg-type]
+    dt = float(prepared[0].dt)
+    features = [kinematic_features(p.positions, p.dt, v_min=v_min) for p in prepared]
+    blocks: list[list[np.ndarray]] = [[] for _ in prepared]
+    used: list[str] = []
+    for part in [p for p in ("positions", "features", "speed", "channels") if p in parts]:
+        if part == "positions":
+            cols = [p.positions for p in prepared]
+        elif part == "features":
+            cols = [np.asarray(f.normalised) for f in features]
+        elif part == "speed":
+            cols = [np.asarray(f.normalised[:, :1]) for f in features]
+        else:
+            names = sorted(prepared[0].channels)
+            if not names:
+                continue  # no extra channels in these demonstrations
+            cols = [np.concatenate([p.channels[k] for k in names], axis=1) for p in prepared]
+        used.append(part)
+        for m, c in enumerate(_standardise([np.asarray(c, dtype=float) for c in cols])):
+            blocks[m].append(c)
+    base = [np.concatenate(b, axis=1) if b else np.zeros((p.n_samples, 0)) for b, p in zip(blocks, prepared)]
+    if base[0].shape[1] == 0 and "saliency" not in parts:
+        raise ConfigurationError(
+            f"observation={list(parts)} gives no columns for these demonstrations (they have no channels)"
+        )
+    if "saliency" in parts:
+        used.append("saliency")
+    return SegmentationInputs(prepared, features, base, tuple(used), dt)
+
+
+def keyframe_boundaries(keyframes: np.ndarray, n_samples: int, n_phases: int) -> np.ndarray:
+    """N − 1 initial boundaries from one demonstration's keyframes (module docstring).
+
+    Parameters
+    ----------
+    keyframes : ndarray (K,) int
+        Keyframe sample indices.
+    n_samples : int
+        T of the demonstration.
+    n_phases : int
+        N.
+
+    Returns
+    -------
+    ndarray (N − 1,) int
+        Strictly increasing, in 1..T − 1.
+    """
+    n_b = n_phases - 1
+    if n_b <= 0:
+        return np.zeros(0, dtype=int)
+    targets = np.arange(1, n_phases) * n_samples / n_phases
+    kf = np.unique(np.asarray(keyframes, dtype=int))
+    kf = kf[(kf > 0) & (kf < n_samples)]
+    if kf.size >= n_b:
+        # DP: choose an increasing subsequence of n_b keyframes minimising Σ_k |kf_{j_k} − target_k|
+        cost = np.abs(kf[None, :] - targets[:, None])  # (n_b, K)
+        acc = np.full((n_b, kf.size), np.inf)
+        arg = np.full((n_b, kf.size), -1, dtype=int)
+        acc[0] = cost[0]
+        for k in range(1, n_b):
+            run_min, run_arg = np.inf, -1
+            for j in range(1, kf.size):
+                if acc[k - 1, j - 1] < run_min:
+                    run_min, run_arg = acc[k - 1, j - 1], j - 1
+                acc[k, j] = cost[k, j] + run_min
+                arg[k, j] = run_arg
+        j = int(np.argmin(acc[-1]))
+        chosen = [j]
+        for k in range(n_b - 1, 0, -1):
+            j = int(arg[k, j])
+            chosen.append(j)
+        out = kf[np.array(chosen[::-1])]
+    else:
+        out = kf.astype(float)
+        remaining = list(targets)
+        while out.size < n_b:
+            dist = [np.min(np.abs(out - t)) if out.size else np.inf for t in remaining]
+            out = np.sort(np.append(out, remaining.pop(int(np.argmax(dist)))))
+        out = np.round(out).astype(int)
+    # strictly increasing inside 1..T-1
+    out = np.sort(out)
+    for k in range(n_b):
+        out[k] = max(out[k], (out[k - 1] + 1) if k else 1)
+    for k in range(n_b - 1, -1, -1):
+        out[k] = min(out[k], (out[k + 1] - 1) if k < n_b - 1 else n_samples - 1)
+    return out.astype(int)
+
+
+@dataclass(frozen=True, eq=False)
+class Alignment:
+    """Result of :func:`align` for one w and one N.
+
+    Attributes
+    ----------
+    boundaries : list of ndarray (N − 1,) int   Viterbi boundaries per demonstration (first samples of phases
+    2..N)
+    model : HSMM                                the fitted model
+    keyframes : list of Keyframes               per demonstration, from Score(t; w)
+    init_boundaries : list of ndarray (N − 1,)  the keyframe-based initial segmentation
+    paths : list of HSMMPath                    full Viterbi decodings
+    weights : ndarray (4,)
+    n_phases : int
+    log_likelihood : float                      L(Θ) of Eq (12) at convergence
+    """
+
+    boundaries: list[np.ndarray]
+    model: HSMM
+    keyframes: list[Keyframes]
+    init_boundaries: list[np.ndarray]
+    paths: list[HSMMPath]
+    weights: np.ndarray
+    n_phases: int
+    log_likelihood: float
+
+
+def _with_defaults(inputs: SegmentationInputs, n_max: int, options: dict[str, Any]) -> dict[str, Any]:
+    """HSMM options with the default shortest phase D_min (module docstring)."""
+    out = dict(options)
+    if "min_duration" not in out:
+        out["min_duration"] = max(1, min(boundary_tolerance(inputs.dt), min(inputs.lengths) // (2 * n_max)))
+    return out
+
+
+def _keyframes(
+    inputs: SegmentationInputs, scores: list[np.ndarray], options: dict[str, Any]
+) -> list[Keyframes]:
+    return [extract_keyframes(s, d.positions, **options) for s, d in zip(scores, inputs.demos)]
+
+
+def align(
+    inputs: SegmentationInputs,
+    weights: np.ndarray | Sequence[float] | None = None,
+    n_phases: int = 6,
+    *,
+    keyframe_options: dict[str, Any] | None = None,
+    callback: Callable[..., Any] | None = None,
+    **hsmm_options: Any,
+) -> Alignment:
+    """Align all demonstrations for one weight vector w and one N (what an SOD objective evaluates).
+
+    Parameters
+    ----------
+    inputs : SegmentationInputs
+        From :func:`build_inputs`.
+    weights : array_like (4,), optional
+        Simplex weights w (equal weights when None).
+    n_phases : int
+        N.
+    keyframe_options : dict, optional
+        Keyword arguments of :func:`core.keyframes.extract_keyframes`.
+    callback : callable, optional
+        Passed to :meth:`core.hsmm.HSMM.fit` (``callback(stage, **info)``).
+    **hsmm_options
+        Keyword arguments of :class:`core.hsmm.HSMM` (topology, duration, n_init, random_state, ...).
+    """
+    if not isinstance(n_phases, int | np.integer) or n_phases < 1:
+        raise ConfigurationError(f"n_phases must be a positive integer, got {n_phases!r}")
+    w = EQUAL_WEIGHTS.copy() if weights is None else validate_weights(weights)
+    scores = inputs.saliency(w)
+    keyframes = _keyframes(inputs, scores, dict(keyframe_options or {}))
+    init = [keyframe_boundaries(k.indices, T, int(n_phases)) for k, T in zip(keyframes, inputs.lengths)]
+    observations = inputs.observations(w, scores=scores)
+    options = _with_defaults(inputs, int(n_phases), hsmm_options)
+    model = HSMM(int(n_phases), **options).fit(observations, init_boundaries=init, callback=callback)
+    paths = [model.decode(X) for X in observations]
+    return Alignment(
+        boundaries=[p.boundaries for p in paths],
+        model=model,
+        keyframes=keyframes,
+        init_boundaries=init,
+        paths=paths,
+        weights=w,
+        n_phases=int(n_phases),
+        log_likelihood=float(model.log_likelihood_),
+    )
+
+
+@dataclass(frozen=True)
+class PhaseDuration:
+    """Fitted duration distribution of one phase, in samples and seconds."""
+
+    family: str
+    params: dict[str, Any]
+    mean_samples: float
+    std_samples: float
+    mean_s: float
+    std_s: float
+
+
+@dataclass(frozen=True, eq=False)
+class Segmentation:
+    """Result of :func:`segment`.
+
+    Attributes
+    ----------
+    n_phases : int
+    boundaries : list of ndarray (N − 1,) int
+    keyframes : list of Keyframes
+    weights : ndarray (4,)
+    durations : list of PhaseDuration         one per phase
+    selection : SelectionResult or None       the N-curves when ``n_phases="auto"``
+    model : HSMM
+    inputs : SegmentationInputs
+    alignment : Alignment
+    calibration : object or None              what :func:`core.calibration.calibrate_weights` returned
+    """
+
+    n_phases: int
+    boundaries: list[np.ndarray]
+    keyframes: list[Keyframes]
+    weights: np.ndarray
+    durations: list[PhaseDuration]
+    selection: SelectionResult | None
+    model: HSMM
+    inputs: SegmentationInputs
+    alignment: Alignment = field(repr=False)
+    calibration: Any = field(default=None, repr=False)
+
+
+def _phase_durations(model: HSMM, dt: float) -> list[PhaseDuration]:
+    return [
+        PhaseDuration(
+            family=d["family"],
+            params=dict(d["parameters"], step_samples=d["step_samples"]),
+            mean_samples=d["mean_samples"],
+            std_samples=d["std_samples"],
+            mean_s=d["mean_s"],
+            std_s=d["std_s"],
+        )
+        for d in model.describe_durations(dt)
+    ]
+
+
+def segment(
+    demos: Sequence[Demonstration] | Sequence[PreparedDemonstration] | SegmentationInputs,
+    n_phases: int | str = "auto",
+    *,
+    weights: np.ndarray | Sequence[float] | None = None,
+    learn_weights: bool = False,
+    random_state: int | None = 0,
+    executor: Any = None,
+    progress: Callable[..., Any] | None = None,
+    n_values: Sequence[int] = DEFAULT_N_VALUES,
+    observation: Sequence[str] = DEFAULT_OBSERVATION,
+    keyframe_options: dict[str, Any] | None = None,
+    preprocess_options: dict[str, Any] | None = None,
+    **hsmm_options: Any,
+) -> Segmentation:
+    """Demonstrations → phases: prepare, saliency, keyframes, HSMM alignment, selection of N, optional w
+    learning.
+
+    Parameters
+    ----------
+    demos : list of Demonstration / PreparedDemonstration, or a SegmentationInputs from :func:`build_inputs`
+    n_phases : int or "auto"
+        N, or "auto" to choose N ∈ ``n_values`` by J(N) (:mod:`core.selection`).
+    weights : array_like (4,), optional
+        Saliency weights w; equal weights when None (ignored when ``learn_weights``).
+    learn_weights : bool
+        Calibrate w by :func:`core.calibration.calibrate_weights` (with "auto": select N with equal weights,
+        learn w at N*, realign).
+    random_state : int or None
+        Seed of the HSMM restarts and of the calibration.
+    executor : object with ``map(fn, items) -> list``, optional
+        Parallelises the N sweep and the calibration; serial when None.
+    progress : callable, optional
+        ``progress(stage, **info)`` for "selection", "calibration" (from the calibrator), "init"/"em" (HSMM).
+    observation, keyframe_options, preprocess_options
+        See :func:`build_inputs`, :func:`core.keyframes.extract_keyframes` and :func:`core.demos.prepare`.
+    **hsmm_options
+        Keyword arguments of :class:`core.hsmm.HSMM`.
+    """
+    if isinstance(demos, SegmentationInputs):
+        inputs = demos
+    else:
+        inputs = build_inputs(demos, observation=observation, **dict(preprocess_options or {}))
+    kf_options = dict(keyframe_options or {})
+    auto = isinstance(n_phases, str)
+    if auto and n_phases != "auto":
+        raise ConfigurationError(f"n_phases must be a positive integer or 'auto', got {n_phases!r}")
+    n_max = max(int(n) for n in n_values) if auto else int(n_phases)
+    hsmm_options = _with_defaults(inputs, n_max, dict(hsmm_options, random_state=random_state))
+    w0 = EQUAL_WEIGHTS.copy() if (weights is None or learn_weights) else validate_weights(weights)
+    selection: SelectionResult | None = None
+    alignment: Alignment | None = None
+    if auto:
+        scores = inputs.saliency(w0)
+        keyframes = _keyframes(inputs, scores, kf_options)
+        observations = inputs.observations(w0, scores=scores)
+
+        def init_for(n: int) -> list[np.ndarray]:
+            return [keyframe_boundaries(k.indices, T, n) for k, T in zip(keyframes, inputs.lengths)]
+
+        selection = select_n_phases(
+            observations,
+            n_values,
+            dt=inputs.dt,
+            init_boundaries=init_for,
+            hsmm_options=hsmm_options,
+            executor=executor,
+            progress=progress,
+        )
+        n_star = selection.best
+        if not learn_weights:
+            cand = selection.candidate(n_star)
+            alignment = Alignment(
+                boundaries=cand.boundaries,
+                model=cand.model,
+                keyframes=keyframes,
+                init_boundaries=init_for(n_star),
+                paths=[cand.model.decode(X) for X in observations],
+                weights=w0,
+                n_phases=n_star,
+                log_likelihood=cand.log_likelihood,
+            )
+            hsmm_options.setdefault("decimation", cand.model.decimation_)
+    else:
+        n_star = int(n_phases)
+    calibration = None
+    w = w0
+    if learn_weights:
+        from core.calibration import calibrate_weights  # lazy: the calibrator imports this module
+
+        calibration = calibrate_weights(
+            inputs, n_star, random_state=random_state, executor=executor, progress=progress
+        )
+        w = validate_weights(calibration.weights)
+        if selection is not None:
+            hsmm_options.setdefault("decimation", selection.candidate(n_star).model.decimation_)
+    if alignment is None:
+        alignment = align(inputs, w, n_star, keyframe_options=kf_options, callback=progress, **hsmm_options)
+    model = alignment.model
+    return Segmentation(
+        n_phases=n_star,
+        boundaries=alignment.boundaries,
+        keyframes=alignment.keyframes,
+        weights=w,
+        durations=_phase_durations(model, inputs.dt),
+        selection=selection,
+        model=model,
+        inputs=inputs,
+        alignment=alignment,
+        calibration=calibration,
+    )

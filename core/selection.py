@@ -1,0 +1,250 @@
+"""Choosing the number of phases N (Sec 2.3.4 and 3.10): AE(N) (Eq 19), BIC(N) (Eq 20) and the joint J(N).
+
+For every candidate N ∈ 𝒩 (default {2, …, 8}) an HSMM is fitted with the same observations, initialisation
+rule and stopping criterion, each demonstration is Viterbi-decoded, and
+
+- AE(N) = Σ_m ‖τ^(m) − τ̄‖₂ (Eq 19, :func:`core.metrics.alignment_error`) over the N − 1 decoded interior
+  boundaries, in seconds.  (The paper's τ_N is the end of the demonstration, fixed by the data rather than
+  decoded, so it is left out: it would add the same spread of demonstration lengths to every N.)
+- BIC(N) = −2 log L(Θ*_N) + κ_N log Σ_m T_m (Eq 20, :meth:`core.hsmm.HSMM.bic`), where κ_N counts only the
+  free parameters the topology allows — the fixed start and transitions of a left-to-right model are not
+  parameters.
+- Both curves are min–max normalised over 𝒩, ÃE = (AE − min AE) / (max AE − min AE + ε) and likewise B̃IC,
+  with ε = 1e-12, and N* = argmin J(N), J = ÃE + B̃IC (Sec 3.10, Fig. 13); ties go to the smaller N.
+
+All candidates share one decimation factor (that of the smallest N, which has the longest phases) so that
+their likelihoods refer to the same observation stream and BIC values are comparable.  The sweep is
+embarrassingly parallel: pass an ``executor`` with ``map(fn, items) -> list`` (:mod:`core.parallel`); the
+worker :func:`fit_candidate` is module-level and its tasks are plain data, so they pickle.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from core.errors import ConfigurationError
+from core.hsmm import HSMM
+from core.metrics import alignment_error
+
+__all__ = [
+    "DEFAULT_N_VALUES",
+    "CandidateTask",
+    "CandidateFit",
+    "SelectionResult",
+    "normalise_curve",
+    "joint_criterion",
+    "fit_candidate",
+    "common_decimation",
+    "select_n_phases",
+]
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_N_VALUES: tuple[int, ...] = (2, 3, 4, 5, 6, 7, 8)
+EPSILON = 1e-12
+
+
+def normalise_curve(values: Sequence[float] | np.ndarray, eps: float = EPSILON) -> np.ndarray:
+    """(v − min v) / (max v − min v + ε) over the candidate set (Sec 3.10)."""
+    v = np.asarray(values, dtype=float)
+    return (v - v.min()) / (v.max() - v.min() + eps)
+
+
+def joint_criterion(
+    ae: np.ndarray, bic: np.ndarray, eps: float = EPSILON
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ÃE(N), B̃IC(N) and J(N) = ÃE(N) + B̃IC(N) (Sec 3.10)."""
+    ae_norm = normalise_curve(ae, eps)
+    bic_norm = normalise_curve(bic, eps)
+    return ae_norm, bic_norm, ae_norm + bic_norm
+
+
+@dataclass(frozen=True)
+class CandidateTask:
+    """One N of the sweep, as plain data (picklable).
+
+    ``init_boundaries`` is one (N − 1,) array per demonstration or None (equal pieces).
+    """
+
+    n_states: int
+    observations: list[np.ndarray]
+    init_boundaries: list[np.ndarray] | None
+    hsmm_options: dict[str, Any]
+    dt: float
+
+
+@dataclass(frozen=True)
+class CandidateFit:
+    """Result of one N: boundaries per demonstration, AE (s), BIC, log-likelihood, κ_N and the model."""
+
+    n_states: int
+    boundaries: list[np.ndarray]
+    ae: float
+    bic: float
+    log_likelihood: float
+    n_parameters: int
+    model: HSMM
+
+
+def fit_candidate(task: CandidateTask) -> CandidateFit:
+    """Fit the HSMM for one N, decode every demonstration, and evaluate AE (Eq 19) and BIC (Eq 20)."""
+    model = HSMM(task.n_states, **task.hsmm_options).fit(
+        task.observations, init_boundaries=task.init_boundaries
+    )
+    boundaries = [model.decode(X).boundaries for X in task.observations]
+    return CandidateFit(
+        n_states=task.n_states,
+        boundaries=boundaries,
+        ae=alignment_error(boundaries, task.dt),  # Eq (19)
+        bic=model.bic(task.observations),  # Eq (20)
+        log_likelihood=model.log_likelihood_,
+        n_parameters=model.n_parameters(),
+        model=model,
+    )
+
+
+@dataclass(frozen=True)
+class SelectionResult:
+    """The N-curves of Fig. 13 and the choice N* = argmin J.
+
+    Attributes
+    ----------
+    n_values : ndarray (C,) int
+    ae, bic : ndarray (C,)              AE(N) in seconds (Eq 19), BIC(N) (Eq 20)
+    ae_norm, bic_norm, j : ndarray (C,) normalised curves and J(N) = ÃE + B̃IC
+    best : int                          N*
+    best_ae, best_bic : int             the AE-only and BIC-only choices (baselines of Sec 3.10)
+    log_likelihood, n_parameters : ndarray (C,)
+    candidates : list of CandidateFit   per N, with boundaries and model
+    """
+
+    n_values: np.ndarray
+    ae: np.ndarray
+    bic: np.ndarray
+    ae_norm: np.ndarray
+    bic_norm: np.ndarray
+    j: np.ndarray
+    best: int
+    best_ae: int
+    best_bic: int
+    log_likelihood: np.ndarray
+    n_parameters: np.ndarray
+    candidates: list[CandidateFit] = field(repr=False)
+
+    def candidate(self, n_states: int) -> CandidateFit:
+        """The fit for one N."""
+        for c in self.candidates:
+            if c.n_states == n_states:
+                return c
+        raise ConfigurationError(f"N={n_states} was not among the candidates {self.n_values.tolist()}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The curves as JSON-ready lists."""
+        return {
+            "n_values": self.n_values.tolist(),
+            "ae": self.ae.tolist(),
+            "bic": self.bic.tolist(),
+            "ae_norm": self.ae_norm.tolist(),
+            "bic_norm": self.bic_norm.tolist(),
+            "j": self.j.tolist(),
+            "best": self.best,
+            "best_ae": self.best_ae,
+            "best_bic": self.best_bic,
+        }
+
+
+def common_decimation(lengths: Sequence[int], n_min: int, duration_budget: int = 256) -> int:
+    """The decimation factor :class:`~core.hsmm.HSMM` would choose for equal pieces at the smallest N.
+
+    Equal pieces of T_m / N: D_max ≈ max(mean + 5·max(std, 0.25·mean), 1.5·longest) (the HSMM's own rule), and
+    r = ⌈D_max / duration_budget⌉.
+    """
+    pieces = np.asarray(lengths, dtype=float) / n_min
+    mean = float(pieces.mean())
+    std = max(float(pieces.std()), 0.25 * mean, 1.0)
+    d_max = min(max(mean + 5.0 * std, 1.5 * float(pieces.max())), float(max(lengths)))
+    return max(1, math.ceil(d_max / duration_budget))
+
+
+def select_n_phases(
+    observations: Sequence[np.ndarray],
+    n_values: Sequence[int] = DEFAULT_N_VALUES,
+    *,
+    dt: float = 1.0,
+    init_boundaries: Callable[[int], list[np.ndarray] | None] | None = None,
+    hsmm_options: dict[str, Any] | None = None,
+    executor: Any = None,
+    progress: Callable[..., Any] | None = None,
+) -> SelectionResult:
+    """Fit one HSMM per N and choose N* by the joint criterion J(N) = ÃE(N) + B̃IC(N) (Sec 3.10).
+
+    Parameters
+    ----------
+    observations : list of ndarray (T_m, k)
+        The HSMM observations of every demonstration (not modified).
+    n_values : sequence of int
+        Candidate set 𝒩 (default 2..8); at least two values, each ≥ 1.
+    dt : float
+        Sample period, so that AE is in seconds.
+    init_boundaries : callable N -> list of (N − 1,) int arrays, optional
+        Initial segmentation for each N (e.g. :func:`core.segmentation.keyframe_boundaries`); equal pieces if
+        None.
+    hsmm_options : dict, optional
+        Keyword arguments of :class:`~core.hsmm.HSMM` (topology, duration, n_init, random_state, ...).
+    executor : object with ``map(fn, items) -> list``, optional
+        Runs the candidates (e.g. ``core.parallel.ProcessExecutor``); plain serial ``map`` when None.
+    progress : callable, optional
+        ``progress("selection", n_states=N, ae=..., bic=..., done=i, total=C)`` after the sweep, per
+        candidate.
+
+    Returns
+    -------
+    SelectionResult
+    """
+    values = sorted({int(n) for n in n_values})
+    if len(values) < 2 or values[0] < 1:
+        raise ConfigurationError(
+            f"n_values needs at least two distinct positive integers, got {list(n_values)}"
+        )
+    obs = [np.asarray(X, dtype=float) for X in observations]
+    options = dict(hsmm_options or {})
+    if options.get("max_duration") is None and options.get("decimation", "auto") == "auto":
+        options["decimation"] = common_decimation(
+            [X.shape[0] for X in obs], values[0], int(options.get("duration_budget", 256))
+        )
+    tasks = [
+        CandidateTask(n, obs, init_boundaries(n) if init_boundaries is not None else None, options, float(dt))
+        for n in values
+    ]
+    results: list[CandidateFit] = (
+        list(map(fit_candidate, tasks)) if executor is None else list(executor.map(fit_candidate, tasks))
+    )
+    ae = np.array([r.ae for r in results])
+    bic = np.array([r.bic for r in results])
+    ae_norm, bic_norm, j = joint_criterion(ae, bic)
+    n_arr = np.array(values, dtype=int)
+    if progress is not None:
+        for i, r in enumerate(results):
+            progress("selection", n_states=r.n_states, ae=r.ae, bic=r.bic, done=i + 1, total=len(results))
+    best = int(n_arr[int(np.argmin(j))])  # argmin returns the first (smallest N) on ties
+    logger.info("model selection: J(N) = %s -> N* = %d", np.round(j, 3).tolist(), best)
+    return SelectionResult(
+        n_values=n_arr,
+        ae=ae,
+        bic=bic,
+        ae_norm=ae_norm,
+        bic_norm=bic_norm,
+        j=j,
+        best=best,
+        best_ae=int(n_arr[int(np.argmin(ae))]),
+        best_bic=int(n_arr[int(np.argmin(bic))]),
+        log_likelihood=np.array([r.log_likelihood for r in results]),
+        n_parameters=np.array([r.n_parameters for r in results]),
+        candidates=results,
+    )

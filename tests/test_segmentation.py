@@ -1,0 +1,154 @@
+"""Demonstrations → phases: inputs cached once, w-dependent alignment, keyframe initialisation, segment()."""
+
+from __future__ import annotations
+
+import sys
+import types
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from core.datasets import load_hammer
+from core.demos import Demonstration
+from core.errors import ConfigurationError
+from core.hsmm.reference import sample_left_to_right
+from core.metrics import boundary_scores, boundary_tolerance
+from core.segmentation import (
+    EQUAL_WEIGHTS,
+    Segmentation,
+    align,
+    build_inputs,
+    keyframe_boundaries,
+    segment,
+)
+
+SEED = 5
+DT = 0.01
+
+
+def _known_hsmm_demos(n_demos: int = 6, seed: int = SEED):
+    """Positions sampled from a known 4-phase left-to-right HSMM (Gamma dwell, Gaussian emissions)."""
+    rng = np.random.default_rng(seed)
+    means = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 1.0]])
+    obs, bnd = sample_left_to_right(
+        means, np.full((4, 3), 0.03), np.full(4, 20.0), np.array([3.0, 4.0, 2.5, 3.5]), n_demos, rng
+    )
+    return [Demonstration(X, dt=DT, name=f"hsmm[{i}]") for i, X in enumerate(obs)], bnd
+
+
+def test_keyframe_boundaries_pick_the_keyframes_nearest_the_equal_split() -> None:
+    # T = 100, N = 4: targets 25, 50, 75
+    kf = np.array([5, 22, 30, 48, 70, 74, 95])
+    np.testing.assert_array_equal(keyframe_boundaries(kf, 100, 4), [22, 48, 74])
+    # the assignment is monotone: two targets never share a keyframe
+    np.testing.assert_array_equal(keyframe_boundaries(np.array([49, 51]), 100, 3), [49, 51])
+    # too few keyframes: the missing boundaries are the equal-split points farthest from every keyframe
+    np.testing.assert_array_equal(keyframe_boundaries(np.array([52]), 100, 4), [25, 52, 75])
+    np.testing.assert_array_equal(keyframe_boundaries(np.array([], dtype=int), 90, 3), [30, 60])
+    assert keyframe_boundaries(kf, 100, 1).shape == (0,)
+    # degenerate keyframes still give strictly increasing boundaries inside 1..T-1
+    out = keyframe_boundaries(np.array([1, 2]), 6, 5)
+    assert np.all(np.diff(out) > 0) and out[0] >= 1 and out[-1] <= 5
+
+
+def test_build_inputs_standardises_pooled_columns_once() -> None:
+    demos, _ = _known_hsmm_demos(3)
+    inputs = build_inputs(demos)
+    assert inputs.n_demos == 3 and inputs.dt == pytest.approx(DT)
+    assert inputs.observation == ("positions", "saliency")  # no channels in these demonstrations
+    pooled = np.concatenate(inputs.base_observations)
+    np.testing.assert_allclose(pooled.mean(axis=0), 0.0, atol=1e-12)
+    np.testing.assert_allclose(pooled.std(axis=0), 1.0, atol=1e-12)
+    obs_a = inputs.observations(EQUAL_WEIGHTS)
+    obs_b = inputs.observations([0.7, 0.1, 0.1, 0.1])
+    assert obs_a[0].shape == (demos[0].n_samples, 4)
+    np.testing.assert_array_equal(obs_a[0][:, :3], obs_b[0][:, :3])  # cached, w-independent columns
+    assert not np.allclose(obs_a[0][:, 3], obs_b[0][:, 3])  # the saliency column depends on w
+    obs_a[0][:] = 0.0  # callers get copies: the cache is unaffected
+    assert np.any(inputs.observations(EQUAL_WEIGHTS)[0] != 0.0)
+    with pytest.raises(ConfigurationError, match="observation"):
+        build_inputs(demos, observation=("positions", "torque"))
+
+
+def test_channels_and_features_are_optional_observation_parts() -> None:
+    demos = load_hammer()[:2]
+    inputs = build_inputs(demos, observation=("positions", "features", "channels"))
+    assert inputs.observation == ("positions", "features", "channels")
+    assert inputs.observations()[0].shape[1] == 3 + 4 + 4  # xyz, four descriptors, quaternion
+
+
+def test_align_depends_on_the_weights() -> None:
+    demos, _ = _known_hsmm_demos(3)
+    inputs = build_inputs(demos)
+    a = align(inputs, EQUAL_WEIGHTS, 4, n_init=1)
+    b = align(inputs, [0.85, 0.05, 0.05, 0.05], 4, n_init=1)
+    assert a.log_likelihood != b.log_likelihood
+    assert len(a.keyframes) == 3 and a.n_phases == 4
+    assert all(x.shape == (3,) for x in a.boundaries + a.init_boundaries)
+    np.testing.assert_array_equal(a.weights, EQUAL_WEIGHTS)
+
+
+def test_segment_recovers_the_phases_of_a_known_hsmm() -> None:
+    demos, truth = _known_hsmm_demos()
+    tol = boundary_tolerance(DT)
+    for n_phases in (4, "auto"):
+        seg = segment(demos, n_phases=n_phases, random_state=SEED)
+        assert isinstance(seg, Segmentation)
+        assert seg.n_phases == 4, f"seed {SEED}: J = {seg.selection.j if seg.selection else None}"
+        f1 = [boundary_scores(b, r, tol).f1 for b, r in zip(seg.boundaries, truth)]
+        assert min(f1) >= 0.95, f"seed {SEED}: F1 {f1}"
+    assert seg.selection is not None and seg.selection.best == 4
+    true_mean = np.mean([np.diff(np.r_[0, b, d.n_samples]) for b, d in zip(truth, demos)], axis=0)
+    for k, dur in enumerate(seg.durations):
+        assert dur.family == "gamma"
+        assert dur.mean_s == pytest.approx(dur.mean_samples * DT)
+        assert dur.mean_samples == pytest.approx(true_mean[k], rel=0.1)
+
+
+def test_segment_on_the_hammer_demonstrations() -> None:
+    demos = load_hammer()
+    seg = segment(demos, n_phases="auto", random_state=0, n_values=(2, 3, 4, 5, 6))
+    assert 3 <= seg.n_phases <= 5, f"J = {seg.selection.j}"
+    assert len(seg.boundaries) == len(demos)
+    lengths = [d.n_samples for d in seg.inputs.demos]
+    for b, T in zip(seg.boundaries, lengths):
+        assert b.shape == (seg.n_phases - 1,)
+        assert np.all(np.diff(np.r_[0, b, T]) >= 3)  # ordered phases of at least 3 samples
+    # the phase durations add up to the demonstrations' length
+    total = sum(d.mean_s for d in seg.durations)
+    assert total == pytest.approx(np.mean(lengths) * seg.inputs.dt, rel=0.15)
+    # the hammer motion starts, and the first phase ends, within the first 40 % of every demonstration
+    assert all(b[0] < 0.4 * T for b, T in zip(seg.boundaries, lengths))
+
+
+def test_learn_weights_selects_n_first_then_calibrates_then_realigns(monkeypatch: pytest.MonkeyPatch) -> None:
+    demos, _ = _known_hsmm_demos(4)
+    calls: list[dict] = []
+
+    @dataclass
+    class FakeCalibration:
+        weights: np.ndarray
+
+    def calibrate_weights(inputs, n_phases, *, random_state, executor, progress):  # type: ignore[no-untyped-def]
+        calls.append({"n_phases": n_phases, "random_state": random_state, "executor": executor})
+        return FakeCalibration(np.array([0.4, 0.3, 0.2, 0.1]))
+
+    fake = types.ModuleType("core.calibration")
+    fake.calibrate_weights = calibrate_weights  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "core.calibration", fake)
+    seg = segment(demos, n_phases="auto", learn_weights=True, random_state=3, n_values=(3, 4, 5))
+    assert len(calls) == 1 and calls[0]["n_phases"] == seg.selection.best == seg.n_phases
+    assert calls[0]["random_state"] == 3
+    np.testing.assert_allclose(seg.weights, [0.4, 0.3, 0.2, 0.1])
+    np.testing.assert_allclose(seg.alignment.weights, [0.4, 0.3, 0.2, 0.1])
+    assert isinstance(seg.calibration, FakeCalibration)
+
+
+def test_segment_passes_progress_and_rejects_bad_n() -> None:
+    demos, _ = _known_hsmm_demos(2)
+    stages: set[str] = set()
+    segment(demos, n_phases=3, progress=lambda stage, **kw: stages.add(stage), n_init=1)
+    assert {"init", "em"} <= stages
+    with pytest.raises(ConfigurationError, match="n_phases"):
+        segment(demos, n_phases="many")

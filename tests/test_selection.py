@@ -1,0 +1,135 @@
+"""Model selection over N: AE (Eq 19), BIC (Eq 20), the normalised joint criterion J(N) (Sec 3.10)."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+
+from core.errors import ConfigurationError
+from core.hsmm import HSMM
+from core.hsmm.reference import sample_left_to_right
+from core.metrics import alignment_error
+from core.selection import (
+    CandidateTask,
+    common_decimation,
+    fit_candidate,
+    joint_criterion,
+    normalise_curve,
+    select_n_phases,
+)
+
+SEED = 31
+
+
+def _three_phase_data(n_demos: int = 5):
+    rng = np.random.default_rng(SEED)
+    means = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 3.0]])
+    obs, bnd = sample_left_to_right(
+        means, np.full((3, 2), 0.5), np.full(3, 25.0), np.array([1.6, 2.0, 1.4]), n_demos, rng
+    )
+    return obs, bnd
+
+
+class CountingExecutor:
+    """An executor that records how it was used (and pickles the work, as a process pool would)."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+        self.items = 0
+
+    def map(self, fn, items):  # type: ignore[no-untyped-def]
+        self.calls += 1
+        items = list(items)
+        self.items += len(items)
+        fn = pickle.loads(pickle.dumps(fn))
+        return [fn(pickle.loads(pickle.dumps(it))) for it in items]
+
+
+def test_normalised_curves_and_joint_criterion_by_hand() -> None:
+    ae = np.array([4.0, 2.0, 1.0, 1.0])
+    bic = np.array([10.0, 11.0, 14.0, 20.0])
+    np.testing.assert_allclose(normalise_curve(ae), [1.0, 1 / 3, 0.0, 0.0], atol=1e-11)
+    ae_n, bic_n, j = joint_criterion(ae, bic)
+    np.testing.assert_allclose(bic_n, [0.0, 0.1, 0.4, 1.0], atol=1e-11)
+    np.testing.assert_allclose(j, ae_n + bic_n)
+    np.testing.assert_allclose(j, [1.0, 1 / 3 + 0.1, 0.4, 1.0], atol=1e-11)
+    # a constant curve normalises to zeros (ε keeps it finite)
+    np.testing.assert_array_equal(normalise_curve([5.0, 5.0, 5.0]), [0.0, 0.0, 0.0])
+
+
+def test_selection_finds_the_generating_number_of_phases() -> None:
+    obs, _ = _three_phase_data()
+    res = select_n_phases(obs, (2, 3, 4, 5), dt=0.1, hsmm_options={"n_init": 1, "random_state": SEED})
+    assert res.n_values.tolist() == [2, 3, 4, 5]
+    assert res.best_bic == 3, f"seed {SEED}: BIC {res.bic}"
+    assert res.best == 3, f"seed {SEED}: J {res.j}"
+    np.testing.assert_allclose(res.j, res.ae_norm + res.bic_norm)
+    assert res.j[res.n_values.tolist().index(res.best)] == res.j.min()
+    for cand in res.candidates:
+        assert all(b.shape == (cand.n_states - 1,) for b in cand.boundaries)
+        assert cand.ae == pytest.approx(alignment_error(cand.boundaries, 0.1))  # Eq (19) in seconds
+        n_obs = sum(X.shape[0] for X in obs)
+        assert cand.bic == pytest.approx(-2 * cand.model.score(obs) + cand.n_parameters * np.log(n_obs))
+
+
+def test_bic_penalty_ignores_forbidden_transitions() -> None:
+    obs, _ = _three_phase_data(3)
+    cand = fit_candidate(CandidateTask(3, obs, None, {"n_init": 1, "max_iter": 3}, 1.0))
+    k = 2
+    assert cand.n_parameters == 3 * (k + k * (k + 1) // 2 + 2)  # no start / transition parameters
+
+
+def test_executor_runs_the_sweep_and_the_worker_pickles() -> None:
+    obs, _ = _three_phase_data(3)
+    ex = CountingExecutor()
+    res = select_n_phases(obs, (2, 3), hsmm_options={"n_init": 1, "max_iter": 5}, executor=ex)
+    assert ex.calls == 1 and ex.items == 2
+    serial = select_n_phases(obs, (2, 3), hsmm_options={"n_init": 1, "max_iter": 5})
+    np.testing.assert_allclose(res.bic, serial.bic)
+    np.testing.assert_allclose(res.ae, serial.ae)
+
+
+def test_init_boundaries_and_progress_are_used() -> None:
+    obs, bnd = _three_phase_data(3)
+    seen: list[int] = []
+    events: list[dict] = []
+
+    def init(n: int) -> list[np.ndarray] | None:
+        seen.append(n)
+        return [b.copy() for b in bnd] if n == 3 else None
+
+    res = select_n_phases(
+        obs,
+        (2, 3),
+        init_boundaries=init,
+        hsmm_options={"n_init": 1},
+        progress=lambda stage, **kw: events.append(dict(kw, stage=stage)),
+    )
+    assert seen == [2, 3]
+    assert [e["n_states"] for e in events] == [2, 3] and events[0]["stage"] == "selection"
+    for b_hat, b in zip(res.candidate(3).boundaries, bnd):
+        assert np.abs(b_hat - b).max() <= 3
+
+
+def test_all_candidates_share_one_decimation() -> None:
+    rng = np.random.default_rng(SEED)
+    obs, _ = sample_left_to_right(
+        np.array([[0.0], [3.0], [6.0]]), np.full((3, 1), 0.4), np.full(3, 30.0), np.full(3, 12.0), 2, rng
+    )  # phases of ~360 samples
+    res = select_n_phases(obs, (2, 3), hsmm_options={"n_init": 1, "max_iter": 3, "duration_budget": 128})
+    r = {c.model.decimation_ for c in res.candidates}
+    assert len(r) == 1
+    assert r.pop() == common_decimation([X.shape[0] for X in obs], 2, 128) > 1
+
+
+def test_selection_errors() -> None:
+    obs, _ = _three_phase_data(2)
+    with pytest.raises(ConfigurationError, match="n_values"):
+        select_n_phases(obs, (3,))
+    res = select_n_phases(obs, (2, 3), hsmm_options={"n_init": 1, "max_iter": 2})
+    with pytest.raises(ConfigurationError, match="candidates"):
+        res.candidate(7)
+    assert isinstance(res.candidate(2).model, HSMM)
+    assert set(res.to_dict()) >= {"n_values", "ae", "bic", "ae_norm", "bic_norm", "j", "best"}
