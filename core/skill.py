@@ -509,6 +509,39 @@ class Skill:
         return Envelope(t=gen.t, mean=gen.mean, std=std, lower=gen.mean - z * std, upper=gen.mean + z * std,
                         phase=gen.phase, confidence=float(confidence))
 
+    def sample(
+        self,
+        n_samples: int,
+        start: Any = None,
+        goal: Any = None,
+        via_points: Sequence[Mapping[str, Any]] = (),
+        duration_scale: float = 1.0,
+        dt: float | None = None,
+        random_state: int | np.random.Generator | None = 0,
+    ) -> np.ndarray:
+        """Whole trajectories drawn from the ProMP weight distribution conditioned like :meth:`generate` (Fig. 6).
+
+        Returns
+        -------
+        ndarray (n_samples, T, d), on the same time grid as :meth:`generate` with the same arguments.
+
+        Raises
+        ------
+        ConfigurationError
+            For a primitive without a weight distribution (GMR and DMP have no trajectory-level sampler).
+        """
+        if self.primitive != "promp":
+            raise ConfigurationError(f"sampling whole trajectories needs the ProMP primitive, not {self.primitive!r}")
+        scale = float(duration_scale)
+        if not (math.isfinite(scale) and scale > 0):
+            raise ConfigurationError(f"duration_scale must be a positive number, got {duration_scale}")
+        step = self.dt if dt is None else float(dt)
+        durations = self.phase_durations * scale
+        cons = self._constraints(start, goal, via_points, durations)
+        _, phase, s = time_grid(durations, step)
+        model = self.model.condition(cons, durations) if cons else self.model
+        return model.sample(phase, s, int(n_samples), random_state=random_state)
+
     def predict(self, phase: np.ndarray, s: np.ndarray) -> Rollout:
         """The unconstrained prediction at semantic coordinates (phase (n,), s (n,)) on the mean durations."""
         return self.model.generate(np.asarray(phase), np.asarray(s, dtype=float), self.phase_durations)

@@ -57,6 +57,70 @@ def _stage_frontend(out: Path) -> dict[str, Any]:
     return {"keyframes_per_demo": counts, "figure_saliency": str(fig)}
 
 
+def _stage_segmentation(out: Path) -> dict[str, Any]:
+    from core.alignment import semantic_time
+    from core.datasets import load_hammer
+    from core.plotting import plot_selection, plot_semantic_alignment
+    from core.segmentation import segment
+
+    demos = load_hammer()
+    seg = segment(demos, n_phases="auto", random_state=0)
+    _say(f"[2] segmentation: joint HSMM over {len(demos)} demos, N* = {seg.n_phases} "
+         f"(J(N) over N = {', '.join(str(int(n)) for n in seg.selection.n_values)})")
+    dt = seg.inputs.dt
+    for p, b in zip(seg.inputs.demos, seg.boundaries):
+        _say(f"    {p.name}: boundaries at samples {b.tolist()}  (= {np.round(b * dt, 1).tolist()} s)")
+    for k, d in enumerate(seg.durations):
+        _say(f"    phase {k + 1}: {d.family} duration, mean {d.mean_s:.2f} s ± {d.std_s:.2f} s")
+    times = [p.t for p in seg.inputs.demos]
+    speeds = [np.linalg.norm(p.velocity, axis=1) for p in seg.inputs.demos]
+    semantic = []
+    for p, b in zip(seg.inputs.demos, seg.boundaries):
+        phase, frac = semantic_time(p.n_samples, b)
+        semantic.append(phase + frac)
+    fig11 = plot_semantic_alignment(out / "fig_semantic_alignment.png", times, speeds, seg.boundaries, semantic)
+    sel = seg.selection
+    fig13 = plot_selection(out / "fig_model_selection.png", sel.n_values, sel.ae_norm, sel.bic_norm, sel.j, sel.best)
+    _say(f"    figures: {fig11}, {fig13}")
+    return {
+        "n_phases": seg.n_phases,
+        "boundaries": [b.tolist() for b in seg.boundaries],
+        "figures": [str(fig11), str(fig13)],
+    }
+
+
+def _stage_skill(out: Path) -> tuple[Any, dict[str, Any]]:
+    from core.alignment import warp_to_durations
+    from core.datasets import load_hammer
+    from core.plotting import plot_skill
+    from core.skill import learn_skill
+
+    demos = load_hammer()
+    started = time.perf_counter()
+    skill = learn_skill(demos, n_phases="auto", primitive="promp", learn_weights=True, random_state=0)
+    took = time.perf_counter() - started
+    w = ", ".join(f"{n}={x:.2f}" for n, x in zip(("v", "a", "κ", "DCR"), skill.weights))
+    _say(f"[3] skill: ProMP per phase, N = {skill.n_phases}, learned weights w* = ({w}) in {took:.1f} s")
+    env = skill.envelope(confidence=0.95)
+    goal = env.mean[-1] + np.array([0.05, -0.04, 0.03])
+    gen = skill.generate(goal=goal)
+    reached = float(np.linalg.norm(gen.mean[-1] - goal))
+    _say(f"    generated to a new goal {np.round(goal, 3).tolist()} m: {gen.t[-1]:.1f} s, "
+         f"end error {reached * 1000:.2f} mm, max 2σ width {2 * float(gen.std.max()) * 1000:.0f} mm")
+    aligned = [
+        warp_to_durations(skill.prepare(d).positions, b, skill.phase_durations, skill.dt).positions
+        for d, b in zip(demos, skill.boundaries)
+    ]
+    samples = list(skill.sample(8, goal=goal, random_state=0))
+    fig6 = plot_skill(out / "fig_skill_promp.png", aligned, env, samples=samples, conditioned_mean=gen.mean,
+                      conditioned_t=gen.t, goal=goal)
+    skill_path = out / "hammer_skill.json"
+    skill_path.write_text(skill.to_json())
+    _say(f"    figure: {fig6}; skill saved to {skill_path}")
+    return skill, {"n_phases": skill.n_phases, "weights": skill.weights.tolist(), "figure": str(fig6),
+                   "skill": str(skill_path), "goal": goal.tolist()}
+
+
 def run_demo(out_dir: str | Path = "demo-output") -> int:
     """Run every stage that is available; return a process exit code."""
     logging.basicConfig(level=logging.WARNING)
@@ -65,6 +129,8 @@ def run_demo(out_dir: str | Path = "demo-output") -> int:
     summary: dict[str, Any] = {}
     started = time.perf_counter()
     summary["frontend"] = _stage_frontend(out)
+    summary["segmentation"] = _stage_segmentation(out)
+    skill, summary["skill"] = _stage_skill(out)
     summary["wall_time_s"] = round(time.perf_counter() - started, 2)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     _say(f"done in {summary['wall_time_s']} s; outputs in {out.resolve()}")

@@ -206,6 +206,9 @@ class StitchedProMP:
         Multiply covariances by the finite-sample inflation c(M).
     max_nodes : int
         Cap on samples per phase and demonstration used in the fits.
+    localisation : float or None
+        Length of the covariance taper as a fraction of the total duration (default 0.25; None = the raw sample
+        covariance), see :meth:`_localise`.
 
     Attributes (after :meth:`fit`)
     ------------------------------
@@ -229,6 +232,7 @@ class StitchedProMP:
         continuity: str = "c1",
         predictive: bool = True,
         max_nodes: int = 400,
+        localisation: float | None = 0.25,
     ) -> None:
         self.n_basis = n_basis
         self.width = width
@@ -238,6 +242,7 @@ class StitchedProMP:
         self.continuity = continuity
         self.predictive = predictive
         self.max_nodes = max_nodes
+        self.localisation = localisation
 
     @property
     def _block(self) -> int:
@@ -289,12 +294,40 @@ class StitchedProMP:
         w_arr = np.stack(weights)
         mean = w_arr.mean(axis=0)
         sample = np.cov(w_arr, rowvar=False, ddof=1) if w_arr.shape[0] > 1 else np.zeros((null.shape[0],) * 2)
+        if self.localisation is not None and w_arr.shape[0] > 1:
+            sample = self._localise(sample, null)
         eps = float(self.cov_reg) * max(float(np.trace(sample)) / null.shape[1], float(noise.mean()), 1e-300)
         cov = sample + eps * (null @ null.T)  # the ridge lives in the constraint null space too
         self.noise_ = noise
         self.weights_ = w_arr
         self.mean_, self.cov_ = mean, 0.5 * (cov + cov.T)
         return self
+
+    def _localise(self, sample: np.ndarray, null: np.ndarray) -> np.ndarray:
+        """Covariance localisation: S ∘ C projected back onto the continuity null space.
+
+        With M demonstrations the sample covariance S of the weights has rank ≤ M − 1, and its long-range entries
+        (start ↔ goal) are mostly sampling noise: conditioning on a new goal would then move the start through
+        spurious correlations, and conditioning on start and goal would collapse the band everywhere.  As in
+        ensemble Kalman filters, we taper S by the Schur product with a Gaussian correlation
+        C_ij = exp(−½ (u_i − u_j)² / L²) of the basis centres' positions u on the stitched timeline (seconds on the
+        mean durations), L = ``localisation`` × total duration.  The taper leaves the diagonal — each basis weight's
+        variance, hence the band's width — unchanged (the projection changes it only where boundary constraints
+        couple neighbouring weights); the Schur product of two PSD matrices is PSD; the projector P = N Nᵀ onto the
+        null space of the continuity rows keeps every boundary constraint exact.
+        """
+        length = float(self.localisation) if self.localisation is not None else 0.0
+        if not (math.isfinite(length) and length > 0):
+            raise ConfigurationError(f"localisation must be a positive fraction of the duration or None, got {length}")
+        b, d = int(self.n_basis), int(self.n_dims_)
+        starts = np.concatenate([[0.0], np.cumsum(self.durations_)[:-1]])
+        centres = np.linspace(0.0, 1.0, b)
+        u = np.concatenate([np.tile(starts[k] + centres * self.durations_[k], d) for k in range(self.n_phases_)])
+        scale = length * float(np.sum(self.durations_))
+        taper = np.exp(-0.5 * ((u[:, None] - u[None, :]) / scale) ** 2)
+        proj = null @ null.T
+        local = proj @ (sample * taper) @ proj
+        return 0.5 * (local + local.T)
 
     def _check(self) -> None:
         if not hasattr(self, "mean_"):
@@ -407,7 +440,8 @@ class StitchedProMP:
             "params": {"n_basis": int(self.n_basis), "width": float(self.width), "ridge": float(self.ridge),
                        "cov_reg": float(self.cov_reg), "noise_floor": float(self.noise_floor),
                        "continuity": self.continuity, "predictive": bool(self.predictive),
-                       "max_nodes": int(self.max_nodes)},
+                       "max_nodes": int(self.max_nodes),
+                       "localisation": None if self.localisation is None else float(self.localisation)},
             "mean": self.mean_.tolist(), "cov": self.cov_.tolist(), "noise": self.noise_.tolist(),
             "weights": self.weights_.tolist(), "durations": self.durations_.tolist(),
             "n_phases": int(self.n_phases_), "n_dims": int(self.n_dims_), "n_demos": int(self.n_demos_),
