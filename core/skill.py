@@ -530,7 +530,8 @@ class Skill:
         ConfigurationError
             For a primitive without a weight distribution (GMR and DMP have no trajectory-level sampler).
         """
-        if self.primitive != "promp":
+        promp = self.model
+        if not isinstance(promp, StitchedProMP):
             raise ConfigurationError(f"sampling whole trajectories needs the ProMP primitive, not {self.primitive!r}")
         scale = float(duration_scale)
         if not (math.isfinite(scale) and scale > 0):
@@ -539,7 +540,7 @@ class Skill:
         durations = self.phase_durations * scale
         cons = self._constraints(start, goal, via_points, durations)
         _, phase, s = time_grid(durations, step)
-        model = self.model.condition(cons, durations) if cons else self.model
+        model = promp.condition(cons, durations) if cons else promp
         return model.sample(phase, s, int(n_samples), random_state=random_state)
 
     def predict(self, phase: np.ndarray, s: np.ndarray) -> Rollout:
