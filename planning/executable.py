@@ -10,9 +10,11 @@
    grid of ``optimisation_dt``: tracks the *learned* mean, obstacle half-spaces linearised at the detour (then
    re-linearised at the solution, ``sqp_iterations`` times) and tightened by ``z_{1−ε}√(nᵀΣn)``; velocity,
    acceleration and jerk limits (scaled by ``limit_scale``) as bounds; ends at rest.
-5. **Limits** — :func:`planning.limits.enforce_limits` chains Ruckig state-to-state segments through the
-   optimiser's states (Community Ruckig, no waypoint capacity); without limits the double-integrator solution
-   is sampled exactly.
+5. **Limits** — :func:`planning.limits.certify_piecewise_cubic`: the optimiser's smooth piecewise-cubic
+   solution is kept on every segment Ruckig certifies (within the limits, and Ruckig's time-optimal duration
+   between the segment's end states fits in its time); segments that are not certified are replaced by
+   Ruckig state-to-state profiles, stretched where needed (Community Ruckig, no waypoint capacity).  Without
+   limits the solution is sampled exactly.
 6. **Checks** — obstacles (tightened), velocity/acceleration/jerk (jerk by finite differences), position
    bounds, reachability for ``robot="panda"`` (``robots.kinematics``), and the risk summary.
 
@@ -35,7 +37,13 @@ import numpy as np
 from scipy import stats
 
 from core.errors import ConfigurationError
-from planning.limits import Limits, enforce_limits, limit_violations, position_limit_violations
+from planning.limits import (
+    Limits,
+    certify_piecewise_cubic,
+    enforce_limits,
+    limit_violations,
+    position_limit_violations,
+)
 from planning.mpc import (
     DoubleIntegrator,
     TrackingWeights,
@@ -101,13 +109,18 @@ class PlanOptions:
         How far beyond the reference envelope, start, goal and obstacles the OMPL workspace extends.
     duration_tolerance : float
         Relative lengthening by the limits accepted as feasible (longer: "limits too tight for the duration").
-    limit_stage : {"ruckig", "optimiser"}
-        How the limits are made exact: ``"ruckig"`` chains Community-Ruckig segments through the optimiser's
-        states (:func:`planning.limits.enforce_limits`); its duration-synchronised profiles run the jerk at
-        ±j_max inside each segment.  ``"optimiser"`` samples the jerk-limited (triple-integrator) solution
-        exactly — piecewise cubic, jerk within ``limit_scale``·j_max, acceleration linear between grid points,
-        velocity re-checked (it may bulge between grid points) — which is smoother.  Both are checked
-        against the limits by finite differences before being declared feasible.
+    limit_stage : {"certified", "ruckig", "optimiser"}
+        How the limits are made exact.  ``"certified"`` (default): the jerk-limited (triple-integrator)
+        solution is sampled exactly — piecewise cubic, smooth jerk — on every optimiser segment that Ruckig
+        certifies (the piece keeps the velocity/acceleration/jerk limits and Ruckig's time-optimal duration
+        between its end states does not exceed its time); only segments that are not certified are replaced
+        by Ruckig profiles, stretched where the limits demand it
+        (:func:`planning.limits.certify_piecewise_cubic`).  Without a jerk limit on every axis (double
+        integrator) it behaves like ``"ruckig"``.  ``"ruckig"`` chains Community-Ruckig segments through the
+        optimiser's states (:func:`planning.limits.enforce_limits`); its duration-synchronised profiles run the
+        jerk at ±j_max inside each segment (bang-bang, stepped velocities).  ``"optimiser"`` samples the
+        solution without Ruckig.  All are checked against the limits by finite differences before being
+        declared feasible.
     max_solver_violation : float
         Largest constraint violation of the optimiser's (first-order, tolerance 1e-5) solution that is passed
         on; the final trajectory is re-checked against the exact limits and tightened obstacle margins anyway,
@@ -129,7 +142,7 @@ class PlanOptions:
     workspace_margin: float = 0.5
     duration_tolerance: float = 0.01
     max_solver_violation: float = 1e-3
-    limit_stage: str = "ruckig"
+    limit_stage: str = "certified"
 
 
 @dataclass(frozen=True)
@@ -364,9 +377,9 @@ def plan_reference(
         ),
         ref.n_dims,
     )
-    if opt.limit_stage not in ("ruckig", "optimiser"):
+    if opt.limit_stage not in ("certified", "ruckig", "optimiser"):
         raise ConfigurationError(
-            f"PlanOptions.limit_stage must be 'ruckig' or 'optimiser', got {opt.limit_stage!r}"
+            f"PlanOptions.limit_stage must be 'certified', 'ruckig' or 'optimiser', got {opt.limit_stage!r}"
         )
     if not (opt.optimisation_dt > 0 and opt.limit_scale > 0 and opt.limit_scale <= 1 and opt.clearance >= 0):
         raise ConfigurationError(
@@ -427,8 +440,13 @@ def plan_reference(
         margins = np.tile(iso_o + 3.0 * resolution, (len(obstacles), 1))
         windows = blocked_windows(mean_o, obstacles, margins, pad=1)
         if windows:
+            # The detour keeps the clearance of the samples it replaces that are actually near an obstacle (the
+            # same margin blocked_windows cleared the window's ends by), not the widest envelope in the window.
+            dist_o = np.array([o.signed_distance(mean_o) for o in obstacles])
+            near = np.any(dist_o <= margins, axis=0)
             problems = []
             for a, b in windows:
+                window_margin = float(iso_o[a : b + 1][near[a : b + 1]].max())
                 problems.append(
                     DetourProblem(
                         start=mean_o[a],
@@ -436,7 +454,7 @@ def plan_reference(
                         reference=mean_o[a : b + 1],
                         covariance=cov_o[a : b + 1],
                         obstacles=obstacles_to_payload(obstacles),
-                        margins=np.full(len(obstacles), float(iso_o[a : b + 1].max())),
+                        margins=np.full(len(obstacles), window_margin),
                         lower=lo,
                         upper=hi,
                         planning_time=float(request.planning_time) / len(windows),
@@ -557,7 +575,24 @@ def plan_reference(
     pos_o[-1] = mean_o[-1]
     vel_opt = result.x[:, d : 2 * d]
     acc_opt = result.x[:, 2 * d :] if order == 3 else np.vstack([result.u, np.zeros((1, d))])
-    if limits is not None and opt.limit_stage == "ruckig":
+    if limits is not None and opt.limit_stage == "certified" and order == 3:
+        ct = certify_piecewise_cubic(
+            t_opt, pos_o, vel_opt, acc_opt, result.u, limits, dt=ref.dt
+        )
+        timings["time_limits"] = time.perf_counter() - t3
+        timings["limits_status"] = ct.status
+        timings["certified_segments"] = int(ct.certified.sum())
+        timings["replaced_segments"] = int((~ct.certified).sum())
+        if not ct.success:
+            return _rejected(ref, request, ct.reasons, {**timings, "stage": "limits"})
+        t_out, position, velocity, acceleration = ct.t, ct.position, ct.velocity, ct.acceleration
+        timings["stretch"] = ct.duration / ct.nominal_duration - 1.0
+        if ct.duration > ct.nominal_duration * (1.0 + opt.duration_tolerance):
+            reasons.append(
+                f"the limits are too tight for the duration: the trajectory needs {ct.duration:.3f} s "
+                f"instead of {ct.nominal_duration:.3f} s; raise the limits or increase duration_scale"
+            )
+    elif limits is not None and opt.limit_stage in ("ruckig", "certified"):
         lt = enforce_limits(t_opt, pos_o, vel_opt, acc_opt, limits, stride=1, dt=ref.dt, end_at_rest=True)
         timings["time_limits"] = time.perf_counter() - t3
         timings["limits_status"] = lt.status

@@ -434,24 +434,32 @@ def blocked_windows(
             runs[-1][1] = i
         else:
             runs.append([i, i])
-    windows: list[tuple[int, int]] = []
-
-    def clear(k: int, a: int, b: int) -> bool:
-        # an end must be clear by the largest margin of its window (the detour planner uses that one)
-        m = margins[:, a : b + 1].max(axis=1)
+    def clear(k: int, m: np.ndarray) -> bool:
         return bool(np.all(dist[:, k] > m))
 
-    for a, b in runs:
-        a, b = max(0, a - pad), min(T - 1, b + pad)
-        while a > 0 and not clear(a, a, b):
-            a -= 1
-        while b < T - 1 and not clear(b, a, b):
-            b += 1
-        if windows and a <= windows[-1][1]:
-            windows[-1] = (windows[-1][0], b)
-        else:
-            windows.append((a, b))
-    return windows
+    # An end must be clear by the largest margin of the blocked samples its window replaces (the detour planner
+    # uses that one).  The margin belongs to the blocked runs, not to the whole window: taking the maximum over the
+    # growing window would let a wide envelope elsewhere (a loose start, say) inflate the obstacle until no end is
+    # ever clear.  When two windows merge, the merged one must clear the larger of their margins, so widening and
+    # merging repeat until nothing changes (windows only grow, so this terminates).
+    pending = [[max(0, a - pad), min(T - 1, b + pad), margins[:, a : b + 1].max(axis=1)] for a, b in runs]
+    while True:
+        for w in pending:
+            while w[0] > 0 and not clear(w[0], w[2]):
+                w[0] -= 1
+            while w[1] < T - 1 and not clear(w[1], w[2]):
+                w[1] += 1
+        merged: list[list] = []
+        for w in pending:
+            if merged and w[0] <= merged[-1][1]:
+                merged[-1][1] = max(merged[-1][1], w[1])
+                merged[-1][2] = np.maximum(merged[-1][2], w[2])
+            else:
+                merged.append(w)
+        if len(merged) == len(pending):
+            break
+        pending = merged
+    return [(int(a), int(b)) for a, b, _ in pending]
 
 
 def retime_detour(path: np.ndarray, reference: np.ndarray) -> np.ndarray:
