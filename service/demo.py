@@ -121,6 +121,73 @@ def _stage_skill(out: Path) -> tuple[Any, dict[str, Any]]:
                    "skill": str(skill_path), "goal": goal.tolist()}
 
 
+def _execute(out: Path, name: str, skill: Any, request: Any, push: tuple[float, tuple] | None = None) -> dict[str, Any]:
+    """Plan ``request`` on ``skill``, execute it in MuJoCo, print and plot both; return the figures."""
+    from planning import plan
+    from planning.closed_loop import check
+    from planning.executable import plot_plan
+    from robots.simulation import SimulationOptions, plot_report
+
+    started = time.perf_counter()
+    trajectory = plan(skill, request)
+    took = time.perf_counter() - started
+    fig_plan = out / f"fig_plan_{name}.png"
+    plot_plan(trajectory, limits=request.limits, path=str(fig_plan))
+    result: dict[str, Any] = {"feasible": trajectory.feasible, "reasons": list(trajectory.reasons),
+                              "plan_time_s": round(took, 3), "figure_plan": str(fig_plan)}
+    if not trajectory.feasible:
+        _say(f"    {name}: planning reports the request infeasible: {'; '.join(trajectory.reasons)}")
+        return result
+    risk = trajectory.risk
+    _say(f"    {name}: planned {trajectory.t[-1]:.1f} s around {len(request.obstacles)} obstacle(s) in {took:.2f} s; "
+         f"max Mahalanobis {risk.max_mahalanobis:.2f}, inside 2σ {100 * risk.fraction_inside_envelope:.0f} %")
+    options = SimulationOptions(seed=0)
+    if push is not None:
+        options = SimulationOptions(seed=0, push_time=push[0], push_force=push[1])
+    report = check(trajectory, options=options)
+    fig_sim = plot_report(report, out / f"fig_closed_loop_{name}.png", title=f"{name}: closed loop in MuJoCo")
+    verdict = "success" if report.success else "FAILED: " + "; ".join(report.reasons)
+    pushed = f" (push of {np.linalg.norm(push[1]):.0f} N at t={push[0]:.1f} s)" if push is not None else ""
+    _say(
+        f"    {name}: closed loop{pushed} {verdict}; tracking RMSE {report.tracking_rmse * 1000:.1f} mm, "
+        f"max deviation {report.max_deviation * 1000:.1f} mm, inside 2σ {100 * report.inside_envelope:.0f} %, "
+        f"collisions {report.collisions}, goal reached {report.goal_reached}, {report.real_time_factor:.1f}× real time"
+    )
+    result.update({"closed_loop": report.to_dict(), "figure_closed_loop": str(fig_sim)})
+    return result
+
+
+def _stage_execution(out: Path, hammer_skill: Any) -> dict[str, Any]:
+    from benchmarks.domains import uav
+    from core.skill import learn_skill
+    from planning import Limits, PlanRequest, Sphere
+
+    _say("[4] planning and closed-loop checks in MuJoCo")
+    env = hammer_skill.envelope()
+    k = int(np.argmax(np.linalg.norm(np.diff(env.mean, axis=0), axis=1)))  # where the arm moves fastest
+    arm_request = PlanRequest(
+        start=env.mean[0], goal=env.mean[-1] + np.array([0.05, -0.04, 0.03]),
+        obstacles=(Sphere(center=tuple(env.mean[k] + np.array([0.0, 0.0, 0.02])), radius=0.03),),
+        limits=Limits(velocity=0.5, acceleration=1.0, jerk=5.0), robot="panda", dt=0.05,
+    )
+    results = {"panda": _execute(out, "panda_hammer", hammer_skill, arm_request)}
+
+    flights = uav(n_subjects=3, demos_per_subject=3, rate=50.0, seed=0)
+    uav_skill = learn_skill(flights.demos, n_phases="auto", learn_weights=False, random_state=0)
+    uenv = uav_skill.envelope()
+    mid = len(uenv.t) // 2
+    uav_request = PlanRequest(
+        start=uenv.mean[0], goal=uenv.mean[-1] + np.array([0.5, -0.3, 0.0]),
+        obstacles=(Sphere(center=tuple(uenv.mean[mid]), radius=0.3),),
+        limits=Limits(velocity=4.0, acceleration=6.0, jerk=30.0), robot="uav", dt=0.05,
+    )
+    _say(f"    UAV-Sim skill: {len(flights.demos)} simulated flights, N = {uav_skill.n_phases}")
+    results["uav"] = _execute(out, "uav", uav_skill, uav_request)
+    push = (0.4 * float(uenv.t[-1]), (6.0, 0.0, 0.0))
+    results["uav_push"] = _execute(out, "uav_push", uav_skill, uav_request, push=push)
+    return results
+
+
 def run_demo(out_dir: str | Path = "demo-output") -> int:
     """Run every stage that is available; return a process exit code."""
     logging.basicConfig(level=logging.WARNING)
@@ -131,6 +198,7 @@ def run_demo(out_dir: str | Path = "demo-output") -> int:
     summary["frontend"] = _stage_frontend(out)
     summary["segmentation"] = _stage_segmentation(out)
     skill, summary["skill"] = _stage_skill(out)
+    summary["execution"] = _stage_execution(out, skill)
     summary["wall_time_s"] = round(time.perf_counter() - started, 2)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     _say(f"done in {summary['wall_time_s']} s; outputs in {out.resolve()}")
