@@ -1,0 +1,498 @@
+"""Planning, risk and simulation requests, run in worker processes.
+
+OMPL holds the GIL for a whole solve and training holds it for minutes, so nothing heavy runs in the server
+process: :class:`ComputePool` sends each request to a spawn-context ``ProcessPoolExecutor``.  The task functions
+below are module-level (importable by spawned workers) and take and return plain data only:
+
+- a skill is named by ``(database_url, skill_id, version)``; each worker loads ``Skill.from_json`` from the database
+  on first use and keeps the last few in memory, so a request ships a few bytes instead of the skill;
+- a task returns ``{"ok": ...}`` or ``{"error": kind, "message": ..., "reasons": [...]}``: exceptions carrying extra
+  fields (``InfeasibleRequestError.reasons``) do not survive pickling, so :func:`raise_task_error` rebuilds them in
+  the server process.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing
+import threading
+import traceback
+from collections import OrderedDict
+from collections.abc import Callable, Mapping
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any
+
+import numpy as np
+
+from core.errors import (
+    CadenceError,
+    ConfigurationError,
+    DemonstrationError,
+    InfeasibleRequestError,
+    NotFittedError,
+)
+from service.jsonable import to_jsonable
+
+__all__ = [
+    "ComputePool",
+    "ComputeUnavailable",
+    "plan_task",
+    "envelope_task",
+    "score_task",
+    "simulate_task",
+    "raise_task_error",
+    "build_plan_request",
+    "envelope_for",
+    "score_for",
+]
+
+log = logging.getLogger(__name__)
+
+_CACHE_SIZE = 8
+_SKILLS: OrderedDict[tuple[str, str, float], Any] = OrderedDict()
+_SKILLS_LOCK = threading.Lock()
+
+_ERROR_KINDS: dict[type[CadenceError], str] = {
+    InfeasibleRequestError: "infeasible",
+    DemonstrationError: "demonstration",
+    ConfigurationError: "configuration",
+    NotFittedError: "not_fitted",
+}
+
+
+class ComputeUnavailable(RuntimeError):
+    """A worker process died or did not answer in time (answered with 503)."""
+
+
+# ------------------------------------------------------------------------------------------------ worker side
+
+
+def _load_skill(ref: Mapping[str, Any]) -> Any:
+    key = (str(ref["database_url"]), str(ref["skill_id"]), float(ref["version"]))
+    with _SKILLS_LOCK:
+        skill = _SKILLS.get(key)
+        if skill is not None:
+            _SKILLS.move_to_end(key)
+            return skill
+    from core.skill import Skill
+    from service.jobs import _worker_store
+
+    record = _worker_store(key[0]).get_skill(key[1], include_model=True)
+    if record is None or record.skill_json is None:
+        raise NotFittedError(f"skill {key[1]} is not trained (or was deleted)")
+    skill = Skill.from_json(record.skill_json)
+    with _SKILLS_LOCK:
+        _SKILLS[key] = skill
+        while len(_SKILLS) > _CACHE_SIZE:
+            _SKILLS.popitem(last=False)
+    return skill
+
+
+def _guard(fn: Callable[..., Any], *args: Any) -> dict[str, Any]:
+    try:
+        return {"ok": fn(*args)}
+    except CadenceError as exc:
+        kind = next((k for cls, k in _ERROR_KINDS.items() if isinstance(exc, cls)), "configuration")
+        return {"error": kind, "message": str(exc), "reasons": list(getattr(exc, "reasons", []) or [])}
+    except Exception as exc:
+        log.error("compute task failed:\n%s", traceback.format_exc())
+        return {"error": "internal", "message": f"{type(exc).__name__}: {exc}", "reasons": []}
+
+
+def build_plan_request(request: Mapping[str, Any], default_robot: str | None) -> Any:
+    """A ``planning.PlanRequest`` from the JSON of a ``TrajectoryRequest``."""
+    from planning import Box, Limits, PlanRequest, Sphere
+
+    limits = request.get("limits")
+    obstacles = []
+    for ob in request.get("obstacles") or ():
+        if ob.get("type") == "box":
+            obstacles.append(
+                Box(center=np.asarray(ob["center"], float), half_extents=np.asarray(ob["half_extents"], float))
+            )
+        else:
+            obstacles.append(Sphere(center=np.asarray(ob["center"], float), radius=float(ob["radius"])))
+    via_points = []
+    for vp in request.get("via_points") or ():
+        if vp.get("t") is not None:
+            via_points.append({"t": float(vp["t"]), "position": list(vp["position"])})
+        else:
+            via_points.append({"phase": int(vp["phase"]), "s": float(vp["fraction"]), "position": list(vp["position"])})
+    robot = request.get("robot") or default_robot
+    if robot == "none":
+        robot = None
+    return PlanRequest(
+        start=None if request.get("start") is None else np.asarray(request["start"], float),
+        goal=None if request.get("goal") is None else np.asarray(request["goal"], float),
+        via_points=tuple(via_points),
+        duration_scale=float(request.get("duration_scale", 1.0)),
+        limits=None
+        if not limits
+        else Limits(velocity=limits.get("velocity"), acceleration=limits.get("acceleration"), jerk=limits.get("jerk")),
+        obstacles=tuple(obstacles),
+        risk=float(request.get("risk", 0.05)),
+        dt=request.get("dt"),
+        robot=robot,
+        planning_time=float(request.get("planning_time", 1.0)),
+    )
+
+
+def dumps_strict(data: Any) -> str:
+    """JSON text of plain data; anything non-finite or non-JSON is first cleaned by :func:`to_jsonable`."""
+    try:
+        return json.dumps(data, allow_nan=False, separators=(",", ":"))
+    except (TypeError, ValueError):
+        return json.dumps(to_jsonable(data), allow_nan=False, separators=(",", ":"))
+
+
+def _plan(ref: Mapping[str, Any], request: Mapping[str, Any], default_robot: str | None) -> dict[str, Any]:
+    from planning import plan
+
+    skill = _load_skill(ref)
+    trajectory = plan(skill, build_plan_request(request, default_robot))
+    # The JSON text is made here, once: the server stores it and answers with it without re-encoding.
+    return {
+        "json": dumps_strict(trajectory.to_dict()),
+        "feasible": bool(trajectory.feasible),
+        "reasons": [str(r) for r in trajectory.reasons],
+    }
+
+
+def plan_task(ref: Mapping[str, Any], request: Mapping[str, Any], default_robot: str | None) -> dict[str, Any]:
+    """Plan an executable trajectory for a stored skill: ``{"json": text, "feasible": bool, "reasons": [...]}``."""
+    return _guard(_plan, ref, request, default_robot)
+
+
+def _phase_summaries(t: np.ndarray, phase: np.ndarray, std: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> list:
+    out = []
+    for k in np.unique(phase):
+        sel = phase == k
+        out.append(
+            {
+                "phase": int(k),
+                "t_start": float(t[sel][0]),
+                "t_end": float(t[sel][-1]),
+                "n_samples": int(sel.sum()),
+                "mean_std": std[sel].mean(axis=0),
+                "max_std": std[sel].max(axis=0),
+                "lower": lower[sel].min(axis=0),
+                "upper": upper[sel].max(axis=0),
+            }
+        )
+    return out
+
+
+def envelope_for(skill: Any, query: Mapping[str, Any]) -> dict[str, Any]:
+    """Envelope of ``skill`` as JSON data; ``query`` has confidence, dt, t_start, t_end, include_covariance."""
+    from planning import risk
+
+    confidence = float(query.get("confidence", 0.95))
+    generated = skill.generate(dt=query.get("dt"))
+    t = np.asarray(generated.t, float)
+    env = risk.envelope(generated.mean, generated.covariance, confidence, t=t, phase=generated.phase)
+    phase = np.asarray(generated.phase, int)
+    sel = np.ones(t.shape[0], dtype=bool)
+    if query.get("t_start") is not None:
+        sel &= t >= float(query["t_start"]) - 1e-12
+    if query.get("t_end") is not None:
+        sel &= t <= float(query["t_end"]) + 1e-12
+    if not sel.any():
+        raise ConfigurationError(
+            f"the time window [{query.get('t_start')}, {query.get('t_end')}] holds no sample; the skill lasts "
+            f"{float(t[-1]):.3f} s"
+        )
+    out = {
+        "confidence": confidence,
+        "t": t[sel],
+        "mean": env.mean[sel],
+        "std": env.std[sel],
+        "lower": env.lower[sel],
+        "upper": env.upper[sel],
+        "phase": phase[sel],
+        "covariance": env.covariance[sel] if query.get("include_covariance") else None,
+        "phases": _phase_summaries(t[sel], phase[sel], env.std[sel], env.lower[sel], env.upper[sel]),
+    }
+    return to_jsonable(out)
+
+
+def _envelope(ref: Mapping[str, Any], query: Mapping[str, Any]) -> dict[str, Any]:
+    return envelope_for(_load_skill(ref), query)
+
+
+def envelope_task(ref: Mapping[str, Any], query: Mapping[str, Any]) -> dict[str, Any]:
+    """The skill's k-σ envelope per sample and per phase."""
+    return _guard(_envelope, ref, query)
+
+
+def _interp_rows(t_new: np.ndarray, t: np.ndarray, values: np.ndarray) -> np.ndarray:
+    flat = values.reshape(values.shape[0], -1)
+    out = np.empty((t_new.shape[0], flat.shape[1]))
+    for j in range(flat.shape[1]):
+        out[:, j] = np.interp(t_new, t, flat[:, j])
+    return out.reshape((t_new.shape[0],) + values.shape[1:])
+
+
+def _axis_limit(value: Any, d: int) -> np.ndarray | None:
+    if value is None:
+        return None
+    arr = np.asarray(value, float).reshape(-1)
+    if arr.size == 1:
+        return np.full(d, float(arr[0]))
+    if arr.size != d:
+        raise ConfigurationError(f"a per-axis limit needs {d} values, got {arr.size}")
+    return arr
+
+
+def score_for(skill: Any, body: Mapping[str, Any]) -> dict[str, Any]:
+    """Score a trajectory (``body``: position, t?, confidence, risk, limits?, obstacles) against ``skill``."""
+    from planning import risk
+
+    position = np.asarray(body["position"], float)
+    T, d = position.shape
+    if d != int(skill.n_dims):
+        raise ConfigurationError(f"position has {d} columns but the skill has {skill.n_dims} dimensions")
+    generated = skill.generate()
+    gt = np.asarray(generated.t, float)
+    if body.get("t") is not None:
+        t = np.asarray(body["t"], float)
+    else:
+        t = np.linspace(gt[0], gt[-1], T)
+    # Compare on the skill's time base: a trajectory longer than the skill is compared with the final state.
+    mean = _interp_rows(np.clip(t, gt[0], gt[-1]), gt, np.asarray(generated.mean, float))
+    cov = _interp_rows(np.clip(t, gt[0], gt[-1]), gt, np.asarray(generated.covariance, float))
+    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    confidence = float(body.get("confidence", 0.95))
+    env = risk.envelope(mean, cov, confidence, t=t)
+    dist = risk.mahalanobis(position, mean, cov, regularisation=1e-9)
+    p_out = risk.probability_outside_ellipsoid(position, mean, cov, confidence, regularisation=1e-9)
+    inside = env.contains(position)
+    violations: list[dict[str, Any]] = []
+
+    def add(name: str, mask: np.ndarray, probability: np.ndarray | None = None) -> None:
+        if mask.any():
+            entry: dict[str, Any] = {"constraint": name, "count": int(mask.sum()), "first_t": float(t[mask][0])}
+            if probability is not None:
+                entry["max_probability"] = float(probability.max())
+            violations.append(entry)
+
+    limits = body.get("limits") or {}
+    if T >= 3:
+        vel = np.gradient(position, t, axis=0)
+        acc = np.gradient(vel, t, axis=0)
+        jerk = np.gradient(acc, t, axis=0)
+        for name, series in (("velocity", vel), ("acceleration", acc), ("jerk", jerk)):
+            bound = _axis_limit(limits.get(name), d)
+            if bound is not None:
+                add(f"{name} limit", np.any(np.abs(series) > bound * (1 + 1e-9), axis=1))
+    eps = float(body.get("risk", 0.05))
+    for i, ob in enumerate(body.get("obstacles") or ()):
+        center = np.asarray(ob["center"], float)
+        if center.shape[0] != d:
+            raise ConfigurationError(f"obstacles[{i}].center has {center.shape[0]} values; the skill has d = {d}")
+        if ob.get("type") == "box":
+            half = np.asarray(ob["half_extents"], float)
+            hit = np.all(np.abs(position - center) <= half, axis=1)
+            normals, offsets, margins = risk.box_halfspaces(position, cov, center, half, eps)
+            label = f"obstacles[{i}] (box)"
+        else:
+            radius = float(ob["radius"])
+            hit = np.linalg.norm(position - center, axis=1) <= radius
+            normals, offsets, margins = risk.sphere_halfspaces(position, cov, center, radius, eps)
+            label = f"obstacles[{i}] (sphere)"
+        p_hit = risk.halfspace_violation_probability(position, cov, normals, offsets - margins)
+        add(f"{label} collision", hit)
+        add(f"{label} chance constraint (risk {eps})", (p_hit > eps) & ~hit, p_hit)
+    fraction_outside = float(1.0 - inside.mean())
+    return to_jsonable(
+        {
+            "confidence": confidence,
+            "mahalanobis": dist,
+            "max_mahalanobis": float(dist.max()),
+            "mean_mahalanobis": float(dist.mean()),
+            "probability_outside": p_out,
+            "max_probability_outside": float(p_out.max()),
+            "fraction_outside_envelope": fraction_outside,
+            "violations": violations,
+            "acceptable": not violations and fraction_outside == 0.0,
+        }
+    )
+
+
+def _score(ref: Mapping[str, Any], body: Mapping[str, Any]) -> dict[str, Any]:
+    return score_for(_load_skill(ref), body)
+
+
+def score_task(ref: Mapping[str, Any], body: Mapping[str, Any]) -> dict[str, Any]:
+    """Score a submitted trajectory against the skill's distribution and the given constraints."""
+    return _guard(_score, ref, body)
+
+
+def simulation_options(disturbances: Mapping[str, Any]) -> Any:
+    """``robots.simulation.SimulationOptions`` from the JSON of ``DisturbancesIn``."""
+    from robots.simulation import SimulationOptions
+
+    push = disturbances.get("push")
+    return SimulationOptions(
+        position_noise=float(disturbances.get("position_noise", 0.0)),
+        velocity_noise=float(disturbances.get("velocity_noise", 0.0)),
+        mass_scale=float(disturbances.get("mass_scale", 1.0)),
+        seed=int(disturbances.get("seed", 0)),
+        push_time=None if not push else float(push["time"]),
+        push_force=None if not push else tuple(float(f) for f in push["force"]),
+        push_duration=0.2 if not push else float(push.get("duration", 0.2)),
+    )
+
+
+def _obstacle_objects(obstacles: Any) -> tuple:
+    from planning import Box, Sphere
+
+    out = []
+    for ob in obstacles or ():
+        if not isinstance(ob, Mapping):
+            out.append(ob)
+        elif "half_extents" in ob:
+            out.append(Box(center=np.asarray(ob["center"], float), half_extents=np.asarray(ob["half_extents"], float)))
+        else:
+            out.append(Sphere(center=np.asarray(ob["center"], float), radius=float(ob["radius"])))
+    return tuple(out)
+
+
+def executable_from_dict(data: Mapping[str, Any]) -> Any:
+    """A stored trajectory back as an object ``planning.closed_loop.check`` executes."""
+    import planning
+
+    cls = getattr(planning, "ExecutableTrajectory", None)
+    if cls is not None and hasattr(cls, "from_dict"):
+        return cls.from_dict(dict(data))
+    out = {k: v for k, v in data.items() if k != "request"}
+    out["obstacles"] = _obstacle_objects(data.get("obstacles") or (data.get("request") or {}).get("obstacles"))
+    return out
+
+
+def _simulate(
+    ref: Mapping[str, Any],
+    trajectory: Mapping[str, Any] | None,
+    request: Mapping[str, Any] | None,
+    robot: str,
+    disturbances: Mapping[str, Any],
+) -> dict[str, Any]:
+    from planning import plan
+    from planning.closed_loop import check
+
+    options = simulation_options(disturbances)
+    if trajectory is not None:
+        executable = executable_from_dict(trajectory)
+    else:
+        executable = plan(_load_skill(ref), build_plan_request(dict(request or {}), robot))
+    report = check(executable, robot, options=options)
+    return to_jsonable(report.to_dict(include_states=True))
+
+
+def simulate_task(
+    ref: Mapping[str, Any],
+    trajectory: Mapping[str, Any] | None,
+    request: Mapping[str, Any] | None,
+    robot: str,
+    disturbances: Mapping[str, Any],
+) -> dict[str, Any]:
+    """Run the closed-loop check of a stored or freshly planned trajectory."""
+    return _guard(_simulate, ref, trajectory, request, robot, disturbances)
+
+
+def _warm() -> int:
+    """Import the heavy modules once per worker (first requests are then fast)."""
+    import planning  # noqa: F401
+
+    return 0
+
+
+# ------------------------------------------------------------------------------------------------ server side
+
+
+def raise_task_error(result: Mapping[str, Any]) -> Any:
+    """The task's value, or the Cadence error it reported, re-raised in this process."""
+    if "ok" in result:
+        return result["ok"]
+    kind = result.get("error")
+    message = str(result.get("message", "the request failed"))
+    if kind == "infeasible":
+        raise InfeasibleRequestError(message, result.get("reasons") or None)
+    if kind == "demonstration":
+        raise DemonstrationError(message)
+    if kind == "not_fitted":
+        raise NotFittedError(message)
+    if kind == "configuration":
+        raise ConfigurationError(message)
+    raise RuntimeError(message)
+
+
+class ComputePool:
+    """Spawn-context worker processes for planning, risk and simulation requests."""
+
+    def __init__(self, workers: int = 2, *, timeout: float = 120.0) -> None:
+        self.workers = workers
+        self.timeout = timeout
+        self._lock = threading.Lock()
+        self._pool: ProcessPoolExecutor | None = self._new_pool()
+        self._closed = False
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"))
+
+    def warm_up(self) -> None:
+        """Start every worker and import planning in it (call from the lifespan, off the event loop)."""
+        with self._lock:
+            pool = self._pool
+        if pool is None:
+            return
+        for future in [pool.submit(_warm) for _ in range(self.workers)]:
+            try:
+                future.result(timeout=self.timeout)
+            except Exception:  # an import failure shows up again, with its message, on the first request
+                log.warning("compute worker warm-up failed", exc_info=True)
+
+    def run(self, fn: Callable[..., dict[str, Any]], *args: Any) -> Any:
+        """Run a task and return its value; Cadence errors are re-raised, worker loss is ComputeUnavailable."""
+        with self._lock:
+            if self._closed or self._pool is None:
+                raise ComputeUnavailable("the service is shutting down")
+            pool = self._pool
+        try:
+            result = pool.submit(fn, *args).result(timeout=self.timeout)
+        except BrokenProcessPool:
+            self._replace(pool)
+            raise ComputeUnavailable("a compute worker process died; retry the request") from None
+        except FutureTimeout:
+            raise ComputeUnavailable(f"the computation took longer than {self.timeout:.0f} s") from None
+        return raise_task_error(result)
+
+    def _replace(self, broken: ProcessPoolExecutor) -> None:
+        with self._lock:
+            if self._pool is broken and not self._closed:
+                self._pool = self._new_pool()
+        broken.shutdown(wait=False, cancel_futures=True)
+
+    def alive(self, timeout: float = 10.0) -> bool:
+        with self._lock:
+            pool = self._pool
+        if pool is None or self._closed:
+            return False
+        try:
+            from service.jobs import ping_worker
+
+            pool.submit(ping_worker).result(timeout=timeout)
+            return True
+        except Exception:
+            return False
+
+    def shutdown(self) -> None:
+        from service.jobs import terminate_pool
+
+        with self._lock:
+            self._closed = True
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            terminate_pool(pool)

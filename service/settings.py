@@ -1,0 +1,67 @@
+"""Service settings, read from the environment (prefix ``CADENCE_``) by pydantic-settings.
+
+- ``CADENCE_DATABASE_URL`` — SQLAlchemy URL, ``sqlite:///path`` or ``postgresql+psycopg://user@host/db``
+  (default: the SQLite file ``cadence.sqlite`` in the working folder);
+- ``CADENCE_API_KEY`` — when set, every ``/v1`` request must carry it in the ``X-API-Key`` header (default: no auth);
+- ``CADENCE_MAX_BODY_BYTES`` — larger request bodies are refused with 413 (default 8 MiB);
+- ``CADENCE_EXECUTOR`` — inner parallelism of training: ``local``, ``serial``, ``dask://host:port``, ``ray://...``;
+- ``CADENCE_TRAINING_WORKERS`` (1), ``CADENCE_COMPUTE_WORKERS`` (2) — worker processes that train skills, and that
+  plan trajectories and run simulations; ``CADENCE_INLINE_MAX_SAMPLES``, ``CADENCE_INLINE_TIMEOUT_S``,
+  ``CADENCE_COMPUTE_TIMEOUT_S``.
+
+Settings are never built at import: :func:`get_settings` builds them once on first use (a cached dependency
+that tests override with ``app.dependency_overrides`` or by passing a :class:`Settings` to ``create_app``).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+__all__ = ["Settings", "get_settings", "default_database_url"]
+
+
+def default_database_url() -> str:
+    """An SQLite file in the current working folder."""
+    return f"sqlite:///{Path.cwd() / 'cadence.sqlite'}"
+
+
+class Settings(BaseSettings):
+    """Everything the service can be configured with."""
+
+    model_config = SettingsConfigDict(env_prefix="CADENCE_", extra="ignore")
+
+    database_url: str = Field(default_factory=default_database_url, description="SQLAlchemy database URL")
+    api_key: SecretStr | None = Field(default=None, description="required X-API-Key value, if set")
+    max_body_bytes: int = Field(default=8 * 1024 * 1024, ge=1024, description="request body cap in bytes")
+    executor: str = Field(default="local", description="local | serial | dask://host:port | ray://host:port")
+    training_workers: int = Field(default=1, ge=1, le=64)
+    compute_workers: int = Field(default=2, ge=1, le=64)
+    inline_max_samples: int = Field(default=5_000, ge=10, description="?wait=true only below this many samples")
+    inline_timeout_s: float = Field(default=120.0, gt=0)
+    compute_timeout_s: float = Field(default=120.0, gt=0)
+    page_size_max: int = Field(default=100, ge=1)
+
+    @field_validator("api_key", mode="before")
+    @classmethod
+    def _empty_key_is_none(cls, value: object) -> object:
+        if isinstance(value, str) and not value.strip():
+            return None
+        return value
+
+    @field_validator("executor")
+    @classmethod
+    def _executor_spec(cls, value: str) -> str:
+        value = value.strip()
+        if value in ("local", "serial", "") or value.startswith(("dask://", "ray://", "tcp://")):
+            return value or "local"
+        raise ValueError("CADENCE_EXECUTOR must be local, serial, dask://host:port or ray://host:port")
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """The process-wide settings, read from the environment once."""
+    return Settings()
