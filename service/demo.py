@@ -199,10 +199,15 @@ def run_demo(out_dir: str | Path = "demo-output") -> int:
     summary["segmentation"] = _stage_segmentation(out)
     skill, summary["skill"] = _stage_skill(out)
     summary["execution"] = _stage_execution(out, skill)
+    from service.demo_client import run_demo_client
+
+    _say("[5] the service: the same story over HTTP against a server started on loopback")
+    code = run_demo_client(out / "service", say=lambda line: _say("    " + line))
+    summary["service"] = {"exit_code": code, "folder": str(out / "service")}
     summary["wall_time_s"] = round(time.perf_counter() - started, 2)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     _say(f"done in {summary['wall_time_s']} s; outputs in {out.resolve()}")
-    return 0
+    return code
 
 
 if __name__ == "__main__":
