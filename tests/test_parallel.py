@@ -63,7 +63,11 @@ def test_get_executor_passes_instances_through() -> None:
 
 
 @pytest.mark.parametrize("spec", ["ray://head:10001", "dask://scheduler:8786"])
-def test_remote_schemes_without_backend_say_what_to_do(spec: str) -> None:
+def test_remote_schemes_without_backend_say_what_to_do(spec: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    import core.parallel
+
+    # The registry is process-wide and the service registers its cluster backends in it: start from none.
+    monkeypatch.setattr(core.parallel, "_BACKENDS", {})
     with pytest.raises(ConfigurationError, match="register_backend"):
         get_executor(spec)
 
