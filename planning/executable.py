@@ -105,6 +105,11 @@ class PlanOptions:
         Process pool (:func:`planning.ompl_planner.detour_executor`) for OMPL; in-process when None.
     seed : int
         OMPL seed.
+    ompl_stall_time : float or None
+        Early stop of the detour search: once a detour exists, OMPL stops when its cost has not improved by 2 %
+        for this long (``request.planning_time`` stays the hard limit; ``None`` always uses all of it).  The
+        optimiser re-shapes the detour anyway, so a near-optimal path is not needed; measured on the
+        benchmark's detours: BITstar stopped after 25–50 ms instead of 200 ms at a 0–30 % higher detour cost.
     workspace_margin : float
         How far beyond the reference envelope, start, goal and obstacles the OMPL workspace extends.
     duration_tolerance : float
@@ -121,6 +126,11 @@ class PlanOptions:
         jerk at ±j_max inside each segment (bang-bang, stepped velocities).  ``"optimiser"`` samples the
         solution without Ruckig.  All are checked against the limits by finite differences before being
         declared feasible.
+    repair_iterations : int
+        With obstacles: rounds of re-solving (warm-started) after the solution, sampled exactly on the output
+        grid, dips into a tightened obstacle margin between two grid points (the half-spaces only hold at the
+        grid points); both points of the offending segment get the dip plus 5 mm of extra clearance.  A failed
+        repair round keeps the previous solution, which the final check then reports.
     max_solver_violation : float
         Largest constraint violation of the optimiser's (first-order, tolerance 1e-5) solution that is passed
         on; the final trajectory is re-checked against the exact limits and tightened obstacle margins anyway,
@@ -139,9 +149,11 @@ class PlanOptions:
     sqp_iterations: int = 1
     executor: Executor | None = None
     seed: int = 0
+    ompl_stall_time: float | None = 0.02
     workspace_margin: float = 0.5
     duration_tolerance: float = 0.01
     max_solver_violation: float = 1e-3
+    repair_iterations: int = 2
     limit_stage: str = "certified"
 
 
@@ -326,6 +338,50 @@ def _interp(tq: np.ndarray, t: np.ndarray, values: np.ndarray) -> np.ndarray:
     return out.reshape((tq.size,) + values.shape[1:])
 
 
+def _sample_solution(result, t_opt: np.ndarray, t_query: np.ndarray, d: int, order: int):
+    """Exact positions, velocities and accelerations of the optimiser's piecewise-polynomial solution."""
+    N = t_opt.size - 1
+    k = np.clip(np.searchsorted(t_opt, t_query, side="right") - 1, 0, N - 1)
+    tau = (t_query - t_opt[k])[:, None]
+    u = result.u[k]
+    p0, v0 = result.x[k, :d], result.x[k, d : 2 * d]
+    if order == 3:
+        a0 = result.x[k, 2 * d :]
+        position = p0 + v0 * tau + 0.5 * a0 * tau**2 + u * tau**3 / 6.0
+        velocity = v0 + a0 * tau + 0.5 * u * tau**2
+        acceleration = a0 + u * tau
+    else:
+        position = p0 + v0 * tau + 0.5 * u * tau**2
+        velocity = v0 + u * tau
+        acceleration = u.copy()
+        acceleration[-1] = 0.0
+    return position, velocity, acceleration, k
+
+
+#: margin (m) beyond the measured dip by which a repair round pushes the two grid points of a segment out
+REPAIR_MARGIN = 0.005
+
+
+def _dip_between_knots(result, t_opt, ref, eps, obstacles, clearance: float, order: int) -> np.ndarray | None:
+    """Extra clearance per obstacle and grid point where the sampled solution violates a tightened margin.
+
+    Returns ``None`` when the solution, sampled on the reference grid, keeps every chance constraint (with
+    1e-4 m to spare); otherwise an array (n_obstacles, N + 1) with, at both grid points of every offending
+    segment, the largest violation inside it plus :data:`REPAIR_MARGIN`.
+    """
+    d = ref.n_dims
+    pos, _, _, seg = _sample_solution(result, t_opt, ref.t, d, order)
+    need = np.zeros((len(obstacles), t_opt.size))
+    for j, ob in enumerate(obstacles):
+        n, off, _ = ob.halfspaces(pos, ref.covariance, eps, clearance=clearance)
+        short = off + 1e-4 - np.einsum("ij,ij->i", n, pos)
+        for i in np.nonzero(short > 0)[0]:
+            k = seg[i]
+            need[j, k] = max(need[j, k], short[i] + REPAIR_MARGIN)
+            need[j, k + 1] = max(need[j, k + 1], short[i] + REPAIR_MARGIN)
+    return need if np.any(need > 0) else None
+
+
 def _isotropic_margin(covariance: np.ndarray, eps: np.ndarray, clearance: float) -> np.ndarray:
     """``clearance + z_{1−ε}·√λ_max(Σ_k)`` per sample — the direction-free (largest) tightening."""
     lam = np.linalg.eigvalsh(covariance)[:, -1]
@@ -463,6 +519,7 @@ def plan_reference(
                         regularisation=opt.weights.regularisation,
                         check_resolution=resolution,
                         seed=opt.seed,
+                        stall_time=opt.ompl_stall_time,
                     )
                 )
             if opt.executor is not None:
@@ -500,7 +557,11 @@ def plan_reference(
     model = TripleIntegrator(d) if jerk_limited else DoubleIntegrator(d)
     x0 = np.concatenate([mean_o[0], np.zeros((order - 1) * d)])
     result = None
-    for _ in range(max(1, opt.sqp_iterations + (1 if obstacles else 0))):
+    n_linearisations = max(1, opt.sqp_iterations + (1 if obstacles else 0))
+    extra = np.zeros((len(obstacles), N + 1))  # clearance added where the sampled solution dipped in
+    solves = repairs = 0
+    last_good = None
+    while True:
         halfspaces = None
         if obstacles:
             # constraints hold at the grid points only: a chord c between two points outside a sphere of
@@ -519,6 +580,7 @@ def plan_reference(
                 # constraint: OMPL's detour, then the previous solution); the final check has the last word
                 _, exact, _ = ob.halfspaces(lin, cov_o, eps_o, clearance=opt.clearance)
                 off = np.maximum(exact, np.minimum(off, np.einsum("ij,ij->i", n, lin) - 1e-9))
+                off = off + extra[len(G)]
                 G.append(n)
                 h.append(off)
             halfspaces = (np.array(G), np.array(h))
@@ -540,9 +602,26 @@ def plan_reference(
         )
         warm = None if result is None else (result.x, result.u)
         result = solve_trajectory(model, problem, dt_opt, solver=opt.solver, warm_start=warm)
+        solves += 1
+        if not result.success and last_good is not None:
+            # a repair round failed: keep the last solved trajectory (the final check reports its violation)
+            result = last_good
+            break
         if not result.success or not obstacles:
             break
         lin = result.x[:, :d]
+        if solves < n_linearisations:
+            continue
+        # the half-spaces hold at the grid points only: sample the solution exactly on the output grid and,
+        # where it dips into a tightened obstacle margin between two grid points, push both points out
+        need = _dip_between_knots(result, t_opt, ref, eps, obstacles, opt.clearance, order)
+        if need is None or repairs >= opt.repair_iterations:
+            break
+        last_good = result
+        extra += need
+        repairs += 1
+    timings["optimisation_solves"] = solves
+    timings["optimisation_repairs"] = repairs
     timings["time_optimisation"] = time.perf_counter() - t2
     timings["mpc_status"] = result.status
     timings["mpc_cost"] = result.cost
@@ -608,20 +687,7 @@ def plan_reference(
     else:
         # exact sampling of the optimiser's piecewise-polynomial solution (constant input per step)
         t_out = ref.t.copy()
-        k = np.clip(np.searchsorted(t_opt, t_out, side="right") - 1, 0, N - 1)
-        tau = (t_out - t_opt[k])[:, None]
-        u = result.u[k]
-        p0, v0 = result.x[k, :d], result.x[k, d : 2 * d]
-        if order == 3:
-            a0 = result.x[k, 2 * d :]
-            position = p0 + v0 * tau + 0.5 * a0 * tau**2 + u * tau**3 / 6.0
-            velocity = v0 + a0 * tau + 0.5 * u * tau**2
-            acceleration = a0 + u * tau
-        else:
-            position = p0 + v0 * tau + 0.5 * u * tau**2
-            velocity = v0 + u * tau
-            acceleration = u.copy()
-            acceleration[-1] = 0.0
+        position, velocity, acceleration, _ = _sample_solution(result, t_opt, t_out, d, order)
         timings["time_limits"] = time.perf_counter() - t3
         timings["limits_status"] = (
             "exact sampling of the optimiser's solution"
@@ -684,6 +750,25 @@ def plan_reference(
         joints, joint_velocities = jt.q, jt.velocity
         if not jt.success:
             reasons.extend(jt.reasons())
+        if obstacles:  # the whole arm, not only the tool point (planning.arm_planning)
+            from planning.arm_planning import refine_arm_trajectory, rescore_risk
+
+            arm_plan = refine_arm_trajectory(
+                t_out, position, joints, obstacles, clearance=opt.clearance + 0.01, risk=eps_out,
+                reference_mean=ref_mean, covariance=cov, velocity=velocity, acceleration=acceleration,
+                planning_time=request.planning_time, planner=opt.planner, deviation_weight=opt.deviation_weight,
+                seed=opt.seed,
+            )  # fmt: skip
+            timings.update(arm_plan.diagnostics)
+            reasons.extend(arm_plan.reasons)
+            joints, joint_velocities = arm_plan.joints, arm_plan.joint_velocities
+            if arm_plan.changed:  # the tool follows fk(joints) in the detour windows: re-score it
+                position, velocity, acceleration = arm_plan.position, arm_plan.velocity, arm_plan.acceleration
+                risk, tool_reasons = rescore_risk(
+                    risk, t_out, position, velocity, acceleration, ref_mean, cov, phase, eps_out, obstacles,
+                    clearance=opt.clearance, limits=limits,
+                )  # fmt: skip
+                reasons.extend(tool_reasons)
     timings["time_checks"] = time.perf_counter() - t4
     timings["time_total"] = sum(v for k, v in timings.items() if k.startswith("time_") and k != "time_total")
     timings["stage"] = "done"

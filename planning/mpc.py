@@ -76,6 +76,11 @@ CONTROLLER_OSQP: dict = {"eps_abs": 1e-4, "eps_rel": 1e-4}
 SLACK_QUADRATIC = 1e4
 #: iteration cap of qrqp in solve_trajectory's "auto" mode before falling back to OSQP
 QRQP_MAX_ITER = 60
+#: after qrqp failed on a problem shape, solve_trajectory's "auto" mode uses OSQP directly for this many solves
+#: of that shape (on the benchmark's obstacle problems qrqp "succeeded" with violations of 0.05–0.25 every
+#: time, ~60 ms wasted per solve)
+QRQP_SKIP = 16
+_QRQP_SKIPS: dict[tuple, int] = {}
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -672,7 +677,11 @@ def constraint_violation(model: Model, dt: float, pb: TrackingProblem, x: np.nda
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
         return float("inf")
     v = [float(np.max(np.abs(x[0] - pb.x0)))]
-    nxt = np.array([np.asarray(model.step(x[k], u[k], dt)).ravel() for k in range(len(u))])
+    if model.linear:
+        A, B = model.matrices(dt)  # type: ignore[union-attr]
+        nxt = x[:-1] @ A.T + u @ B.T
+    else:
+        nxt = np.array([np.asarray(model.step(x[k], u[k], dt)).ravel() for k in range(len(u))])
     v.append(float(np.max(np.abs(nxt - x[1:]))))
     v.append(float(np.max(pb.x_lower[1:] - x[1:])))
     v.append(float(np.max(x[1:] - pb.x_upper[1:])))
@@ -743,11 +752,17 @@ def solve_trajectory(
     took 14–31 iterations and was 1.3–4× faster than OSQP (which also stopped 1 % above the optimum) — capped
     at ``QRQP_MAX_ITER`` iterations; when qrqp reports a failure (it can fail to find a search direction on
     degenerate active sets) the same problem is solved again with OSQP, and the result carries qrqp's failure
-    in ``status``.  Nothing is substituted: if both fail, the result is a failure.
+    in ``status``; the next :data:`QRQP_SKIP` solves of the same shape then go to OSQP directly.  Nothing is
+    substituted: if both fail, the result is a failure.
     """
     soft = slack_penalty is not None
     rho = 1e4 if slack_penalty is None else slack_penalty
     if solver == "auto" and model.linear and not problem.n_halfspaces:
+        solver = "osqp"
+    shape = (model.key, problem.horizon, round(float(dt), 9), problem.n_halfspaces, soft)
+    if solver == "auto" and model.linear and _QRQP_SKIPS.get(shape, 0) > 0:
+        # qrqp failed on this problem shape recently: go straight to OSQP (retried after QRQP_SKIP solves)
+        _QRQP_SKIPS[shape] -= 1
         solver = "osqp"
     if solver == "auto" and model.linear:
         first = get_formulation(
@@ -760,7 +775,9 @@ def solve_trajectory(
             solver_options={"max_iter": QRQP_MAX_ITER},
         ).solve(problem, warm_start=warm_start, slack_penalty=rho)
         if first.success and first.max_violation <= 1e-6:
+            _QRQP_SKIPS.pop(shape, None)
             return first
+        _QRQP_SKIPS[shape] = QRQP_SKIP
         second = get_formulation(
             model, problem.horizon, dt, n_halfspaces=problem.n_halfspaces, solver="osqp", soft=soft
         ).solve(problem, warm_start=warm_start, slack_penalty=rho)

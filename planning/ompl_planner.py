@@ -81,6 +81,12 @@ class DetourProblem:
         Spacing (in workspace units) of the dense re-check of the returned path.
     seed : int
         OMPL's RNG seed (``ou.RNG.setSeed``; effective once per process).
+    stall_time : float or None
+        Early stop: once an exact detour exists, stop when its cost has not improved by more than
+        ``stall_improvement`` (relative) for ``stall_time`` seconds (``planning_time`` stays the hard limit).
+        ``None`` uses the whole ``planning_time``.
+    stall_improvement : float
+        Relative cost decrease that counts as an improvement for ``stall_time``.
     """
 
     start: np.ndarray
@@ -98,6 +104,8 @@ class DetourProblem:
     regularisation: float = 1e-4
     check_resolution: float = 0.01
     seed: int = 0
+    stall_time: float | None = None
+    stall_improvement: float = 0.02
 
 
 @dataclass(frozen=True)
@@ -319,7 +327,25 @@ def solve_detour(problem: DetourProblem) -> DetourResult:
         g_state[i] = float(goal[i])
     ss.setStartAndGoalStates(s_state, g_state)
     t0 = time.perf_counter()
-    status = ss.solve(float(problem.planning_time))
+    if problem.stall_time is None:
+        status = ss.solve(float(problem.planning_time))
+    else:
+        # "good enough": the planner keeps refining only while the detour's cost still improves noticeably
+        deadline = t0 + float(problem.planning_time)
+        stall, rel = float(problem.stall_time), float(problem.stall_improvement)
+        progress = {"best": np.inf, "since": np.inf}
+
+        def stop() -> bool:
+            now = time.perf_counter()
+            if now >= deadline:
+                return True
+            # the planner's best cost is infinite until it has connected the goal (all of PLANNERS have it)
+            c = float(planner.bestCost().value())
+            if np.isfinite(c) and c < progress["best"] * (1.0 - rel):
+                progress["best"], progress["since"] = c, now
+            return now - progress["since"] >= stall
+
+        status = ss.solve(ob.PlannerTerminationCondition(stop))
     solve_time = time.perf_counter() - t0
     status_text = str(status)
     n_states = -1

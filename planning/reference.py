@@ -182,6 +182,11 @@ class PlanRequest:
         ``"panda"`` adds joint trajectories via ``robots.kinematics``; ``"car"`` requires d = 2.
     planning_time : float
         Time budget (s) for the OMPL detour search.
+    rest_at_ends : bool
+        Condition the Skill's reference on zero velocity at the start and at the goal, as :func:`plan` starts
+        and ends at rest (and the demonstrations do), so the learned mean and band the plan is measured against
+        are consistent with it.  Applied for ProMP skills (exact Eq 25 conditioning); other primitives cannot
+        condition velocities and keep their unconditioned end velocities.
     """
 
     start: Sequence[float] | None = None
@@ -194,6 +199,7 @@ class PlanRequest:
     dt: float | None = None
     robot: str | None = None
     planning_time: float = 1.0
+    rest_at_ends: bool = True
 
 
 @dataclass(frozen=True)
@@ -419,6 +425,10 @@ def build_reference(skill, request: PlanRequest) -> Reference:
     via = [dict(vp) for vp in request.via_points]
     for vp in via:
         vp["position"] = [float(v) for v in np.asarray(vp["position"], dtype=float).reshape(-1)]
+    if request.rest_at_ends and getattr(skill, "primitive", None) == "promp":
+        n_phases = int(skill.n_phases)
+        rest = [0.0] * n_dims
+        via = [{"phase": 0, "s": 0.0, "velocity": rest}, *via, {"phase": n_phases - 1, "s": 1.0, "velocity": rest}]
     try:
         gen = skill.generate(
             start=None if request.start is None else np.asarray(request.start, dtype=float),

@@ -1,0 +1,203 @@
+"""Whole-arm collision checks and joint-space detours for the Panda (planning.arm_planning)."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from planning import PlanRequest
+from planning.arm_planning import (
+    ArmCollisionChecker,
+    bounding_spread,
+    joint_limit_violations,
+    refine_arm_trajectory,
+)
+from planning.closed_loop import check
+from planning.executable import plan_reference
+from planning.reference import Box, Sphere, reference_from_arrays
+from robots.kinematics import ArmKinematics, arm_model
+from robots.panda import PandaModel
+
+SEED = 0
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return ArmKinematics.panda()
+
+
+@pytest.fixture(scope="module")
+def sweep(arm):
+    """Joint 1 swings the home configuration through 2.4 rad in 6 s; the tool path and its IK joints."""
+    t = np.arange(0.0, 6.0 + 1e-9, 0.05)
+    s = 0.5 - 0.5 * np.cos(np.pi * t / t[-1])
+    qa, qb = arm.home.copy(), arm.home.copy()
+    qa[0] -= 1.2
+    qb[0] += 1.2
+    tool = arm.tool_positions(qa + s[:, None] * (qb - qa))
+    joints = arm.cartesian_to_joint(t, tool).q
+    return t, tool, joints
+
+
+# an obstacle on top of link 7 half way through the sweep: it touches the arm, never the tool path
+WRIST_OBSTACLE = Sphere(center=(0.297, 0.022, 0.776), radius=0.03)
+
+
+def test_batched_fk_matches_pinocchio(arm):
+    checker = ArmCollisionChecker(())
+    rng = np.random.default_rng(SEED)
+    Q = rng.uniform(arm.lower, arm.upper, size=(20, arm.nq))
+    rot, trans = checker.joint_poses(Q)
+    model, _ = arm_model("panda", collision=True)
+    data = model.createData()
+    for k, q in enumerate(Q):
+        pin.forwardKinematics(model, data, q)
+        for j in range(model.njoints):
+            np.testing.assert_allclose(rot[k, j], data.oMi[j].rotation, atol=1e-12)
+            np.testing.assert_allclose(trans[k, j], data.oMi[j].translation, atol=1e-12)
+
+
+def test_hand_worked_distances():
+    # q = 0: the sphere panda_link1_2 (radius 0.09, at z = −0.333 in joint 1's frame, which sits at z = 0.333)
+    # is centred on the world origin
+    q = np.zeros(7)
+    sphere = Sphere(center=(0.5, 0.0, 0.0), radius=0.1)
+    box = Box(center=(0.5, 0.0, 0.0), half_extents=(0.1, 0.1, 0.1))
+    checker = ArmCollisionChecker((sphere, box))
+    g = checker.capsules.names.index("panda_link1_2")
+    dist = checker.distances(q)[0, g]
+    np.testing.assert_allclose(dist, [0.5 - 0.09 - 0.1, 0.4 - 0.09], atol=1e-6)
+
+
+def test_sphere_at_a_link_collides_far_one_does_not(arm):
+    model, _ = arm_model("panda", collision=True)
+    data = model.createData()
+    pin.forwardKinematics(model, data, arm.home)
+    elbow = np.asarray(data.oMi[4].translation)
+    at_link = ArmCollisionChecker((Sphere(center=tuple(elbow), radius=0.02),))
+    far = ArmCollisionChecker((Sphere(center=(2.0, 2.0, 2.0), radius=0.1),))
+    assert at_link.clearance(arm.home)[0] < -0.05
+    assert far.clearance(arm.home)[0] > 2.0
+    # the single-configuration fast path agrees
+    assert at_link.clearance_one(arm.home) == pytest.approx(at_link.clearance(arm.home)[0], abs=1e-12)
+
+
+def test_checker_agrees_with_mujoco(arm):
+    """Contact in the MuJoCo Panda (cylinders + spheres) implies a negative capsule distance here, and vice versa
+    beyond 2 mm (capsules contain the cylinders)."""
+    rng = np.random.default_rng(SEED)
+    checked = 0
+    for _ in range(40):
+        q = rng.uniform(arm.lower, arm.upper)
+        c = arm.tool_positions(q[None])[0] + rng.normal(0.0, 0.15, 3)
+        c[2] = max(c[2], 0.05)
+        ob = Sphere(center=tuple(c), radius=0.05)
+        dist = ArmCollisionChecker((ob,)).clearance(q)[0]
+        plant = PandaModel(obstacles=(ob,))
+        plant.reset(None, joints=q)
+        mujoco.mj_forward(plant.model, plant.data)
+        contact = plant.collision_count() > 0
+        if contact:
+            assert dist < 1e-6
+        elif dist < -2e-3:
+            pytest.fail(f"capsule distance {dist:.4f} m but no MuJoCo contact")
+        checked += int(contact)
+    assert checked > 0  # the sample really exercised contacts
+
+
+def test_dense_check_catches_a_collision_between_samples(arm):
+    qa, qb = arm.home.copy(), arm.home.copy()
+    qa[0], qb[0] = -1.2, 1.2
+    checker = ArmCollisionChecker((WRIST_OBSTACLE,))
+    Q = np.array([qa, qb])
+    assert np.all(checker.clearance(Q) > 0.05)  # both samples clear
+    report = checker.check_trajectory(Q)
+    assert not report.collision_free and report.clearance[1] < 0.0
+    assert report.n_checked > 50
+
+
+def test_bounding_spread_dominates_every_sample():
+    rng = np.random.default_rng(SEED)
+    A = rng.normal(size=(30, 3, 3))
+    S = A @ np.swapaxes(A, 1, 2) * 1e-3
+    bar = bounding_spread(S)
+    n = rng.normal(size=(500, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    worst = np.einsum("ni,kij,nj->nk", n, S, n).max(axis=1)
+    assert np.all(np.einsum("ni,ij,nj->n", n, bar, n) >= worst - 1e-15)
+
+
+def test_joint_detour_around_an_obstacle_touching_the_arm_not_the_tool(arm, sweep):
+    t, tool, joints = sweep
+    T = t.size
+    assert WRIST_OBSTACLE.signed_distance(tool).min() > 0.2  # the tool path is far from it
+    checker = ArmCollisionChecker((WRIST_OBSTACLE,))
+    assert not checker.check_trajectory(joints).collision_free  # ... but the arm hits it
+    cov = np.tile(1e-4 * np.eye(3), (T, 1, 1))
+    res = refine_arm_trajectory(
+        t, tool, joints, (WRIST_OBSTACLE,), reference_mean=tool, covariance=cov, planning_time=2.0, seed=SEED
+    )
+    assert res.success and res.changed, res.reasons
+    # independent dense re-check (finer than the planner's) of the returned joints with the margin
+    fine = ArmCollisionChecker((WRIST_OBSTACLE,), resolution=0.002)
+    report = fine.check_trajectory(res.joints, 0.01)
+    assert report.collision_free and report.distance.min() > 0.01
+    # joint limits by finite differences; ends unchanged
+    ve, ae = joint_limit_violations(t, res.joints, arm.velocity_limit, arm.acceleration_limit)
+    assert ve <= 1e-6 and ae <= 1e-6
+    assert arm.within_limits(res.joints)
+    np.testing.assert_allclose(res.joints[[0, -1]], joints[[0, -1]])
+    # the tool returned is fk(joints)
+    np.testing.assert_allclose(res.position, arm.tool_positions(res.joints), atol=2e-3)
+
+
+def test_plan_around_an_arm_obstacle_is_collision_free_in_mujoco(sweep):
+    t, tool, _ = sweep
+    cov = np.tile(1e-4 * np.eye(3), (t.size, 1, 1))
+    ref = reference_from_arrays(t, tool, cov)
+    tr = plan_reference(ref, PlanRequest(obstacles=(WRIST_OBSTACLE,), robot="panda", planning_time=2.0))
+    assert tr.feasible, tr.reasons
+    assert tr.diagnostics["arm_status"] == "joint-space detour"
+    report = ArmCollisionChecker((WRIST_OBSTACLE,), resolution=0.002).check_trajectory(tr.joints)
+    assert report.collision_free
+    sim = check(tr)
+    assert sim.collisions == 0, sim.reasons
+
+
+def test_blocked_arm_is_reported_not_guessed(arm, sweep):
+    t, tool, joints = sweep
+    # an obstacle engulfing the fixed base: no configuration is collision-free
+    base = Sphere(center=(0.0, 0.0, 0.05), radius=0.05)
+    res = refine_arm_trajectory(t, tool, joints, (base,), planning_time=0.2)
+    assert not res.success and not res.changed
+    assert res.reasons and "obstacle 0" in res.reasons[0] and "t = " in res.reasons[0]
+    np.testing.assert_array_equal(res.joints, joints)
+
+
+def test_hammer_reproduction_never_feasible_and_colliding():
+    """The issue's reproduction: a plan reported feasible must not collide in MuJoCo."""
+    from core.datasets import load_hammer
+    from core.skill import learn_skill
+    from planning import Limits, plan
+
+    sk = learn_skill(load_hammer(), n_phases="auto", learn_weights=False, random_state=SEED)
+    env = sk.envelope()
+    c = env.mean[len(env.t) // 2]
+    goal = env.mean[-1] + np.array([0.05, -0.04, 0.03])
+    tr = plan(
+        sk,
+        PlanRequest(
+            start=env.mean[0],
+            goal=goal,
+            obstacles=(Sphere(center=tuple(c), radius=0.04),),
+            limits=Limits(velocity=0.5, acceleration=1.0, jerk=5.0),
+            robot="panda",
+            dt=0.05,
+        ),
+    )
+    if tr.feasible:
+        assert check(tr).collisions == 0
+    else:
+        assert any("obstacle 0" in r and "t = " in r for r in tr.reasons), tr.reasons
