@@ -8,12 +8,16 @@ trajectory at 50 Hz
 - and one receding-horizon MPC step (horizon 25, target median ≤ 10 ms).
 
 Cold calls (first use of a CasADi formulation, OMPL import) are reported separately from the warm medians/p95.
-Usage: ``python -m benchmarks.profile_planning [--quick]``.
+Smoothness: mean |jerk| (third differences at 50 Hz) of the default output (Ruckig-certified optimiser solution)
+next to the optimiser's own solution and the chained Ruckig segments (``limit_stage="ruckig"``).
+Usage: ``python -m benchmarks.profile_planning [--quick] [--skill skill.json]`` (a saved skill makes runs of
+different code versions comparable).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from typing import Any
@@ -60,13 +64,19 @@ def _stats(values: list[float]) -> dict[str, float]:
     }
 
 
-def profile_planning(quick: bool = True) -> dict[str, Any]:
-    """Measure the three latencies; returns medians/p95 (ms) and per-stage breakdowns."""
+def profile_planning(quick: bool = True, skill_json: str | None = None) -> dict[str, Any]:
+    """Measure the three latencies and the output's smoothness; returns medians/p95 (ms), stage breakdowns."""
     repeats = 5 if quick else 20
     t0 = time.perf_counter()
-    skill = learn_skill(
-        six_phase_demos(), n_phases=6, primitive="promp", learn_weights=False, random_state=SEED
-    )
+    if skill_json is not None:
+        from core.skill import Skill
+
+        with open(skill_json, encoding="utf-8") as fh:
+            skill = Skill.from_json(fh.read())
+    else:
+        skill = learn_skill(
+            six_phase_demos(), n_phases=6, primitive="promp", learn_weights=False, random_state=SEED
+        )
     learn_time = time.perf_counter() - t0
     scale = 10.0 / float(np.sum(skill.phase_durations))
     start, goal = [0.0, 0.0, 0.0], [6.2, 0.8, 0.2]
@@ -115,6 +125,19 @@ def profile_planning(quick: bool = True) -> dict[str, Any]:
     out["plan_no_obstacles"] = run(free, repeats)
     out["plan_two_obstacles"] = run(blocked, max(3, repeats // 2))
 
+    def mean_jerk(x) -> float:
+        h = float(x.t[1] - x.t[0])
+        return float(np.mean(np.abs(np.diff(x.position[:-1], n=3, axis=0))) / h**3)
+
+    smooth: dict[str, Any] = {}
+    for name, request in (("no_obstacles", free), ("two_obstacles", blocked)):
+        row = {}
+        for stage in ("certified", "optimiser", "ruckig"):
+            x = plan(skill, request, options=dataclasses.replace(opts, limit_stage=stage))
+            row[stage] = mean_jerk(x) if x.t.size > 3 else float("nan")
+        smooth[name] = row
+    out["mean_abs_jerk"] = smooth
+
     tr = plan(skill, free, options=opts)
     ctrl = RecedingHorizonController(
         tr.t,
@@ -153,8 +176,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats")
     parser.add_argument("--json", action="store_true", help="print the raw dict as JSON")
+    parser.add_argument("--skill", default=None, help="a saved Skill JSON instead of learning one")
     args = parser.parse_args(argv)
-    res = profile_planning(quick=args.quick)
+    res = profile_planning(quick=args.quick, skill_json=args.skill)
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
@@ -171,6 +195,11 @@ def main(argv: list[str] | None = None) -> int:
             f"  cold {r['cold_ms']:.0f} ms  feasible {r['feasible_fraction']:.0%}"
         )
         print("    stages: " + ", ".join(f"{k[5:]} {v:.1f}" for k, v in r["stages_median_ms"].items()))
+    for key, row in res["mean_abs_jerk"].items():
+        print(
+            f"mean |jerk| {key:14s} default (certified) {row['certified']:6.2f}  optimiser {row['optimiser']:6.2f}"
+            f"  chained Ruckig {row['ruckig']:6.2f} m/s³"
+        )
     m = res["mpc_step_h25"]
     print(
         f"{'mpc_step_h25':20s} median {m['median_ms']:7.2f} ms  p95 {m['p95_ms']:7.2f} ms  "

@@ -655,9 +655,19 @@ def plan_reference(
     vel_opt = result.x[:, d : 2 * d]
     acc_opt = result.x[:, 2 * d :] if order == 3 else np.vstack([result.u, np.zeros((1, d))])
     if limits is not None and opt.limit_stage == "certified" and order == 3:
+        # knots re-integrated from the start with the solver's jerks, so consecutive pieces join exactly (the
+        # solver meets the dynamics only to its tolerance, ~1e-5), and the goal at rest exactly: the last piece,
+        # which then no longer joins it, is replaced by a (tiny) Ruckig correction
+        A_d, B_d = model.matrices(dt_opt)
+        x_sim = np.empty_like(result.x)
+        x_sim[0] = x0
+        for k in range(N):
+            x_sim[k + 1] = A_d @ x_sim[k] + B_d @ result.u[k]
+        x_sim[-1] = np.concatenate([mean_o[-1], np.zeros(2 * d)])
         ct = certify_piecewise_cubic(
-            t_opt, pos_o, vel_opt, acc_opt, result.u, limits, dt=ref.dt
+            t_opt, x_sim[:, :d], x_sim[:, d : 2 * d], x_sim[:, 2 * d :], result.u, limits, dt=ref.dt
         )
+        timings["knot_drift"] = float(np.abs(x_sim[:-1, :d] - result.x[:-1, :d]).max())
         timings["time_limits"] = time.perf_counter() - t3
         timings["limits_status"] = ct.status
         timings["certified_segments"] = int(ct.certified.sum())

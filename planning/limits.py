@@ -535,7 +535,20 @@ def certify_piecewise_cubic(
     certified = np.zeros(S, dtype=bool)
     ruckig_min = np.full(S, np.nan)
     pl, vl, al = position.tolist(), velocity.tolist(), acceleration.tolist()
+    # the piece must actually join its knots (e.g. a goal state pinned to rest exactly, beyond the solver's
+    # tolerance): otherwise Ruckig connects them
+    hh = h[:, None]
+    p_end = position[:-1] + velocity[:-1] * hh + 0.5 * acceleration[:-1] * hh**2 + jerk * hh**3 / 6.0
+    v_end = velocity[:-1] + acceleration[:-1] * hh + 0.5 * jerk * hh**2
+    a_end = acceleration[:-1] + jerk * hh
+    joined = (
+        np.all(np.abs(p_end - position[1:]) <= 1e-9, axis=1)
+        & np.all(np.abs(v_end - velocity[1:]) <= 1e-9, axis=1)
+        & np.all(np.abs(a_end - acceleration[1:]) <= 1e-9, axis=1)
+    )
     for k in range(S):
+        if not joined[k]:
+            continue
         if not _segment_within_limits(velocity[k], acceleration[k], jerk[k], h[k], vmax, amax, jmax, rtol):
             continue
         inp.minimum_duration = None

@@ -231,7 +231,9 @@ def test_car_plan_in_the_plane_with_a_box() -> None:
 
 
 def test_optimiser_limit_stage_is_exact_and_smoother(skill, showcase) -> None:
-    _, request, ruck = showcase
+    _, request, _ = showcase
+    ruck = plan(skill, request, options=PlanOptions(seed=SEED, limit_stage="ruckig"))
+    assert ruck.feasible, ruck.reasons
     tr = plan(skill, request, options=PlanOptions(seed=SEED, limit_stage="optimiser"))
     assert tr.feasible, tr.reasons
     h = 0.02
@@ -247,3 +249,71 @@ def test_optimiser_limit_stage_is_exact_and_smoother(skill, showcase) -> None:
     assert j.mean() < j_ruckig.mean()
     with pytest.raises(ConfigurationError, match="limit_stage"):
         plan(skill, request, options=PlanOptions(limit_stage="spline"))
+
+
+def test_default_output_is_smooth_not_bang_bang(skill, showcase) -> None:
+    """The default (Ruckig-certified) output keeps the optimiser's jerk instead of ±j_max inside segments."""
+    h = 0.02
+    _, _, jmax = LIMITS.arrays(3)
+
+    def jerk(x):
+        return np.abs(np.diff(x.position[:-1], n=3, axis=0) / h**3)
+
+    # without obstacles (deterministic): every segment is certified, so the output *is* the optimiser's solution
+    free = PlanRequest(goal=[4.2, 1.2, 0.3], dt=h, limits=LIMITS)
+    tr = plan(skill, free)
+    exact = plan(skill, free, options=PlanOptions(limit_stage="optimiser"))
+    chained = plan(skill, free, options=PlanOptions(limit_stage="ruckig"))
+    assert tr.feasible and exact.feasible and chained.feasible, (tr.reasons, chained.reasons)
+    assert tr.diagnostics["limits_status"] == "ok" and tr.diagnostics["replaced_segments"] == 0
+    np.testing.assert_allclose(tr.position, exact.position, atol=1e-9)
+    j, j_opt, j_ruck = jerk(tr), jerk(exact), jerk(chained)
+    assert j.mean() <= 1.05 * j_opt.mean()
+    assert j.mean() < 0.5 * j_ruck.mean()
+    assert np.mean(j > 0.95 * jmax.max()) < np.mean(j_ruck > 0.95 * jmax.max())
+    # velocity is not stepped: its second difference (jerk·h²) stays below the chained output's
+    assert np.abs(np.diff(tr.velocity, n=2, axis=0)).max() < np.abs(np.diff(chained.velocity, n=2, axis=0)).max()
+    # around obstacles too: far from bang-bang
+    _, request, tr_obs = showcase
+    chained_obs = plan(skill, request, options=PlanOptions(seed=SEED, limit_stage="ruckig"))
+    assert tr_obs.feasible, tr_obs.reasons
+    assert jerk(tr_obs).mean() < 0.5 * jerk(chained_obs).mean()
+    assert np.mean(jerk(tr_obs) > 0.95 * jmax.max()) < 0.01
+
+
+def test_uncertifiable_segments_are_replaced_by_ruckig_and_limits_hold() -> None:
+    """A jerk-limited piece whose velocity bulges over the limit between its knots is replaced by Ruckig."""
+    from planning.limits import certify_piecewise_cubic
+
+    lim = Limits(velocity=1.0, acceleration=2.0, jerk=10.0)
+    # the middle piece (a: 1.8 → −1.8, j = −9) peaks at |v| = 1.08 > 1 although both knots have |v| = 0.9
+    t = np.array([0.0, 0.2, 0.6, 0.8])
+    j = np.array([[9.0], [-9.0], [9.0]])
+    p, v, a = [np.zeros(1)], [np.array([0.72])], [np.zeros(1)]
+    for k in range(3):
+        hk = t[k + 1] - t[k]
+        p.append(p[k] + v[k] * hk + 0.5 * a[k] * hk**2 + j[k] * hk**3 / 6)
+        v.append(v[k] + a[k] * hk + 0.5 * j[k] * hk**2)
+        a.append(a[k] + j[k] * hk)
+    p, v, a = np.array(p), np.array(v), np.array(a)
+    ct = certify_piecewise_cubic(t, p, v, a, j, lim, dt=0.01)
+    assert ct.success and not ct.certified[1]
+    assert ct.status == "stretched" and ct.duration > t[-1] and ct.reasons
+    vmax, amax, _ = lim.arrays(1)
+    assert np.abs(ct.velocity).max() <= vmax[0] + 1e-9 and np.abs(ct.acceleration).max() <= amax[0] + 1e-9
+    fd = np.diff(ct.position[:-1], axis=0) / 0.01
+    assert np.abs(fd).max() <= vmax[0] + 1e-9
+    np.testing.assert_allclose(ct.position[-1], p[-1], atol=1e-9)
+
+
+def test_reference_starts_and_ends_at_rest_like_the_plan(skill) -> None:
+    goal = [4.5, 0.5, 0.2]
+    ref = build_reference(skill, PlanRequest(start=[0.0, 0.0, 0.0], goal=goal, dt=0.02))
+    loose = build_reference(skill, PlanRequest(start=[0.0, 0.0, 0.0], goal=goal, dt=0.02, rest_at_ends=False))
+    np.testing.assert_allclose(ref.velocity[[0, -1]], 0.0, atol=1e-6)
+    np.testing.assert_allclose(ref.mean[[0, -1]], loose.mean[[0, -1]], atol=1e-6)
+    assert np.abs(loose.velocity[[0, -1]]).max() > 1e-3  # what the unconditioned mean does at its ends
+    tr = plan(skill, PlanRequest(start=[0.0, 0.0, 0.0], goal=goal, dt=0.02, limits=LIMITS))
+    assert tr.feasible, tr.reasons
+    # the plan (at rest at both ends) is measured against a reference that is at rest there too
+    assert tr.risk.fraction_inside_envelope == 1.0

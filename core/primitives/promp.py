@@ -101,6 +101,10 @@ def gaussian_basis(
     diff = sv[:, None] - centres[None, :]  # (n, B)
     expo = -0.5 * diff**2 / h2
     g = np.exp(expo - expo.max(axis=1, keepdims=True))  # common factor cancels in the ratio
+    # flush the far tails (the largest entry of every row is 1, so this is far below rounding): products of
+    # such values with covariance entries are subnormal numbers, which made one 216×216 @ 216×12 product in
+    # conditioning take 8 ms instead of 0.03 ms
+    g[g < 1e-150] = 0.0
     big_g = g.sum(axis=1, keepdims=True)
     phi = g / big_g
     if derivatives == 0:
@@ -150,18 +154,26 @@ def condition_gaussian(
     mean, cov : ndarray (D,), (D, D)
         New arrays; the inputs are not modified.
     """
-    sh = cov @ h.T  # Σ_w Φ_T, (D, k)
-    gram = h @ sh + noise  # Φ_Tᵀ Σ_w Φ_T + Σ_ε
+    # only the weights the observations touch (a start/goal row spans one phase's basis): smaller products,
+    # which also stay below the size at which OpenBLAS wakes its thread pool (measured at ~5–8 ms a call on a
+    # loaded 2-core machine, against 0.03 ms single-threaded)
+    cols = np.flatnonzero(np.any(h != 0, axis=0))
+    h_c = h[:, cols]
+    sh = cov[:, cols] @ h_c.T  # Σ_w Φ_T, (D, k)
+    gram = h_c @ sh[cols] + noise  # Φ_Tᵀ Σ_w Φ_T + Σ_ε
     gram = 0.5 * (gram + gram.T)
+    # numpy's LAPACK for these k×k solves: scipy's triangular solves with D right-hand sides were measured at
+    # 15–40 ms (instead of 0.02 ms) once other native thread pools (CasADi, OMPL) were loaded in the process
     try:
-        factor = linalg.cho_factor(gram, lower=True)
-    except linalg.LinAlgError:
+        chol = np.linalg.cholesky(gram)
+    except np.linalg.LinAlgError:
         raise ConfigurationError(
             "conditioning failed: the constrained quantities have (numerically) zero variance under the model; "
             "give a positive observation noise or drop a redundant constraint"
         ) from None
-    gain = linalg.cho_solve(factor, sh.T).T  # K_T = Σ_w Φ_T (Φ_Tᵀ Σ_w Φ_T + Σ_ε)⁻¹, (D, k)
-    new_mean = mean + gain @ (value - h @ mean)  # Eq (25), mean
+    half = np.linalg.solve(chol, sh.T)  # L⁻¹ Φ_Tᵀ Σ_w, (k, D)
+    gain = np.linalg.solve(chol.T, half).T  # K_T = Σ_w Φ_T (Φ_Tᵀ Σ_w Φ_T + Σ_ε)⁻¹, (D, k)
+    new_mean = mean + gain @ (value - h_c @ mean[cols])  # Eq (25), mean
     new_cov = cov - gain @ sh.T  # Eq (25), Σ_w − K_T Φ_Tᵀ Σ_w
     new_cov = 0.5 * (new_cov + new_cov.T)
     return new_mean, new_cov

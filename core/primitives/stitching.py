@@ -402,8 +402,10 @@ class StitchedProMP:
             for i, order in enumerate((0, 1, 2)):
                 out[i][sel] = mats[order] @ mu.T / durations[k] ** order
             if cov is not None:
-                ck = cov[blk, blk].reshape(d, b, d, b)
-                covariance[sel] = np.einsum("nb,ibjc,nc->nij", mats[0], ck, mats[0])
+                # Ψ Σ_w Ψᵀ per sample as two matrix products (einsum's generic path was the cost of generate)
+                ck = cov[blk, blk].reshape(d, b, d, b).transpose(1, 0, 2, 3).reshape(b, d * d * b)
+                left = (mats[0] @ ck).reshape(-1, d * d, b)  # Σ_b φ_b Σ[i b, j c], (n, d·d, B)
+                covariance[sel] = np.matmul(left, mats[0][:, :, None])[:, :, 0].reshape(-1, d, d)
         if cov is not None:
             covariance += np.diag(self.noise_)[None]
             if self.predictive:
