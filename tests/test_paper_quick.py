@@ -1,0 +1,85 @@
+"""Smoke test of the report: ``benchmarks.paper.main(["--smoke", ...])`` runs the real pipeline end to end on tiny
+suites and must write every table, the figures and machine-readable results."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks import paper
+
+TABLES = [
+    "## Table 2",
+    "## Table 3",
+    "## Table 4",
+    "## Table 5",
+    "## Table 6",
+    "## Table 7",
+    "## Table A1",
+    "## Table A2",
+    "## Real data",
+    "## Verdict on the targets",
+    "## Conventions",
+]
+FIGURES = [
+    "fig2_keyframes.png",
+    "fig10_overlay_features.png",
+    "fig11_semantic_time.png",
+    "fig12_persistence.png",
+    "fig13_selection.png",
+    "fig14_generation.png",
+]
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("bench-report")
+    assert paper.main(["--smoke", "--out", str(out), "--seed", "0"]) == 0
+    return out
+
+
+def test_report_has_every_table_and_figure(report: Path) -> None:
+    text = (report / "REPORT.md").read_text()
+    for heading in TABLES:
+        assert heading in text, heading
+    for fig in FIGURES:
+        assert (report / fig).stat().st_size > 1000, fig
+        assert f"]({fig})" in text
+    for method in (*paper.BASELINES, paper.OURS):
+        assert f"| {method} |" in text, method
+    assert "typed in from the paper" in text  # the paper's numbers are labelled as such
+    assert re.search(r"wall time [0-9.]+ min", text)
+
+
+def test_results_are_computed_per_demonstration(report: Path) -> None:
+    res = json.loads((report / "results.json").read_text())
+    assert res["profile"] == "smoke"
+    for suite in ("UAV-Sim", "AV-Sim", "Manip-Sim"):
+        m = res[suite]["metrics"]
+        n = len(res[suite]["lengths"])
+        ours = m[paper.OURS]
+        for key in ("AE", "SOD", "GRE", "F1", "AAR", "TCR", "CR"):
+            vals = np.asarray(ours[key], dtype=float)
+            assert vals.shape == (n,), (suite, key)
+        assert np.all((np.asarray(ours["F1"]) >= 0) & (np.asarray(ours["F1"]) <= 1))
+        cr = np.asarray(ours["CR"], dtype=float)
+        assert np.all(cr[np.isfinite(cr)] <= 100)
+        assert {r["metric"] for r in res[suite]["tests"]} == {"AE", "SOD", "F1"}
+        holm = [r["p_holm"] for r in res[suite]["tests"]]
+        raw = [r["p"] for r in res[suite]["tests"]]
+        assert all(h >= p - 1e-12 for h, p in zip(holm, raw))
+    assert set(res["Table 7"]) == {"–", "t ↦ t^0.8", "t ↦ t^1.2", "noise σ = 0.05 m", "20% random drop"}
+    assert set(res["Table A1"]) == {"UAV-Sim", "AV-Sim", "Manip-Sim"}
+    assert set(res["Table A2"]) == {"2seg", "3seg"}
+    assert set(res["real data"]) == {"wiping_fender", "grating_robotframe", "peeling"}
+
+
+def test_our_numbers_are_not_the_papers(report: Path) -> None:
+    text = (report / "REPORT.md").read_text()
+    ours_rows = [line for line in text.splitlines() if line.startswith(f"| {paper.OURS} | ")]
+    paper_row = " | ".join(paper.PAPER_TABLES["UAV-Sim"][paper.OURS])
+    assert ours_rows and all(paper_row not in line for line in ours_rows[:1])
