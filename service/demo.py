@@ -157,28 +157,40 @@ def _execute(out: Path, name: str, skill: Any, request: Any, push: tuple[float, 
     return result
 
 
+def _tight_point(skill: Any, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """Where to put the demo's obstacle: on the conditioned mean, in the middle 60 % of the motion, at the sample
+    where the demonstrations agree most (smallest covariance trace) — the place an obstacle on the learned path
+    matters most and the chance-constraint margin is smallest."""
+    gen = skill.generate(start=start, goal=goal)
+    n = len(gen.t)
+    lo, hi = int(0.2 * n), max(int(0.8 * n), int(0.2 * n) + 1)
+    spread = np.trace(gen.covariance[lo:hi], axis1=1, axis2=2)
+    return np.asarray(gen.mean[lo + int(np.argmin(spread))], dtype=float)
+
+
 def _stage_execution(out: Path, hammer_skill: Any) -> dict[str, Any]:
     from benchmarks.domains import uav
     from core.skill import learn_skill
     from planning import Limits, PlanRequest, Sphere
 
     _say("[4] planning and closed-loop checks in MuJoCo")
+    limits_arm = Limits(velocity=0.5, acceleration=2.0, jerk=20.0)
     env = hammer_skill.envelope()
-    k = int(np.argmax(np.linalg.norm(np.diff(env.mean, axis=0), axis=1)))  # where the arm moves fastest
+    arm_goal = env.mean[-1] + np.array([0.05, -0.04, 0.03])
+    centre = _tight_point(hammer_skill, env.mean[0], arm_goal)
     arm_request = PlanRequest(
-        start=env.mean[0], goal=env.mean[-1] + np.array([0.05, -0.04, 0.03]),
-        obstacles=(Sphere(center=tuple(env.mean[k] + np.array([0.0, 0.0, 0.02])), radius=0.03),),
-        limits=Limits(velocity=0.5, acceleration=1.0, jerk=5.0), robot="panda", dt=0.05,
+        start=env.mean[0], goal=arm_goal, obstacles=(Sphere(center=tuple(centre), radius=0.03),),
+        limits=limits_arm, robot="panda", dt=0.05, planning_time=2.0,
     )
     results = {"panda": _execute(out, "panda_hammer", hammer_skill, arm_request)}
 
     flights = uav(n_subjects=3, demos_per_subject=3, rate=50.0, seed=0)
     uav_skill = learn_skill(flights.demos, n_phases="auto", learn_weights=False, random_state=0)
     uenv = uav_skill.envelope()
-    mid = len(uenv.t) // 2
+    uav_goal = uenv.mean[-1] + np.array([0.5, -0.3, 0.0])
     uav_request = PlanRequest(
-        start=uenv.mean[0], goal=uenv.mean[-1] + np.array([0.5, -0.3, 0.0]),
-        obstacles=(Sphere(center=tuple(uenv.mean[mid]), radius=0.3),),
+        start=uenv.mean[0], goal=uav_goal,
+        obstacles=(Sphere(center=tuple(_tight_point(uav_skill, uenv.mean[0], uav_goal)), radius=0.3),),
         limits=Limits(velocity=4.0, acceleration=6.0, jerk=30.0), robot="uav", dt=0.05,
     )
     _say(f"    UAV-Sim skill: {len(flights.demos)} simulated flights, N = {uav_skill.n_phases}")
