@@ -1,0 +1,19 @@
+"""The README's tour is code a user will paste: run it as written."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+
+def test_readme_tour_runs() -> None:
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks, "the README has no python tour"
+    namespace: dict[str, object] = {}
+    exec(compile(blocks[0], "README.md", "exec"), namespace)  # noqa: S102 - our own documentation
+    report = namespace["report"]
+    executable = namespace["executable"]
+    assert executable.feasible, executable.reasons
+    assert report.success, report.reasons
+    assert report.collisions == 0
