@@ -12,11 +12,12 @@ The pipeline is split so that the weight calibration of Sec 2.2.4 can re-run onl
    learning (:func:`core.calibration.calibrate_weights`).
 
 Observations o_t (Sec 2.3.1; our choice, configurable with ``observation=``).  Available parts:
-``"positions"`` (smoothed P̃, d columns), ``"features"`` (the four min–max-normalised descriptors speed,
-acceleration, curvature, DCR), ``"speed"`` (only the first of them), ``"saliency"`` (the fused Score(t; w))
-and ``"channels"`` (the demonstrations' extra channels, e.g. orientation).  Every column is standardised with
-the mean and standard deviation pooled over all demonstrations (so demonstrations stay comparable; a constant
-column gets std 1).  The default is ``("positions", "saliency", "channels")``:
+``"positions"`` (smoothed P̃, d columns), ``"velocity"`` (its central-difference velocity, d columns),
+``"features"`` (the four min–max-normalised descriptors speed, acceleration, curvature, DCR), ``"speed"``
+(only the first of them), ``"saliency"`` (the fused Score(t; w)) and ``"channels"`` (the demonstrations' extra
+channels, e.g. orientation).  Every column is standardised with the mean and standard deviation pooled over all
+demonstrations (so demonstrations stay comparable; a constant column gets std 1).  The default is
+``("positions", "saliency", "channels")``:
 
 - positions carry *where* a phase happens, which is what aligns phases across demonstrations;
 - the saliency column makes the alignment itself depend on w (besides the keyframe initialisation), which the
@@ -29,12 +30,35 @@ column gets std 1).  The default is ``("positions", "saliency", "channels")``:
   — a singular full covariance held up only by the δI floor — so if you add "features", drop "saliency" or
   use ``covariance="diag"``.
 
+Known weakness of the default, and the opt-in remedy.  On simulated kinematic tasks whose phases alternate
+moves and dwells (``benchmarks.domains`` UAV/AV/Manip) a moving phase spans a large range of positions that one
+Gaussian fits badly, so EM gains likelihood by splitting it and merging the short phases next to it, while
+motion vs dwell — what defines those phases — is barely visible.  EM started from the ground-truth boundaries
+reaches a *higher* likelihood than EM from the keyframe initialisation on most of these suites, so the failure
+is largely a poor starting basin, not only a misfit model.  ``observation=("positions", "velocity",
+"saliency", "channels")`` with ``keyframe_init="least-squares"`` addresses both: a dwell has v ≈ 0 and a move
+a roughly constant velocity, and the initial phases are then already "one dwell" or "one move".  On small
+suites (2 subjects × 3 demonstrations, UAV and Manip at 50 Hz, AV at 10 Hz, seeds 0–2, N given) it raised the
+mean boundary F1@δ from 0.01 / 0.38 / 0.00 (UAV / AV / Manip) to 0.29 / 0.63 / 0.39 and cut the mean absolute
+boundary error from 1.44 / 1.54 / 1.12 s to 0.81 / 0.51 / 0.76 s (not uniformly: AV seed 0 has F1 0.57 →
+0.37).  It is not the default because (i) the selection of N (``n_phases="auto"``) is not validated with
+velocity columns: N* = 7 instead of 4 on data sampled from a known 4-phase HSMM and 6 on the hammer
+demonstrations (3–5 expected), 3 and 5 on the small Manip and AV suites with 6 true phases (the default gives
+5 and 4); and (ii) :class:`core.skill` rebuilds observations for new demonstrations from the part names
+and does not know "velocity" yet.
+
 Initial boundaries from keyframes (:func:`keyframe_boundaries`).  Each demonstration's keyframes K = {t_1 < …
-< t_K} are candidate phase boundaries; we choose N − 1 of them, in order, that are closest (in total absolute
-distance, by dynamic programming) to the equal-split positions k·T/N, k = 1..N − 1.  The equal split is the
-prior "phase k of every demonstration occupies the same fraction of it", and the keyframes move each boundary
-onto a nearby salient event.  With fewer than N − 1 keyframes the missing boundaries are the equal-split
-positions farthest from every keyframe.  EM then refines all boundaries jointly.
+< t_K} are candidate phase boundaries; we choose N − 1 of them, in order, by dynamic programming.  With
+``keyframe_init="equal-split"`` (the default) they are the keyframes closest (in total absolute distance) to
+the equal-split positions k·T/N, k = 1..N − 1: the prior "phase k of every demonstration occupies the same
+fraction of it", with the keyframes moving each boundary onto a nearby salient event.  With
+``keyframe_init="least-squares"`` they minimise the total within-phase squared deviation of the w-independent
+observation columns (everything but the saliency; no piece shorter than D_min) — the hard-assignment,
+isotropic version of the Gaussian emission fit that EM then refines; w still acts through which keyframes
+exist.  (When there are no w-independent columns the equal-split rule is used.)  With fewer than N − 1
+keyframes the missing boundaries are the equal-split positions farthest from every keyframe.
+:class:`core.hsmm.HSMM` also restarts once from the equal split (``equal_split_restart``) and keeps the restart
+with the best likelihood.  EM then refines all boundaries jointly.
 
 Shortest phase.  Unless ``min_duration`` is given, the HSMM gets D_min = δ = max(5 frames, 0.2 s)
 (:func:`core.metrics.boundary_tolerance`, the resolution at which boundaries are scored), capped at
@@ -69,6 +93,7 @@ __all__ = [
     "OBSERVATION_PARTS",
     "DEFAULT_OBSERVATION",
     "EQUAL_WEIGHTS",
+    "KEYFRAME_INITS",
     "SegmentationInputs",
     "Alignment",
     "PhaseDuration",
@@ -81,9 +106,10 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-OBSERVATION_PARTS = ("positions", "features", "speed", "saliency", "channels")
+OBSERVATION_PARTS = ("positions", "velocity", "features", "speed", "saliency", "channels")
 DEFAULT_OBSERVATION: tuple[str, ...] = ("positions", "saliency", "channels")
 EQUAL_WEIGHTS = np.full(4, 0.25)
+KEYFRAME_INITS = ("equal-split", "least-squares")
 
 
 def _standardise(columns: list[np.ndarray]) -> list[np.ndarray]:
@@ -182,9 +208,11 @@ def build_inputs(
     features = [kinematic_features(p.positions, p.dt, v_min=v_min) for p in prepared]
     blocks: list[list[np.ndarray]] = [[] for _ in prepared]
     used: list[str] = []
-    for part in [p for p in ("positions", "features", "speed", "channels") if p in parts]:
+    for part in [p for p in OBSERVATION_PARTS if p in parts and p != "saliency"]:
         if part == "positions":
             cols = [p.positions for p in prepared]
+        elif part == "velocity":
+            cols = [p.velocity for p in prepared]
         elif part == "features":
             cols = [np.asarray(f.normalised) for f in features]
         elif part == "speed":
@@ -207,7 +235,49 @@ def build_inputs(
     return SegmentationInputs(prepared, features, base, tuple(used), dt)
 
 
-def keyframe_boundaries(keyframes: np.ndarray, n_samples: int, n_phases: int) -> np.ndarray:
+def _segment_cost(X: np.ndarray, points: np.ndarray, min_length: int) -> np.ndarray:
+    """Within-segment sum of squared deviations of X over [points_a, points_b) for all pairs a < b, (P, P)."""
+    c1 = np.concatenate([np.zeros((1, X.shape[1])), np.cumsum(X, axis=0)])
+    c2 = np.concatenate([[0.0], np.cumsum(np.sum(X * X, axis=1))])
+    a, b = np.meshgrid(points, points, indexing="ij")
+    length = b - a
+    s = c1[b] - c1[a]
+    cost = (c2[b] - c2[a]) - np.sum(s * s, axis=-1) / np.maximum(length, 1)
+    return np.where(length >= max(1, min_length), np.maximum(cost, 0.0), np.inf)
+
+
+def _least_squares_keyframes(
+    kf: np.ndarray, observations: np.ndarray, n_phases: int, min_length: int
+) -> np.ndarray | None:
+    """N − 1 of the keyframes that minimise the total within-phase squared deviation of the observations."""
+    n_samples = observations.shape[0]
+    points = np.concatenate([[0], kf, [n_samples]]).astype(int)
+    cost = _segment_cost(np.asarray(observations, dtype=float), points, min_length)
+    n_p = points.size
+    acc = np.full((n_phases + 1, n_p), np.inf)
+    arg = np.zeros((n_phases + 1, n_p), dtype=int)
+    acc[0, 0] = 0.0
+    cols = np.arange(n_p)
+    for k in range(1, n_phases + 1):
+        total = acc[k - 1][:, None] + cost  # previous boundary a, this one b
+        arg[k] = np.argmin(total, axis=0)
+        acc[k] = total[arg[k], cols]
+    if not np.isfinite(acc[n_phases, -1]):
+        return None
+    j, out = n_p - 1, []
+    for k in range(n_phases, 1, -1):
+        j = int(arg[k, j])
+        out.append(int(points[j]))
+    return np.array(out[::-1], dtype=int)
+
+
+def keyframe_boundaries(
+    keyframes: np.ndarray,
+    n_samples: int,
+    n_phases: int,
+    observations: np.ndarray | None = None,
+    min_length: int = 1,
+) -> np.ndarray:
     """N − 1 initial boundaries from one demonstration's keyframes (module docstring).
 
     Parameters
@@ -218,6 +288,12 @@ def keyframe_boundaries(keyframes: np.ndarray, n_samples: int, n_phases: int) ->
         T of the demonstration.
     n_phases : int
         N.
+    observations : ndarray (T, k), optional
+        The demonstration's observations o_t; when given (and there are enough keyframes), the N − 1 keyframes
+        are those whose segmentation has the least within-phase squared deviation of o_t, otherwise those
+        nearest the equal split.
+    min_length : int
+        Shortest piece the least-squares choice may make (samples).
 
     Returns
     -------
@@ -230,7 +306,12 @@ def keyframe_boundaries(keyframes: np.ndarray, n_samples: int, n_phases: int) ->
     targets = np.arange(1, n_phases) * n_samples / n_phases
     kf = np.unique(np.asarray(keyframes, dtype=int))
     kf = kf[(kf > 0) & (kf < n_samples)]
-    if kf.size >= n_b:
+    chosen_ls = None
+    if observations is not None and kf.size >= n_b:
+        chosen_ls = _least_squares_keyframes(kf, observations, n_phases, min_length)
+    if chosen_ls is not None:
+        out = chosen_ls
+    elif kf.size >= n_b:
         # DP: choose an increasing subsequence of n_b keyframes minimising Σ_k |kf_{j_k} − target_k|
         cost = np.abs(kf[None, :] - targets[:, None])  # (n_b, K)
         acc = np.full((n_b, kf.size), np.inf)
@@ -300,6 +381,21 @@ def _with_defaults(inputs: SegmentationInputs, n_max: int, options: dict[str, An
     return out
 
 
+def _initial_boundaries(
+    inputs: SegmentationInputs, keyframes: list[Keyframes], n_phases: int, min_length: int, rule: str
+) -> list[np.ndarray]:
+    """Keyframe-based initial boundaries of every demonstration (module docstring): ``rule="least-squares"``
+    chooses them by the least-squares fit of the w-independent observation columns (the equal-split rule when
+    there are none), ``"equal-split"`` by closeness to the equal split."""
+    if rule not in KEYFRAME_INITS:
+        raise ConfigurationError(f"keyframe_init must be one of {KEYFRAME_INITS}, got {rule!r}")
+    out = []
+    for k, X in zip(keyframes, inputs.base_observations):
+        obs = X if (X.shape[1] and rule == "least-squares") else None
+        out.append(keyframe_boundaries(k.indices, X.shape[0], n_phases, obs, min_length))
+    return out
+
+
 def _keyframes(
     inputs: SegmentationInputs, scores: list[np.ndarray], options: dict[str, Any]
 ) -> list[Keyframes]:
@@ -313,6 +409,7 @@ def align(
     *,
     keyframe_options: dict[str, Any] | None = None,
     callback: Callable[..., Any] | None = None,
+    keyframe_init: str = "equal-split",
     **hsmm_options: Any,
 ) -> Alignment:
     """Align all demonstrations for one weight vector w and one N (what an SOD objective evaluates).
@@ -329,6 +426,8 @@ def align(
         Keyword arguments of :func:`core.keyframes.extract_keyframes`.
     callback : callable, optional
         Passed to :meth:`core.hsmm.HSMM.fit` (``callback(stage, **info)``).
+    keyframe_init : {"equal-split", "least-squares"}
+        How N − 1 of the keyframes become the initial boundaries (module docstring).
     **hsmm_options
         Keyword arguments of :class:`core.hsmm.HSMM` (topology, duration, n_init, random_state, ...).
     """
@@ -337,9 +436,9 @@ def align(
     w = EQUAL_WEIGHTS.copy() if weights is None else validate_weights(weights)
     scores = inputs.saliency(w)
     keyframes = _keyframes(inputs, scores, dict(keyframe_options or {}))
-    init = [keyframe_boundaries(k.indices, T, int(n_phases)) for k, T in zip(keyframes, inputs.lengths)]
     observations = inputs.observations(w, scores=scores)
     options = _with_defaults(inputs, int(n_phases), hsmm_options)
+    init = _initial_boundaries(inputs, keyframes, int(n_phases), int(options["min_duration"]), keyframe_init)
     model = HSMM(int(n_phases), **options).fit(observations, init_boundaries=init, callback=callback)
     paths = [model.decode(X) for X in observations]
     return Alignment(
@@ -423,6 +522,7 @@ def segment(
     observation: Sequence[str] = DEFAULT_OBSERVATION,
     keyframe_options: dict[str, Any] | None = None,
     preprocess_options: dict[str, Any] | None = None,
+    keyframe_init: str = "equal-split",
     **hsmm_options: Any,
 ) -> Segmentation:
     """Demonstrations → phases: prepare, saliency, keyframes, HSMM alignment, selection of N, optional w
@@ -446,6 +546,8 @@ def segment(
         ``progress(stage, **info)`` for "selection", "calibration" (from the calibrator), "init"/"em" (HSMM).
     observation, keyframe_options, preprocess_options
         See :func:`build_inputs`, :func:`core.keyframes.extract_keyframes` and :func:`core.demos.prepare`.
+    keyframe_init : {"equal-split", "least-squares"}
+        How the keyframes become initial boundaries (module docstring).
     **hsmm_options
         Keyword arguments of :class:`core.hsmm.HSMM`.
     """
@@ -468,7 +570,7 @@ def segment(
         observations = inputs.observations(w0, scores=scores)
 
         def init_for(n: int) -> list[np.ndarray]:
-            return [keyframe_boundaries(k.indices, T, n) for k, T in zip(keyframes, inputs.lengths)]
+            return _initial_boundaries(inputs, keyframes, n, int(hsmm_options["min_duration"]), keyframe_init)
 
         selection = select_n_phases(
             observations,
@@ -507,7 +609,15 @@ def segment(
         if selection is not None:
             hsmm_options.setdefault("decimation", selection.candidate(n_star).model.decimation_)
     if alignment is None:
-        alignment = align(inputs, w, n_star, keyframe_options=kf_options, callback=progress, **hsmm_options)
+        alignment = align(
+            inputs,
+            w,
+            n_star,
+            keyframe_options=kf_options,
+            callback=progress,
+            keyframe_init=keyframe_init,
+            **hsmm_options,
+        )
     model = alignment.model
     return Segmentation(
         n_phases=n_star,

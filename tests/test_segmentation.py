@@ -152,3 +152,36 @@ def test_segment_passes_progress_and_rejects_bad_n() -> None:
     assert {"init", "em"} <= stages
     with pytest.raises(ConfigurationError, match="n_phases"):
         segment(demos, n_phases="many")
+
+
+def test_least_squares_keyframe_init_picks_the_change_points() -> None:
+    x = np.concatenate([np.zeros(20), np.ones(60), np.full(20, -1.0)])[:, None]  # phases of unequal length
+    kf = np.array([10, 20, 35, 65, 80, 90])  # the change points 20 and 80 among distractors
+    np.testing.assert_array_equal(keyframe_boundaries(kf, 100, 3, x, min_length=5), [20, 80])
+    np.testing.assert_array_equal(keyframe_boundaries(kf, 100, 3), [35, 65])  # nearest the equal split 33, 67
+    assert keyframe_boundaries(np.array([40]), 100, 3, x).tolist() == [40, 67]  # too few keyframes: fill-in
+
+
+def test_velocity_and_least_squares_init_beat_the_default_on_small_simulated_suites() -> None:
+    """Regression: move/dwell phases of benchmarks.domains suites (module docstring of core.segmentation).
+
+    With positions alone the HSMM splits moving phases and merges short ones (F1 ≈ 0 on Manip); velocity
+    observations with the least-squares keyframe initialisation recover most boundaries.  Seeded, ~10 s.
+    """
+    from benchmarks.domains import av, manip
+
+    opt_in = {"observation": ("positions", "velocity", "saliency", "channels"), "keyframe_init": "least-squares"}
+    for data, f1_min, err_max in (
+        (manip(n_subjects=2, demos_per_subject=3, rate=50, seed=2), 0.55, 0.3),
+        (av(n_subjects=2, demos_per_subject=3, seed=2), 0.7, 0.5),
+    ):
+        tol = boundary_tolerance(data.dt)
+        scores = {}
+        for label, options in (("default", {}), ("opt-in", opt_in)):
+            seg = segment(list(data.demos), n_phases=data.n_phases, **options)  # type: ignore[arg-type]
+            f1 = float(np.mean([boundary_scores(b, g, tol).f1 for b, g in zip(seg.boundaries, data.boundaries)]))
+            err = float(np.mean([np.mean(np.abs(b - g)) for b, g in zip(seg.boundaries, data.boundaries)]))
+            scores[label] = (f1, err * data.dt)
+        assert scores["opt-in"][0] >= f1_min and scores["opt-in"][1] <= err_max, (data.name, scores)
+        assert scores["opt-in"][0] > scores["default"][0] + 0.3, (data.name, scores)
+        assert scores["opt-in"][1] < 0.6 * scores["default"][1], (data.name, scores)

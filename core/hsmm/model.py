@@ -17,13 +17,17 @@ Initialisation.  From an initial segmentation of each demonstration into N conse
 ``init_boundaries`` (the caller builds them from keyframes, see
 :func:`core.segmentation.keyframe_boundaries`), else equal-length pieces — phase k's emission density is
 estimated from the samples of piece k of every demonstration and its duration distribution from the piece
-lengths (mean m, std s floored at max(0.25 m, 1)). Restart 0 uses these boundaries as given; restarts
-1..n_init−1 jitter every boundary by a Gaussian of standard deviation ``init_jitter`` × (mean piece length),
-drawn from ``random_state``.  The restart with the best final likelihood is kept.
+lengths (mean m, std s floored at max(0.25 m, 1)). Restart 0 uses these boundaries as given; when they were
+given and ``n_init`` ≥ 2, restart 1 starts from the equal-length pieces instead (``equal_split_restart``, on by
+default: a caller's segmentation can sit in a poor basin, and the equal split is the duration-free prior); the
+remaining restarts jitter every boundary of the given segmentation by a Gaussian of standard deviation
+``init_jitter`` × (mean piece length), drawn from ``random_state``.  The restart with the best final likelihood
+is kept.
 
 D_max and decimation (chosen here, and why).  Cost is linear in D_max, and D_max must cover the duration
-distribution, so it is set from the initial pieces: D_max = max_i ⌈max(m_i + 5 s_i, 1.5 · longest piece_i)⌉,
-which puts less than ~3·10⁻⁷ of a Gaussian-shaped prior beyond D_max (capped at the longest demonstration).
+distribution, so it is set from the initial pieces (of every starting segmentation):
+D_max = max_i ⌈max(m_i + 5 s_i, 1.5 · longest piece_i)⌉, which puts less than ~3·10⁻⁷ of a Gaussian-shaped
+prior beyond D_max (capped at the longest demonstration).
 When ``max_duration`` is not given and that D_max exceeds ``duration_budget`` (default 256) samples, the model
 runs on a decimated stream: consecutive blocks of r = ⌈D_max / duration_budget⌉ samples are replaced by their
 mean (averaging, rather than dropping samples, keeps the noise reduction), D_max is recomputed in decimated
@@ -148,7 +152,9 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
     n_init : int
         EM restarts; the best final likelihood is kept.
     init_jitter : float
-        Boundary jitter of restarts 1.., as a fraction of the mean initial phase length.
+        Boundary jitter of the jittered restarts, as a fraction of the mean initial phase length.
+    equal_split_restart : bool
+        With ``init_boundaries`` and ``n_init`` >= 2, restart 1 starts from equal-length pieces.
     random_state : int or None
         Seed of the restarts' jitter and of :meth:`sample` when it gets no seed.
     tol : float
@@ -173,6 +179,7 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
         reg_covar: float = 1e-3,
         n_init: int = 3,
         init_jitter: float = 0.1,
+        equal_split_restart: bool = True,
         random_state: int | None = 0,
         tol: float = 1e-4,
         max_iter: int = 100,
@@ -190,6 +197,7 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
         self.reg_covar = reg_covar
         self.n_init = n_init
         self.init_jitter = init_jitter
+        self.equal_split_restart = equal_split_restart
         self.random_state = random_state
         self.tol = tol
         self.max_iter = max_iter
@@ -471,7 +479,12 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
                 "use fewer phases or longer demonstrations"
             )
         base = self._initial_boundaries(lengths_full, init_boundaries)
+        # restart 1 starts from the equal split when the caller gave its own initial segmentation
+        equal_restart = bool(self.equal_split_restart) and init_boundaries is not None and self.n_init >= 2
+        equal = self._initial_boundaries(lengths_full, None)
         pieces = self._piece_lengths(base, lengths_full)
+        if equal_restart:
+            pieces = np.concatenate([pieces, self._piece_lengths(equal, lengths_full)], axis=0)
         if self.decimation == "auto":
             r = 1
             if self.max_duration is None:
@@ -484,11 +497,16 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
         self.decimation_ = r
         Xs = [_block_means(X, r) for X in Xs_full]
         lengths = [X.shape[0] for X in Xs]
-        base = [self._sanitise(b / r, T) for b, T in zip(base, lengths)] if r > 1 else base
+        if r > 1:
+            base = [self._sanitise(b / r, T) for b, T in zip(base, lengths)]
+            equal = [self._sanitise(b / r, T) for b, T in zip(equal, lengths)]
         if self.max_duration is not None:
             d_max = max(1, int(math.ceil(int(self.max_duration) / r)))
         else:
-            d_max = self._choose_max_duration(self._piece_lengths(base, lengths), max(lengths))
+            starts = [base, equal] if equal_restart else [base]
+            d_max = self._choose_max_duration(
+                np.concatenate([self._piece_lengths(b, lengths) for b in starts], axis=0), max(lengths)
+            )
         if self.topology == "left-to-right" and n * d_max < max(lengths):
             raise ConfigurationError(
                 f"max_duration={d_max * r} cannot cover a {max(lengths) * r}-sample demonstration with {n} "
@@ -512,6 +530,8 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
         for restart in range(self.n_init):
             if restart == 0:
                 bnd = base
+            elif restart == 1 and equal_restart:
+                bnd = equal
             else:
                 scale = self.init_jitter * np.mean(lengths) / n
                 bnd = [
