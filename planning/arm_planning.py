@@ -53,15 +53,14 @@ space from ``q_a`` to ``q_b``:
   sample's own directional margin **and** the joint velocity and acceleration limits (backward and second
   finite differences, the convention of :meth:`robots.kinematics.ArmKinematics.cartesian_to_joint`).
 
-In the windows the tool then follows ``fk(joints)``; :func:`rescore_risk` recomputes the plan's risk summary,
-tool chance constraints and Cartesian limits on it.  A window that cannot be solved is reported
+In the windows the tool then follows ``fk(joints)``; :func:`planning.executable.score_trajectory` re-scores the
+plan (risk summary, tool chance constraints, Cartesian limits) on it.  A window that cannot be solved is reported
 (``success=False``, naming the obstacle, the arm shape and the time); the colliding joints are returned
 unchanged, never replaced by a guess.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import time
 from collections.abc import Sequence
@@ -80,7 +79,6 @@ __all__ = [
     "CollisionReport",
     "bounding_spread",
     "panda_capsules",
-    "rescore_risk",
     "refine_arm_trajectory",
     "joint_limit_violations",
 ]
@@ -1183,86 +1181,3 @@ def _fit_window(t, Q, a, b, target, checker, m, S, arm) -> tuple[np.ndarray | No
             continue
         return Qc, ""
     return None, last
-
-
-def rescore_risk(
-    risk,
-    t: np.ndarray,
-    position: np.ndarray,
-    velocity: np.ndarray,
-    acceleration: np.ndarray,
-    reference_mean: np.ndarray,
-    covariance: np.ndarray,
-    phase: np.ndarray,
-    eps: np.ndarray,
-    obstacles: Sequence[Sphere | Box],
-    *,
-    clearance: float = 0.0,
-    limits=None,
-) -> tuple:
-    """Risk summary and tool checks of a tool trajectory changed by a joint-space detour.
-
-    The same quantities :func:`planning.executable.plan` computes for the planned tool trajectory
-    (deviation, envelope, obstacle chance constraints, Cartesian limits by finite differences), recomputed
-    on ``fk(joints)``; the result replaces ``risk`` field by field (``dataclasses.replace``).
-
-    Parameters
-    ----------
-    risk : planning.executable.RiskSummary
-    t : ndarray, shape (T,)
-    position, velocity, acceleration, reference_mean : ndarray, shape (T, 3)
-    covariance : ndarray, shape (T, 3, 3)
-    phase : ndarray of int, shape (T,)
-    eps : ndarray, shape (T,)
-    obstacles : sequence of Sphere or Box
-    clearance : float
-    limits : planning.Limits, optional
-
-    Returns
-    -------
-    risk : RiskSummary
-    reasons : list of str
-    """
-    from scipy import stats
-
-    from planning.limits import limit_violations
-    from planning.risk import deviation_summary, halfspace_violation_probability, probability_outside_ellipsoid
-
-    reasons: list[str] = []
-    if limits is not None and t.size > 1:
-        jerk = np.diff(acceleration, axis=0) / np.diff(t)[:, None]
-        reasons.extend(
-            f"after the joint-space detour: {r}"
-            for r in limit_violations(velocity, acceleration, limits, jerk=jerk, tol=1e-3)
-        )
-    min_clear = np.inf
-    p_viol = np.zeros(t.size)
-    for j, ob in enumerate(obstacles):
-        n, off, margin = ob.halfspaces(position, covariance, eps, clearance=clearance)
-        slack = np.einsum("ij,ij->i", n, position) - off
-        min_clear = min(min_clear, float(slack.min()))
-        if slack.min() < -1e-6:
-            k = int(np.argmin(slack))
-            reasons.append(
-                f"obstacle {j}: after the joint-space detour the tool's tightened clearance is violated by "
-                f"{-slack.min():.3g} at t = {t[k]:.2f} s"
-            )
-        p_viol += halfspace_violation_probability(position, covariance, n, off - margin - clearance)
-    std = np.sqrt(np.clip(np.diagonal(covariance, axis1=1, axis2=2), 0.0, None))
-    dev = deviation_summary(position, reference_mean, covariance, phase, regularisation=1e-9)
-    k_env = float(risk.envelope_k)
-    inside = np.all(np.abs(position - reference_mean) <= k_env * std + 1e-9, axis=1)
-    conf = float(stats.chi2.cdf(k_env**2, 1))
-    p_out = probability_outside_ellipsoid(position, reference_mean, covariance + 1e-9 * np.eye(3), conf)
-    new = dataclasses.replace(
-        risk,
-        max_mahalanobis=dev.max,
-        mean_mahalanobis=dev.mean,
-        per_phase_max_mahalanobis=dev.per_phase_max,
-        fraction_inside_envelope=float(inside.mean()),
-        max_probability_outside_envelope=float(p_out.max()),
-        max_violation_probability=float(np.minimum(1.0, p_viol).max()) if len(obstacles) else 0.0,
-        total_violation_probability=float(min(1.0, p_viol.sum())) if len(obstacles) else 0.0,
-        min_clearance=float(min_clear),
-    )
-    return new, reasons

@@ -388,6 +388,84 @@ def _isotropic_margin(covariance: np.ndarray, eps: np.ndarray, clearance: float)
     return clearance + np.asarray(z_quantile(eps)) * np.sqrt(np.clip(lam, 0.0, None))
 
 
+def score_trajectory(
+    t: np.ndarray,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    acceleration: np.ndarray,
+    reference_mean: np.ndarray,
+    covariance: np.ndarray,
+    phase: np.ndarray,
+    eps: np.ndarray,
+    obstacles: Sequence[Sphere | Box],
+    *,
+    clearance: float,
+    envelope_k: float,
+    risk_level: float,
+    limits: Limits | None = None,
+) -> tuple[RiskSummary, list[str]]:
+    """Risk summary and checks of a trajectory against the learned distribution, its obstacles and its limits.
+
+    Deviation from the learned mean (Mahalanobis, per sample and per phase), the k-σ envelope, the obstacle chance
+    constraints tightened at the per-sample risk ``eps``, and the velocity/acceleration/jerk (finite differences)
+    and position limits.  :func:`plan` scores its output with it, and scores it again after a joint-space arm
+    detour has changed the tool path.
+
+    Parameters
+    ----------
+    t : ndarray (T,)
+    position, velocity, acceleration, reference_mean : ndarray (T, d)
+    covariance : ndarray (T, d, d)
+    phase : ndarray (T,) int
+    eps : ndarray (T,)                  admitted violation probability per sample
+    obstacles : sequence of Sphere or Box
+    clearance, envelope_k, risk_level : float
+    limits : Limits, optional
+
+    Returns
+    -------
+    risk : RiskSummary
+    reasons : list of str               every violated check, in words (empty when all hold)
+    """
+    d = position.shape[1]
+    reasons: list[str] = []
+    if limits is not None:
+        jerk = np.diff(acceleration, axis=0) / np.diff(t)[:, None] if t.size > 1 else None
+        reasons.extend(limit_violations(velocity, acceleration, limits, jerk=jerk, tol=1e-3))
+        lo_b, hi_b = limits.position_bounds(d)
+        reasons.extend(position_limit_violations(position, lo_b, hi_b))
+    min_clear = np.inf
+    p_viol = np.zeros(t.size)
+    for j, ob in enumerate(obstacles):
+        n, off, margin = ob.halfspaces(position, covariance, eps, clearance=clearance)
+        slack = np.einsum("ij,ij->i", n, position) - off
+        min_clear = min(min_clear, float(slack.min()))
+        if slack.min() < -1e-6:
+            k = int(np.argmin(slack))
+            reasons.append(
+                f"obstacle {j}: the tightened clearance is violated by {-slack.min():.3g} at t = {t[k]:.2f} s"
+            )
+        p_viol += halfspace_violation_probability(position, covariance, n, off - margin - clearance)
+    std = np.sqrt(np.clip(np.diagonal(covariance, axis1=1, axis2=2), 0.0, None))
+    dev = deviation_summary(position, reference_mean, covariance, phase, regularisation=1e-9)
+    inside = np.all(np.abs(position - reference_mean) <= envelope_k * std + 1e-9, axis=1)
+    conf_ell = float(stats.chi2.cdf(envelope_k**2, 1))
+    p_out = probability_outside_ellipsoid(position, reference_mean, covariance + 1e-9 * np.eye(d), conf_ell)
+    risk = RiskSummary(
+        max_mahalanobis=dev.max,
+        mean_mahalanobis=dev.mean,
+        per_phase_max_mahalanobis=dev.per_phase_max,
+        fraction_inside_envelope=float(inside.mean()),
+        envelope_k=float(envelope_k),
+        max_probability_outside_envelope=float(p_out.max()),
+        max_violation_probability=float(np.minimum(1.0, p_viol).max()) if len(obstacles) else 0.0,
+        total_violation_probability=float(min(1.0, p_viol.sum())) if len(obstacles) else 0.0,
+        min_clearance=float(min_clear),
+        risk=float(risk_level),
+    )
+    return risk, reasons
+
+
 def plan(skill, request: PlanRequest, *, options: PlanOptions | None = None) -> ExecutableTrajectory:
     """Plan an executable trajectory from a learned Skill.
 
@@ -715,41 +793,11 @@ def plan_reference(
     phase = ref.phase[np.clip(np.searchsorted(ref.t, t_ref_q - 1e-9), 0, T - 1)]
     eps_out = risk_per_sample(request.risk, phase, t_out.size)
     std = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None))
-    if limits is not None:
-        dt_out = np.diff(t_out)
-        jerk = np.diff(acceleration, axis=0) / dt_out[:, None] if t_out.size > 1 else None
-        reasons.extend(limit_violations(velocity, acceleration, limits, jerk=jerk, tol=1e-3))
-        lo_b, hi_b = limits.position_bounds(d)
-        reasons.extend(position_limit_violations(position, lo_b, hi_b))
-    min_clear = np.inf
-    p_viol = np.zeros(t_out.size)
-    for j, ob in enumerate(obstacles):
-        n, off, margin = ob.halfspaces(position, cov, eps_out, clearance=opt.clearance)
-        slack = np.einsum("ij,ij->i", n, position) - off
-        min_clear = min(min_clear, float(slack.min()))
-        if slack.min() < -1e-6:
-            k = int(np.argmin(slack))
-            reasons.append(
-                f"obstacle {j}: the tightened clearance is violated by {-slack.min():.3g} at "
-                f"t = {t_out[k]:.2f} s"
-            )
-        p_viol += halfspace_violation_probability(position, cov, n, off - margin - opt.clearance)
-    dev = deviation_summary(position, ref_mean, cov, phase, regularisation=1e-9)
-    inside = np.all(np.abs(position - ref_mean) <= opt.envelope_k * std + 1e-9, axis=1)
-    conf_ell = float(stats.chi2.cdf(opt.envelope_k**2, 1))
-    p_out = probability_outside_ellipsoid(position, ref_mean, cov + 1e-9 * np.eye(d), conf_ell)
-    risk = RiskSummary(
-        max_mahalanobis=dev.max,
-        mean_mahalanobis=dev.mean,
-        per_phase_max_mahalanobis=dev.per_phase_max,
-        fraction_inside_envelope=float(inside.mean()),
-        envelope_k=opt.envelope_k,
-        max_probability_outside_envelope=float(p_out.max()),
-        max_violation_probability=float(np.minimum(1.0, p_viol).max()) if obstacles else 0.0,
-        total_violation_probability=float(min(1.0, p_viol.sum())) if obstacles else 0.0,
-        min_clearance=float(min_clear),
-        risk=float(np.max(eps)),
-    )
+    risk, check_reasons = score_trajectory(
+        t_out, position, velocity, acceleration, ref_mean, cov, phase, eps_out, obstacles,
+        clearance=opt.clearance, envelope_k=opt.envelope_k, risk_level=float(np.max(eps)), limits=limits,
+    )  # fmt: skip
+    reasons.extend(check_reasons)
 
     joints = joint_velocities = None
     if request.robot == "panda":
@@ -761,7 +809,7 @@ def plan_reference(
         if not jt.success:
             reasons.extend(jt.reasons())
         if obstacles:  # the whole arm, not only the tool point (planning.arm_planning)
-            from planning.arm_planning import refine_arm_trajectory, rescore_risk
+            from planning.arm_planning import refine_arm_trajectory
 
             arm_plan = refine_arm_trajectory(
                 t_out, position, joints, obstacles, clearance=opt.clearance + 0.01, risk=eps_out,
@@ -774,11 +822,11 @@ def plan_reference(
             joints, joint_velocities = arm_plan.joints, arm_plan.joint_velocities
             if arm_plan.changed:  # the tool follows fk(joints) in the detour windows: re-score it
                 position, velocity, acceleration = arm_plan.position, arm_plan.velocity, arm_plan.acceleration
-                risk, tool_reasons = rescore_risk(
-                    risk, t_out, position, velocity, acceleration, ref_mean, cov, phase, eps_out, obstacles,
-                    clearance=opt.clearance, limits=limits,
+                risk, tool_reasons = score_trajectory(
+                    t_out, position, velocity, acceleration, ref_mean, cov, phase, eps_out, obstacles,
+                    clearance=opt.clearance, envelope_k=opt.envelope_k, risk_level=risk.risk, limits=limits,
                 )  # fmt: skip
-                reasons.extend(tool_reasons)
+                reasons.extend(f"after the joint-space detour: {r}" for r in tool_reasons)
     timings["time_checks"] = time.perf_counter() - t4
     timings["time_total"] = sum(v for k, v in timings.items() if k.startswith("time_") and k != "time_total")
     timings["stage"] = "done"

@@ -192,7 +192,9 @@ def test_hammer_reproduction_never_feasible_and_colliding():
             start=env.mean[0],
             goal=goal,
             obstacles=(Sphere(center=tuple(c), radius=0.04),),
-            limits=Limits(velocity=0.5, acceleration=1.0, jerk=5.0),
+            # Cartesian limits the hammer motion can meet after a joint-space detour (with jerk 5 m/s³ a detour's
+            # tool path alone can exceed it, and the test would then be about the limit, not the obstacle)
+            limits=Limits(velocity=0.5, acceleration=2.0, jerk=20.0),
             robot="panda",
             dt=0.05,
         ),
