@@ -38,10 +38,12 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
@@ -88,18 +90,21 @@ _QRQP_SKIPS: dict[tuple, int] = {}
 
 
 @dataclass(frozen=True)
-class DoubleIntegrator:
-    """``n_dims``-D double integrator: state ``[p, v]`` (2·n_dims), input acceleration (n_dims).
+class IntegratorChain:
+    """``n_dims``-D chain of ``order`` integrators: state ``[p, ṗ, …, p⁽ᵒʳᵈᵉʳ⁻¹⁾]``, input ``p⁽ᵒʳᵈᵉʳ⁾`` (n_dims).
 
-    Exact zero-order-hold discretisation: ``p⁺ = p + Δt v + ½Δt² u``, ``v⁺ = v + Δt u``.
+    Exact zero-order-hold discretisation (the Taylor series terminates): block (i, j) of A is Δt^(j−i)/(j−i)! for
+    j ≥ i, block i of B is Δt^(order−i)/(order−i)!.
     """
 
     n_dims: int = 3
     linear = True
+    order: ClassVar[int] = 2
+    name: ClassVar[str] = "integrator_chain"
 
     @property
     def nx(self) -> int:
-        return 2 * self.n_dims
+        return self.order * self.n_dims
 
     @property
     def nu(self) -> int:
@@ -111,14 +116,18 @@ class DoubleIntegrator:
 
     @property
     def key(self) -> tuple:
-        return ("double_integrator", self.n_dims)
+        return (self.name, self.n_dims)
 
     def matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Discrete ``(A, B)``: A (nx, nx), B (nx, nu)."""
-        n = self.n_dims
+        n, r = self.n_dims, self.order
         eye = np.eye(n)
-        A = np.block([[eye, dt * eye], [np.zeros((n, n)), eye]])
-        B = np.vstack([0.5 * dt**2 * eye, dt * eye])
+        A = np.zeros((r * n, r * n))
+        B = np.zeros((r * n, n))
+        for i in range(r):
+            for j in range(i, r):
+                A[i * n : (i + 1) * n, j * n : (j + 1) * n] = dt ** (j - i) / math.factorial(j - i) * eye
+            B[i * n : (i + 1) * n] = dt ** (r - i) / math.factorial(r - i) * eye
         return A, B
 
     def step(self, x, u, dt: float):
@@ -128,45 +137,27 @@ class DoubleIntegrator:
 
 
 @dataclass(frozen=True)
-class TripleIntegrator:
+class DoubleIntegrator(IntegratorChain):
+    """``n_dims``-D double integrator: state ``[p, v]`` (2·n_dims), input acceleration (n_dims).
+
+    ``p⁺ = p + Δt v + ½Δt² u``, ``v⁺ = v + Δt u``.
+    """
+
+    order: ClassVar[int] = 2
+    name: ClassVar[str] = "double_integrator"
+
+
+@dataclass(frozen=True)
+class TripleIntegrator(IntegratorChain):
     """``n_dims``-D triple integrator: state ``[p, v, a]`` (3·n_dims), input jerk (n_dims).
 
     Used for trajectory *generation* under jerk limits: the solution is piecewise cubic with bounded jerk and
-    continuous acceleration, i.e. exactly a profile Ruckig can reproduce segment by segment.  Exact
-    discretisation: ``p⁺ = p + Δt v + ½Δt² a + ⅙Δt³ j``, ``v⁺ = v + Δt a + ½Δt² j``, ``a⁺ = a + Δt j``.
+    continuous acceleration, i.e. exactly a profile Ruckig can reproduce segment by segment.
+    ``p⁺ = p + Δt v + ½Δt² a + ⅙Δt³ j``, ``v⁺ = v + Δt a + ½Δt² j``, ``a⁺ = a + Δt j``.
     """
 
-    n_dims: int = 3
-    linear = True
-
-    @property
-    def nx(self) -> int:
-        return 3 * self.n_dims
-
-    @property
-    def nu(self) -> int:
-        return self.n_dims
-
-    @property
-    def position_indices(self) -> tuple[int, ...]:
-        return tuple(range(self.n_dims))
-
-    @property
-    def key(self) -> tuple:
-        return ("triple_integrator", self.n_dims)
-
-    def matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Discrete ``(A, B)``: A (nx, nx), B (nx, nu)."""
-        n = self.n_dims
-        eye, zero = np.eye(n), np.zeros((n, n))
-        A = np.block([[eye, dt * eye, 0.5 * dt**2 * eye], [zero, eye, dt * eye], [zero, zero, eye]])
-        B = np.vstack([dt**3 / 6.0 * eye, 0.5 * dt**2 * eye, dt * eye])
-        return A, B
-
-    def step(self, x, u, dt: float):
-        """One discrete step; works on numpy arrays and CasADi symbols."""
-        A, B = self.matrices(dt)
-        return ca.mtimes(A, x) + ca.mtimes(B, u) if isinstance(x, ca.MX | ca.SX) else A @ x + B @ u
+    order: ClassVar[int] = 3
+    name: ClassVar[str] = "triple_integrator"
 
 
 @dataclass(frozen=True)
@@ -178,10 +169,7 @@ class JointDoubleIntegrator(DoubleIntegrator):
     """
 
     n_dims: int = 7
-
-    @property
-    def key(self) -> tuple:
-        return ("joint_double_integrator", self.n_dims)
+    name: ClassVar[str] = "joint_double_integrator"
 
 
 @dataclass(frozen=True)
