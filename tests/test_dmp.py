@@ -6,8 +6,9 @@ import json
 
 import numpy as np
 import pytest
+from _synthetic import phased_demos
 
-from core.alignment import duration_statistics, semantic_time, time_grid
+from core.alignment import duration_statistics, time_grid
 from core.errors import NotFittedError
 from core.primitives import DMP, Constraint, StitchedDMP
 
@@ -63,23 +64,9 @@ def test_amplitude_fallback_for_flat_dimensions() -> None:
     np.testing.assert_allclose(moved[:, 1] - 1.0, dmp.rollout(s).position[0][:, 1], atol=1e-6)
 
 
-def _phased(rng: np.random.Generator, m: int = 6, dt: float = 0.01):  # type: ignore[no-untyped-def]
-    pos, bnd = [], []
-    for _ in range(m):
-        durs = np.array([0.6, 0.9, 0.5]) * rng.uniform(0.8, 1.2, 3)
-        t = np.arange(0, durs.sum(), dt)
-        b = np.searchsorted(t, np.cumsum(durs)[:-1])
-        ph, s = semantic_time(t.size, b)
-        u = ph + s
-        y = np.stack([np.sin(1.3 * u) * rng.normal(1, 0.1), 0.5 * np.cos(u)], 1) + rng.normal(0, 0.05, 2)
-        pos.append(y + rng.normal(0, 0.002, y.shape))
-        bnd.append(b)
-    return pos, bnd
-
-
 def test_chained_dmp_is_c1_and_its_monte_carlo_band_respects_the_constraints() -> None:
     rng = np.random.default_rng(SEED)
-    pos, bnd = _phased(rng)
+    pos, bnd = phased_demos(rng, m=6)
     dur = duration_statistics([p.shape[0] for p in pos], bnd, 0.01).mean
     model = StitchedDMP(15, n_samples=32, random_state=SEED).fit(pos, bnd, dur)
     for scale in (1.0, 1.7):

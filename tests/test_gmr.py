@@ -6,9 +6,10 @@ import json
 
 import numpy as np
 import pytest
+from _synthetic import phased_demos
 from scipy import stats
 
-from core.alignment import duration_statistics, semantic_time, time_grid
+from core.alignment import duration_statistics, time_grid
 from core.errors import ConfigurationError, NotFittedError
 from core.primitives import GMR, StitchedGMR
 
@@ -108,23 +109,9 @@ def test_round_trip_and_errors() -> None:
         g.predict(np.zeros((3, 2)))
 
 
-def _phased(rng: np.random.Generator, m: int = 8, dt: float = 0.01):  # type: ignore[no-untyped-def]
-    pos, bnd = [], []
-    for _ in range(m):
-        durs = np.array([0.6, 0.9, 0.5]) * rng.uniform(0.8, 1.2, 3)
-        t = np.arange(0, durs.sum(), dt)
-        b = np.searchsorted(t, np.cumsum(durs)[:-1])
-        ph, s = semantic_time(t.size, b)
-        u = ph + s
-        y = np.stack([np.sin(1.3 * u) * rng.normal(1, 0.1), 0.5 * np.cos(u)], 1) + rng.normal(0, 0.05, 2)
-        pos.append(y + rng.normal(0, 0.002, y.shape))
-        bnd.append(b)
-    return pos, bnd
-
-
 def test_stitched_gmr_is_smooth_across_boundaries_and_passes_constraints() -> None:
     rng = np.random.default_rng(SEED + 5)
-    pos, bnd = _phased(rng)
+    pos, bnd = phased_demos(rng, m=8)
     dur = duration_statistics([p.shape[0] for p in pos], bnd, 0.01).mean
     model = StitchedGMR(4, random_state=SEED).fit(pos, bnd, dur)
     t, ph, s = time_grid(dur, 0.0005)
