@@ -956,6 +956,7 @@ def _figures(out: Path, uav_run: SuiteRun, curves: dict[str, list[dict]]) -> lis
         persistence_threshold,
         spline_reconstruction,
     )
+    from core.plotting import plot_semantic_alignment
     from core.primitives.dmp import DMP
     from core.primitives.gmr import GMR
 
@@ -1005,23 +1006,16 @@ def _figures(out: Path, uav_run: SuiteRun, curves: dict[str, list[dict]]) -> lis
     plt.close(fig)
     files.append("fig10_overlay_features.png")
 
-    # Fig. 11: speed on physical vs semantic time
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4))
-    bounds = uav_run.detections[OURS].boundaries
-    for p, b in zip(prepared, bounds):
-        speed = np.linalg.norm(p.velocity, axis=1)
-        ax[0].plot(p.t, speed, lw=0.6)
-        phase, s = semantic_time(p.n_samples, ev.sanitise(b, p.n_samples))
-        ax[1].plot(phase + s, speed, lw=0.6)
-    for k in range(1, data.n_phases):
-        ax[1].axvline(k, color="k", ls="--", lw=0.8)
-    ax[0].set_title("(a) speed vs physical time")
-    ax[0].set_xlabel("t (s)")
-    ax[1].set_title("(b) speed vs semantic time (HSMM phase + s)")
-    ax[1].set_xlabel("phase index + s")
-    fig.tight_layout()
-    fig.savefig(out / "fig11_semantic_time.png", dpi=90)
-    plt.close(fig)
+    # Fig. 11: speed on physical vs semantic time (the pipeline's own figure, core.plotting)
+    bounds = [ev.sanitise(b, p.n_samples) for p, b in zip(prepared, uav_run.detections[OURS].boundaries)]
+    semantic = [np.add(*semantic_time(p.n_samples, b)) for p, b in zip(prepared, bounds)]
+    plot_semantic_alignment(
+        out / "fig11_semantic_time.png",
+        [p.t for p in prepared],
+        [np.linalg.norm(p.velocity, axis=1) for p in prepared],
+        bounds,
+        semantic,
+    )
     files.append("fig11_semantic_time.png")
 
     # Fig. 12: keyframe count and reconstruction error vs α
