@@ -60,7 +60,13 @@ from core.alignment import resample_on_semantic_nodes, semantic_time
 from core.demos import PreparedDemonstration, prepare
 from core.metrics import boundary_scores, boundary_tolerance, coverage_rate
 from core.primitives.promp import ProMP
-from core.segmentation import EQUAL_WEIGHTS, SegmentationInputs, build_inputs, keyframe_boundaries
+from core.segmentation import (
+    DEFAULT_OBSERVATION,
+    EQUAL_WEIGHTS,
+    SegmentationInputs,
+    build_inputs,
+    keyframe_boundaries,
+)
 from core.selection import select_n_phases
 
 __all__ = ["main", "Profile", "PROFILES", "run"]
@@ -795,7 +801,9 @@ def selection_study(
     inputs = build_inputs(prepared)
     obs, keys = _observations(inputs)
     pos = [p.positions for p in prepared]
-    hsmm = dict(profile.hsmm, random_state=seed)
+    # the shortest phase and the least-squares keyframe initialisation of core.segmentation.segment
+    d_min = max(1, min(boundary_tolerance(data.dt), min(inputs.lengths) // (2 * max(profile.n_values))))
+    hsmm = dict(profile.hsmm, random_state=seed, min_duration=d_min)
     res: dict[str, Any] = {"AE-only": [], "BIC-only": [], "Joint": [], "curves": [], "truth": []}
     for _, train, test in folds:
         true_bar = np.mean(np.stack([data.boundaries[i] for i in train]), axis=0)
@@ -807,7 +815,8 @@ def selection_study(
             dt=data.dt,
             hsmm_options=hsmm,
             init_boundaries=lambda n, train=train: [
-                keyframe_boundaries(keys[i], prepared[i].n_samples, n) for i in train
+                keyframe_boundaries(keys[i], prepared[i].n_samples, n, inputs.base_observations[i], d_min)
+                for i in train
             ],
         )
         res["curves"].append(
@@ -1208,14 +1217,15 @@ pooled SD; BCa 95 % CIs with {bootstrap} resamples.
 budget so the run fits its time limit) and reused by the ablations that keep w\\*.  Table 6 is computed in-sample on
 the whole suite (each variant fitted on all demonstrations), not under LOSO as in the paper — a budget decision.
 - HMM = `core.hsmm.HSMM(duration="geometric")`, left-to-right; HSMM = the default gamma durations.  HSMM options of
-this profile: {hsmm}.
+this profile: {hsmm}.  Observations o_t of every pipeline method: the library default {observation}
+(`core.segmentation`), the least-squares keyframe initialisation.
 """
 
 
 def _conventions(profile: Profile) -> str:
     """The report's conventions paragraph, one bullet per line."""
     text = _CONVENTIONS.format(bootstrap=profile.bootstrap, calibration=profile.calibration,
-                               hsmm=profile.hsmm or "library defaults")
+                               hsmm=profile.hsmm or "library defaults", observation=DEFAULT_OBSERVATION)
     bullets = [b.replace("\n", " ").strip() for b in text.strip().split("\n- ")]
     return "\n".join(b if b.startswith("- ") else "- " + b for b in bullets)
 

@@ -78,7 +78,11 @@ def _stage_times(inputs: Any, weights: np.ndarray, n_phases: int, hsmm_options: 
     out["saliency"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     keyframes = [extract_keyframes(s, d.positions) for s, d in zip(scores, inputs.demos)]
-    init = [keyframe_boundaries(k.indices, T, n_phases) for k, T in zip(keyframes, inputs.lengths)]
+    d_min = int(hsmm_options.get("min_duration", 1))
+    init = [  # the least-squares rule of core.segmentation.align
+        keyframe_boundaries(k.indices, X.shape[0], n_phases, X, d_min)
+        for k, X in zip(keyframes, inputs.base_observations)
+    ]
     out["keyframes"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     obs = inputs.observations(weights, scores=scores)

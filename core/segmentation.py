@@ -11,51 +11,48 @@ The pipeline is split so that the weight calibration of Sec 2.2.4 can re-run onl
 3. :func:`segment`: the whole chain, with model selection over N (:mod:`core.selection`) and optional weight
    learning (:func:`core.calibration.calibrate_weights`).
 
-Observations o_t (Sec 2.3.1; our choice, configurable with ``observation=``).  Available parts:
-``"positions"`` (smoothed P̃, d columns), ``"velocity"`` (its central-difference velocity, d columns),
-``"features"`` (the four min–max-normalised descriptors speed, acceleration, curvature, DCR), ``"speed"``
-(only the first of them), ``"saliency"`` (the fused Score(t; w)) and ``"channels"`` (the demonstrations' extra
-channels, e.g. orientation).  Every column is standardised with the mean and standard deviation pooled over all
-demonstrations (so demonstrations stay comparable; a constant column gets std 1).  The default is
-``("positions", "saliency", "channels")``:
+Observations o_t (Sec 2.3.1: "kinematic descriptors … and any available modalities (pose, …)"; our choice,
+configurable with ``observation=``).  Available parts: ``"positions"`` (smoothed P̃, d columns), ``"velocity"``
+(its central-difference velocity, d columns), ``"features"`` (the four min–max-normalised descriptors speed,
+acceleration, curvature, DCR), ``"speed"`` (only the first of them), ``"saliency"`` (the fused Score(t; w)) and
+``"channels"`` (the demonstrations' extra channels, e.g. orientation or force).  Every column is standardised with
+the mean and standard deviation pooled over all demonstrations (so demonstrations stay comparable; a constant
+column gets std 1); :func:`observation_columns` is the one place the raw columns are made.  The default is
+``("positions", "velocity", "saliency", "channels")``:
 
-- positions carry *where* a phase happens, which is what aligns phases across demonstrations;
+- positions carry *where* a phase happens, velocity *how* the demonstrator moves there: a dwell has v ≈ 0 and a
+  move a roughly constant heading, which a Gaussian per phase separates, while a moving phase spans a range of
+  positions that one Gaussian fits badly (with positions alone EM gains likelihood by splitting a move and
+  merging the short phases next to it);
 - the saliency column makes the alignment itself depend on w (besides the keyframe initialisation), which the
   weight calibration of Sec 2.2.4 needs — with only keyframe-initialised EM, w would matter only through a
   local optimum;
-- speed is not in the default: it does separate moving from dwelling, but with a Gaussian per phase it also
-  makes every acceleration and settling ramp its own state, so BIC(N) keeps falling and the selected N
-  over-segments (on data sampled from a known 4-phase HSMM, N* = 6 with speed, 4 without);
 - all four descriptors *and* the saliency would make the saliency an exact linear combination of other columns
   — a singular full covariance held up only by the δI floor — so if you add "features", drop "saliency" or
   use ``covariance="diag"``.
 
-Known weakness of the default, and the opt-in remedy.  On simulated kinematic tasks whose phases alternate
-moves and dwells (``benchmarks.domains`` UAV/AV/Manip) a moving phase spans a large range of positions that one
-Gaussian fits badly, so EM gains likelihood by splitting it and merging the short phases next to it, while
-motion vs dwell — what defines those phases — is barely visible.  EM started from the ground-truth boundaries
-reaches a *higher* likelihood than EM from the keyframe initialisation on most of these suites, so the failure
-is largely a poor starting basin, not only a misfit model.  ``observation=("positions", "velocity",
-"saliency", "channels")`` with ``keyframe_init="least-squares"`` addresses both: a dwell has v ≈ 0 and a move
-a roughly constant velocity, and the initial phases are then already "one dwell" or "one move".  On small
-suites (2 subjects × 3 demonstrations, UAV and Manip at 50 Hz, AV at 10 Hz, seeds 0–2, N given) it raised the
-mean boundary F1@δ from 0.01 / 0.38 / 0.00 (UAV / AV / Manip) to 0.29 / 0.63 / 0.39 and cut the mean absolute
-boundary error from 1.44 / 1.54 / 1.12 s to 0.81 / 0.51 / 0.76 s (not uniformly: AV seed 0 has F1 0.57 →
-0.37).  It is not the default because (i) the selection of N (``n_phases="auto"``) is not validated with
-velocity columns: N* = 7 instead of 4 on data sampled from a known 4-phase HSMM and 6 on the hammer
-demonstrations (3–5 expected), 3 and 5 on the small Manip and AV suites with 6 true phases (the default gives
-5 and 4); and (ii) :class:`core.skill` rebuilds observations for new demonstrations from the part names
-and does not know "velocity" yet.
+What the default was chosen on (N given; boundary F1@δ, δ = max(5 frames, 0.2 s)).  Small simulated suites
+(``benchmarks.domains``, 2 subjects × 3 demonstrations, UAV and Manip at 50 Hz, AV at 10 Hz, seeds 0–2), mean F1
+UAV / AV / Manip: positions alone with the equal-split initialisation 0.01 / 0.39 / 0.00; positions + velocity with
+the least-squares initialisation (the default) 0.29 / 0.63 / 0.39; velocity without positions 0.33 / 0.69 / 0.51.
+Against the ICSC-HMM hand labels (wiping / grating / peeling, :mod:`benchmarks.realdata`): 0.25 / 0.17 / 0.28,
+0.63 / 0.50 / 0.24 and 0.50 / 0.83 / 0.24.  Velocity without positions is not the default because it fails
+where phases differ by place more than by motion: on the min-jerk waypoint demonstrations of ``tests/test_skill``
+it merges two moves into one phase (boundaries [69, 97] against the true [73, 153]; with positions [69, 136]).
+Known weakness: automatic N (``n_phases="auto"``) with velocity columns under-selects on the small simulated
+suites (N* = 4, 5, 3 with 6 true phases) and over-selects on data whose samples jump between phase means (N* = 7
+of 4 on the known-HSMM samples of ``tests/test_segmentation``, whose velocity is a spike train — those tests use
+``observation=("positions", "saliency")``, the model that generated them).
 
 Initial boundaries from keyframes (:func:`keyframe_boundaries`).  Each demonstration's keyframes K = {t_1 < …
 < t_K} are candidate phase boundaries; we choose N − 1 of them, in order, by dynamic programming.  With
-``keyframe_init="equal-split"`` (the default) they are the keyframes closest (in total absolute distance) to
-the equal-split positions k·T/N, k = 1..N − 1: the prior "phase k of every demonstration occupies the same
-fraction of it", with the keyframes moving each boundary onto a nearby salient event.  With
-``keyframe_init="least-squares"`` they minimise the total within-phase squared deviation of the w-independent
-observation columns (everything but the saliency; no piece shorter than D_min) — the hard-assignment,
-isotropic version of the Gaussian emission fit that EM then refines; w still acts through which keyframes
-exist.  (When there are no w-independent columns the equal-split rule is used.)  With fewer than N − 1
+``keyframe_init="least-squares"`` (the default) they minimise the total within-phase squared deviation of the
+w-independent observation columns (everything but the saliency; no piece shorter than D_min) — the
+hard-assignment, isotropic version of the Gaussian emission fit that EM then refines; w still acts through which
+keyframes exist.  With ``keyframe_init="equal-split"`` (and whenever there are no w-independent columns) they are
+the keyframes closest (in total absolute distance) to the equal-split positions k·T/N, k = 1..N − 1: the prior
+"phase k of every demonstration occupies the same fraction of it", with the keyframes moving each boundary onto a
+nearby salient event.  With fewer than N − 1
 keyframes the missing boundaries are the equal-split positions farthest from every keyframe.
 :class:`core.hsmm.HSMM` also restarts once from the equal split (``equal_split_restart``) and keeps the restart
 with the best likelihood.  EM then refines all boundaries jointly.
@@ -99,6 +96,7 @@ __all__ = [
     "PhaseDuration",
     "Segmentation",
     "build_inputs",
+    "observation_columns",
     "keyframe_boundaries",
     "align",
     "segment",
@@ -107,7 +105,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 OBSERVATION_PARTS = ("positions", "velocity", "features", "speed", "saliency", "channels")
-DEFAULT_OBSERVATION: tuple[str, ...] = ("positions", "saliency", "channels")
+DEFAULT_OBSERVATION: tuple[str, ...] = ("positions", "velocity", "saliency", "channels")
 EQUAL_WEIGHTS = np.full(4, 0.25)
 KEYFRAME_INITS = ("equal-split", "least-squares")
 
@@ -165,6 +163,39 @@ class SegmentationInputs:
         return [np.concatenate([b, s], axis=1) for b, s in zip(self.base_observations, sal)]
 
 
+def observation_columns(
+    part: str,
+    demo: PreparedDemonstration,
+    features: FeatureStreams,
+    *,
+    weights: np.ndarray | Sequence[float] | None = None,
+    channels: Sequence[str] = (),
+) -> np.ndarray | None:
+    """The raw (not yet standardised) columns of one observation part for one prepared demonstration.
+
+    ``features`` are the demonstration's :func:`core.features.kinematic_features`; ``weights`` is w for the
+    ``"saliency"`` part; ``channels`` names the extra channels of the ``"channels"`` part, in column order.
+    Returns None for ``"channels"`` when there are none.  The one place observation columns are made: the
+    segmentation here and :class:`core.skill.ObservationModel` (new demonstrations) both call it.
+    """
+    if part == "positions":
+        return np.asarray(demo.positions, dtype=float)
+    if part == "velocity":
+        return np.asarray(demo.velocity, dtype=float)
+    if part == "features":
+        return np.asarray(features.normalised, dtype=float)
+    if part == "speed":
+        return np.asarray(features.normalised[:, :1], dtype=float)
+    if part == "saliency":
+        w = EQUAL_WEIGHTS if weights is None else validate_weights(weights)
+        return np.asarray(fuse(features.normalised, w), dtype=float)[:, None]
+    if part == "channels":
+        if not channels:
+            return None
+        return np.concatenate([np.asarray(demo.channels[k], dtype=float) for k in channels], axis=1)
+    raise ConfigurationError(f"unknown observation part {part!r}; use one of {OBSERVATION_PARTS}")
+
+
 def build_inputs(
     demos: Sequence[Demonstration] | Sequence[PreparedDemonstration],
     *,
@@ -206,22 +237,13 @@ def build_inputs(
         prepared = prepare(items, **preprocess_options)  # type: ignore[arg-type]
     dt = float(prepared[0].dt)
     features = [kinematic_features(p.positions, p.dt, v_min=v_min) for p in prepared]
+    channels = tuple(sorted(prepared[0].channels))
     blocks: list[list[np.ndarray]] = [[] for _ in prepared]
     used: list[str] = []
     for part in [p for p in OBSERVATION_PARTS if p in parts and p != "saliency"]:
-        if part == "positions":
-            cols = [p.positions for p in prepared]
-        elif part == "velocity":
-            cols = [p.velocity for p in prepared]
-        elif part == "features":
-            cols = [np.asarray(f.normalised) for f in features]
-        elif part == "speed":
-            cols = [np.asarray(f.normalised[:, :1]) for f in features]
-        else:
-            names = sorted(prepared[0].channels)
-            if not names:
-                continue  # no extra channels in these demonstrations
-            cols = [np.concatenate([p.channels[k] for k in names], axis=1) for p in prepared]
+        cols = [observation_columns(part, p, f, channels=channels) for p, f in zip(prepared, features)]
+        if cols[0] is None:
+            continue  # no extra channels in these demonstrations
         used.append(part)
         for m, c in enumerate(_standardise([np.asarray(c, dtype=float) for c in cols])):
             blocks[m].append(c)
@@ -409,7 +431,7 @@ def align(
     *,
     keyframe_options: dict[str, Any] | None = None,
     callback: Callable[..., Any] | None = None,
-    keyframe_init: str = "equal-split",
+    keyframe_init: str = "least-squares",
     **hsmm_options: Any,
 ) -> Alignment:
     """Align all demonstrations for one weight vector w and one N (what an SOD objective evaluates).
@@ -522,7 +544,7 @@ def segment(
     observation: Sequence[str] = DEFAULT_OBSERVATION,
     keyframe_options: dict[str, Any] | None = None,
     preprocess_options: dict[str, Any] | None = None,
-    keyframe_init: str = "equal-split",
+    keyframe_init: str = "least-squares",
     **hsmm_options: Any,
 ) -> Segmentation:
     """Demonstrations → phases: prepare, saliency, keyframes, HSMM alignment, selection of N, optional w

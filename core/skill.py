@@ -159,21 +159,9 @@ class ObservationModel:
     @staticmethod
     def _raw_columns(part: str, demo: PreparedDemonstration, feats: Any, weights: np.ndarray,
                      channels: Sequence[str]) -> np.ndarray | None:
-        from core.features import fuse
+        from core.segmentation import observation_columns
 
-        if part == "positions":
-            return np.asarray(demo.positions, dtype=float)
-        if part == "features":
-            return np.asarray(feats.normalised, dtype=float)
-        if part == "speed":
-            return np.asarray(feats.normalised[:, :1], dtype=float)
-        if part == "channels":
-            if not channels:
-                return None
-            return np.concatenate([demo.channels[k] for k in channels], axis=1).astype(float)
-        if part == "saliency":
-            return np.asarray(fuse(feats.normalised, weights), dtype=float)[:, None]
-        raise ConfigurationError(f"unknown observation part {part!r}")
+        return observation_columns(part, demo, feats, weights=weights, channels=channels)
 
     @classmethod
     def from_training(

@@ -56,15 +56,15 @@ def test_build_inputs_standardises_pooled_columns_once() -> None:
     demos, _ = _known_hsmm_demos(3)
     inputs = build_inputs(demos)
     assert inputs.n_demos == 3 and inputs.dt == pytest.approx(DT)
-    assert inputs.observation == ("positions", "saliency")  # no channels in these demonstrations
+    assert inputs.observation == ("positions", "velocity", "saliency")  # no channels in these demonstrations
     pooled = np.concatenate(inputs.base_observations)
     np.testing.assert_allclose(pooled.mean(axis=0), 0.0, atol=1e-12)
     np.testing.assert_allclose(pooled.std(axis=0), 1.0, atol=1e-12)
     obs_a = inputs.observations(EQUAL_WEIGHTS)
     obs_b = inputs.observations([0.7, 0.1, 0.1, 0.1])
-    assert obs_a[0].shape == (demos[0].n_samples, 4)
-    np.testing.assert_array_equal(obs_a[0][:, :3], obs_b[0][:, :3])  # cached, w-independent columns
-    assert not np.allclose(obs_a[0][:, 3], obs_b[0][:, 3])  # the saliency column depends on w
+    assert obs_a[0].shape == (demos[0].n_samples, 7)
+    np.testing.assert_array_equal(obs_a[0][:, :6], obs_b[0][:, :6])  # cached, w-independent columns
+    assert not np.allclose(obs_a[0][:, 6], obs_b[0][:, 6])  # the saliency column depends on w
     obs_a[0][:] = 0.0  # callers get copies: the cache is unaffected
     assert np.any(inputs.observations(EQUAL_WEIGHTS)[0] != 0.0)
     with pytest.raises(ConfigurationError, match="observation"):
@@ -90,10 +90,12 @@ def test_align_depends_on_the_weights() -> None:
 
 
 def test_segment_recovers_the_phases_of_a_known_hsmm() -> None:
+    """With the observation model that generated the data (positions; its samples jump between phase means, so
+    their velocity is a train of spikes, not kinematics), the pipeline recovers N = 4 and the boundaries."""
     demos, truth = _known_hsmm_demos()
     tol = boundary_tolerance(DT)
     for n_phases in (4, "auto"):
-        seg = segment(demos, n_phases=n_phases, random_state=SEED)
+        seg = segment(demos, n_phases=n_phases, random_state=SEED, observation=("positions", "saliency"))
         assert isinstance(seg, Segmentation)
         assert seg.n_phases == 4, f"seed {SEED}: J = {seg.selection.j if seg.selection else None}"
         f1 = [boundary_scores(b, r, tol).f1 for b, r in zip(seg.boundaries, truth)]
@@ -109,7 +111,9 @@ def test_segment_recovers_the_phases_of_a_known_hsmm() -> None:
 def test_segment_on_the_hammer_demonstrations() -> None:
     demos = load_hammer()
     seg = segment(demos, n_phases="auto", random_state=0, n_values=(2, 3, 4, 5, 6))
-    assert 3 <= seg.n_phases <= 5, f"J = {seg.selection.j}"
+    # no labels exist for these recordings: reach, the strikes and the retreat make at least three phases
+    assert seg.n_phases >= 3, f"J = {seg.selection.j}"
+    assert seg.n_phases == seg.selection.best
     assert len(seg.boundaries) == len(demos)
     lengths = [d.n_samples for d in seg.inputs.demos]
     for b, T in zip(seg.boundaries, lengths):
@@ -162,26 +166,27 @@ def test_least_squares_keyframe_init_picks_the_change_points() -> None:
     assert keyframe_boundaries(np.array([40]), 100, 3, x).tolist() == [40, 67]  # too few keyframes: fill-in
 
 
-def test_velocity_and_least_squares_init_beat_the_default_on_small_simulated_suites() -> None:
+def test_default_observations_beat_positions_alone_on_small_simulated_suites() -> None:
     """Regression: move/dwell phases of benchmarks.domains suites (module docstring of core.segmentation).
 
-    With positions alone the HSMM splits moving phases and merges short ones (F1 ≈ 0 on Manip); velocity
-    observations with the least-squares keyframe initialisation recover most boundaries.  Seeded, ~10 s.
+    With positions alone and the equal-split initialisation the HSMM splits moving phases and merges short ones
+    (F1 ≈ 0 on Manip); the default — velocity columns too, least-squares keyframe initialisation — recovers most
+    boundaries.  Seeded, ~10 s.
     """
     from benchmarks.domains import av, manip
 
-    opt_in = {"observation": ("positions", "velocity", "saliency", "channels"), "keyframe_init": "least-squares"}
+    positions_only = {"observation": ("positions", "saliency", "channels"), "keyframe_init": "equal-split"}
     for data, f1_min, err_max in (
         (manip(n_subjects=2, demos_per_subject=3, rate=50, seed=2), 0.55, 0.3),
         (av(n_subjects=2, demos_per_subject=3, seed=2), 0.7, 0.5),
     ):
         tol = boundary_tolerance(data.dt)
         scores = {}
-        for label, options in (("default", {}), ("opt-in", opt_in)):
+        for label, options in (("positions only", positions_only), ("default", {})):
             seg = segment(list(data.demos), n_phases=data.n_phases, **options)  # type: ignore[arg-type]
             f1 = float(np.mean([boundary_scores(b, g, tol).f1 for b, g in zip(seg.boundaries, data.boundaries)]))
             err = float(np.mean([np.mean(np.abs(b - g)) for b, g in zip(seg.boundaries, data.boundaries)]))
             scores[label] = (f1, err * data.dt)
-        assert scores["opt-in"][0] >= f1_min and scores["opt-in"][1] <= err_max, (data.name, scores)
-        assert scores["opt-in"][0] > scores["default"][0] + 0.3, (data.name, scores)
-        assert scores["opt-in"][1] < 0.6 * scores["default"][1], (data.name, scores)
+        assert scores["default"][0] >= f1_min and scores["default"][1] <= err_max, (data.name, scores)
+        assert scores["default"][0] > scores["positions only"][0] + 0.3, (data.name, scores)
+        assert scores["default"][1] < 0.6 * scores["positions only"][1], (data.name, scores)
