@@ -27,10 +27,12 @@ result does not depend on the executor.
 
 Cost.  Feature streams are computed once (:class:`core.segmentation.SegmentationInputs` caches them); each call
 re-runs only saliency fusion, keyframes, the HSMM with the objective's options and Viterbi.  The default
-(``DEFAULT_OBJECTIVE_HSMM_OPTIONS``: one restart, ``max_iter=1``) is the paper's "one forward–backward/decoding
-pass per demonstration": the HSMM is initialised from the keyframe segmentation of that w, evaluated once, and
-decoded; the final alignment after calibration runs the full EM.  ``n_calls`` and ``time_per_call`` (mean wall time of
-one J evaluation, measured where it runs) are reported, together with the wall time of the whole calibration.
+(``DEFAULT_OBJECTIVE_HSMM_OPTIONS``: one restart, ``max_iter=0``) is the paper's "one forward–backward/decoding
+pass per demonstration" without the forward–backward: the HSMM is initialised from the keyframe segmentation of
+that w and decoded — the likelihood a forward–backward pass would add is not part of J(w), and one E-step
+without its M-step leaves the parameters, hence the decoding, unchanged (tested).  The final alignment after
+calibration runs the full EM.  ``n_calls`` and ``time_per_call`` (mean wall time of one J evaluation, measured
+where it runs) are reported, together with the wall time of the whole calibration.
 """
 
 from __future__ import annotations
@@ -61,7 +63,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: HSMM options of one objective evaluation (merged under the caller's ``hsmm_options``).
-DEFAULT_OBJECTIVE_HSMM_OPTIONS: dict[str, Any] = {"n_init": 1, "max_iter": 1}
+DEFAULT_OBJECTIVE_HSMM_OPTIONS: dict[str, Any] = {"n_init": 1, "max_iter": 0}
 
 #: J of a candidate whose alignment fails (e.g. a demonstration too short for its keyframes).
 FAILED_OBJECTIVE = 1e3

@@ -147,3 +147,27 @@ def test_the_worker_payload_survives_pickling(noisy_inputs) -> None:  # type: ig
     equal_sod, _ = sod_objective(noisy_inputs, np.full(4, 0.25), N_PHASES, hsmm_options={**FAST, "random_state": SEED})
     assert sod == pytest.approx(equal_sod) and seconds > 0
     assert j == pytest.approx(sod / position_scale(noisy_inputs) + 0.01 * 0.25)
+
+
+def test_the_objective_decodes_from_the_initialisation_without_an_e_step() -> None:
+    """max_iter=0 (the objective's default) decodes exactly what max_iter=1 did: one E-step without its M-step
+    leaves the initial parameters in place, so J(w) is unchanged and the forward–backward pass is saved."""
+    from core.calibration import DEFAULT_OBJECTIVE_HSMM_OPTIONS
+    from core.hsmm import HSMM
+    from core.segmentation import build_inputs
+
+    assert DEFAULT_OBJECTIVE_HSMM_OPTIONS["max_iter"] == 0
+    inputs = build_inputs(_demos(4, 300, N_PHASES, SEED))
+    w = np.array([0.4, 0.3, 0.2, 0.1])
+    j0, b0 = sod_objective(inputs, w, N_PHASES, hsmm_options={"n_init": 1, "max_iter": 0})
+    j1, b1 = sod_objective(inputs, w, N_PHASES, hsmm_options={"n_init": 1, "max_iter": 1})
+    assert j0 == j1
+    for a, b in zip(b0, b1):
+        np.testing.assert_array_equal(a, b)
+    obs = inputs.observations(w)
+    model = HSMM(N_PHASES, n_init=1, max_iter=0).fit(obs)
+    assert np.isnan(model.log_likelihood_) and model.n_iter_ == 0
+    with pytest.raises(ConfigurationError, match="n_init=1"):
+        HSMM(N_PHASES, n_init=2, max_iter=0).fit(obs)
+    with pytest.raises(ConfigurationError, match="non-negative"):
+        HSMM(N_PHASES, max_iter=-1).fit(obs)

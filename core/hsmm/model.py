@@ -12,6 +12,9 @@ demonstration, sums the state posteriors (Eq 15), duration and transition poster
 sufficient statistics, and applies the M-step (Eq 17).  The log-likelihood is recorded at every E-step
 (``log_likelihood_history_``, non-decreasing) and EM stops when its increase per observation falls below
 ``tol`` or after ``max_iter`` E-steps; the parameters kept are those whose likelihood was last evaluated.
+``max_iter=0`` (with ``n_init=1``) only initialises: the parameters are those estimated from the initial
+segmentation, no E-step runs and ``log_likelihood_`` is NaN — what a caller that only decodes needs (the weight
+calibration's objective, :mod:`core.calibration`).
 
 Initialisation.  From an initial segmentation of each demonstration into N consecutive pieces —
 ``init_boundaries`` (the caller builds them from keyframes, see
@@ -160,7 +163,7 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
     tol : float
         Convergence threshold on the log-likelihood increase per observation.
     max_iter : int
-        Maximum number of EM iterations per restart.
+        Maximum number of EM iterations per restart; 0 (only with ``n_init=1``) initialises without EM.
     """
 
     def __init__(
@@ -239,8 +242,12 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
             raise ConfigurationError(f"reg_covar must be non-negative, got {self.reg_covar}")
         if self.n_init < 1:
             raise ConfigurationError(f"n_init must be at least 1, got {self.n_init}")
-        if self.max_iter < 1:
-            raise ConfigurationError(f"max_iter must be at least 1, got {self.max_iter}")
+        if self.max_iter < 0:
+            raise ConfigurationError(f"max_iter must be non-negative, got {self.max_iter}")
+        if self.max_iter == 0 and self.n_init != 1:
+            raise ConfigurationError(
+                f"max_iter=0 only initialises, so restarts cannot be compared; use n_init=1 (got {self.n_init})"
+            )
         if not self.tol >= 0:
             raise ConfigurationError(f"tol must be non-negative, got {self.tol}")
 
@@ -541,9 +548,9 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
                 callback("init", restart=restart, max_duration=d_max, decimation=r)
             self._init_params(Xs, bnd)
             history, converged = self._em(Xs, total, restart, callback)
-            final = history[-1] if history else -np.inf
+            final = history[-1] if history else (np.nan if self.max_iter == 0 else -np.inf)
             restart_scores.append(final)
-            if best is None or final > best["log_likelihood"]:
+            if best is None or final > best["log_likelihood"]:  # max_iter = 0: one restart, kept
                 best = {
                     "log_likelihood": final,
                     "history": history,
@@ -566,7 +573,7 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
         self.n_iter_ = len(self.log_likelihood_history_)
         self.restart_log_likelihoods_ = restart_scores
         self.n_samples_fit_ = int(total)
-        if not np.isfinite(self.log_likelihood_):
+        if self.max_iter > 0 and not np.isfinite(self.log_likelihood_):
             raise DemonstrationError(
                 "no segmentation of the demonstrations has positive likelihood; increase max_duration "
                 "or reduce n_states"
