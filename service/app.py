@@ -18,7 +18,7 @@ from typing import Any
 from fastapi import APIRouter, Depends, FastAPI
 from starlette.concurrency import run_in_threadpool
 
-from service.api.deps import ServiceState, require_api_key
+from service.api.deps import ServiceState, require_api_key, settings_for_app
 from service.api.errors import install_error_handlers
 from service.api.middleware import BodySizeLimit
 from service.api.routes import health, jobs, risk, simulations, skills, trajectories
@@ -35,8 +35,7 @@ API_VERSION = "v1"
 
 
 def _settings_for(app: FastAPI) -> Settings:
-    factory = app.dependency_overrides.get(get_settings, get_settings)
-    return factory()
+    return settings_for_app(app)
 
 
 def _build_state(settings: Settings) -> ServiceState:

@@ -13,6 +13,7 @@ below are module-level (importable by spawned workers) and take and return plain
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import multiprocessing
@@ -40,6 +41,7 @@ __all__ = [
     "ComputePool",
     "ComputeUnavailable",
     "plan_task",
+    "plan_and_store_task",
     "envelope_task",
     "score_task",
     "simulate_task",
@@ -92,8 +94,12 @@ def _load_skill(ref: Mapping[str, Any]) -> Any:
 
 
 def _guard(fn: Callable[..., Any], *args: Any) -> dict[str, Any]:
+    from service.store import UnknownSkillError
+
     try:
         return {"ok": fn(*args)}
+    except UnknownSkillError as exc:
+        return {"error": "gone", "message": str(exc), "reasons": []}
     except CadenceError as exc:
         kind = next((k for cls, k in _ERROR_KINDS.items() if isinstance(exc, cls)), "configuration")
         return {"error": kind, "message": str(exc), "reasons": list(getattr(exc, "reasons", []) or [])}
@@ -164,6 +170,29 @@ def _plan(ref: Mapping[str, Any], request: Mapping[str, Any], default_robot: str
 def plan_task(ref: Mapping[str, Any], request: Mapping[str, Any], default_robot: str | None) -> dict[str, Any]:
     """Plan an executable trajectory for a stored skill: ``{"json": text, "feasible": bool, "reasons": [...]}``."""
     return _guard(_plan, ref, request, default_robot)
+
+
+def _plan_and_store(ref: Mapping[str, Any], request: Mapping[str, Any], default_robot: str | None) -> dict[str, Any]:
+    from service.jobs import _worker_store
+
+    out = _plan(ref, request, default_robot)
+    if out["feasible"]:
+        out["id"], out["created_at"] = _worker_store(str(ref["database_url"])).save_trajectory(
+            str(ref["skill_id"]), request, out["json"]
+        )
+    return out
+
+
+def plan_and_store_task(
+    ref: Mapping[str, Any], request: Mapping[str, Any], default_robot: str | None
+) -> dict[str, Any]:
+    """:func:`plan_task`, and a feasible trajectory is stored by the worker: ``id`` and ``created_at`` are added.
+
+    Storing here rather than in the server keeps the insert (and its thread-pool hop) off the server's event loop;
+    the row is committed before the answer is sent, so the trajectory can be read back as soon as the client has
+    its id.  An infeasible plan is not stored (the server answers 422 with its reasons).
+    """
+    return _guard(_plan_and_store, ref, request, default_robot)
 
 
 def _phase_summaries(t: np.ndarray, phase: np.ndarray, std: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> list:
@@ -424,6 +453,10 @@ def raise_task_error(result: Mapping[str, Any]) -> Any:
         raise DemonstrationError(message)
     if kind == "not_fitted":
         raise NotFittedError(message)
+    if kind == "gone":
+        from service.store import UnknownSkillError
+
+        raise UnknownSkillError(message)
     if kind == "configuration":
         raise ConfigurationError(message)
     raise RuntimeError(message)
@@ -454,18 +487,34 @@ class ComputePool:
             except Exception:  # an import failure shows up again, with its message, on the first request
                 log.warning("compute worker warm-up failed", exc_info=True)
 
-    def run(self, fn: Callable[..., dict[str, Any]], *args: Any) -> Any:
-        """Run a task and return its value; Cadence errors are re-raised, worker loss is ComputeUnavailable."""
+    def _current(self) -> ProcessPoolExecutor:
         with self._lock:
             if self._closed or self._pool is None:
                 raise ComputeUnavailable("the service is shutting down")
-            pool = self._pool
+            return self._pool
+
+    def run(self, fn: Callable[..., dict[str, Any]], *args: Any) -> Any:
+        """Run a task and return its value; Cadence errors are re-raised, worker loss is ComputeUnavailable."""
+        pool = self._current()
         try:
             result = pool.submit(fn, *args).result(timeout=self.timeout)
         except BrokenProcessPool:
             self._replace(pool)
             raise ComputeUnavailable("a compute worker process died; retry the request") from None
         except FutureTimeout:
+            raise ComputeUnavailable(f"the computation took longer than {self.timeout:.0f} s") from None
+        return raise_task_error(result)
+
+    async def run_async(self, fn: Callable[..., dict[str, Any]], *args: Any) -> Any:
+        """:meth:`run` for the event loop: awaits the worker's answer without holding a thread of the pool."""
+        pool = self._current()
+        try:
+            future = pool.submit(fn, *args)
+            result = await asyncio.wait_for(asyncio.wrap_future(future), self.timeout)
+        except BrokenProcessPool:
+            self._replace(pool)
+            raise ComputeUnavailable("a compute worker process died; retry the request") from None
+        except TimeoutError:
             raise ComputeUnavailable(f"the computation took longer than {self.timeout:.0f} s") from None
         return raise_task_error(result)
 

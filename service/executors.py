@@ -5,7 +5,8 @@
 
 - ``dask://host:port`` (or ``tcp://host:port``) — a running ``dask.distributed`` scheduler; needs
   ``pip install "dask[distributed]"``.
-- ``ray://host:port`` — a running Ray cluster (Ray client); needs ``pip install ray``.
+- ``ray://host:port`` — a running Ray cluster reached through its Ray Client server; needs
+  ``pip install "ray[client]"`` (the ``client`` extra brings gRPC).
 
 Both preserve the order of ``items`` and ship ``fn`` by (cloud)pickle, so ``fn`` should be a module-level function
 as for :class:`core.parallel.ProcessExecutor`.
@@ -70,31 +71,58 @@ class DaskExecutor:
         return f"DaskExecutor({self.address!r})"
 
 
+def _apply(fn: Callable[[Any], Any], item: Any) -> Any:
+    """``fn(item)``: the one remote function :class:`RayExecutor` runs (``fn`` travels as an object reference)."""
+    return fn(item)
+
+
 class RayExecutor:
-    """``map`` on a Ray cluster reached with ``ray.init(address)``."""
+    """``map`` on a Ray cluster reached with ``ray.init(address)``.
+
+    Parameters
+    ----------
+    address : str
+        ``ray://host:port``: the cluster's Ray Client server (``ray start --head`` opens it on port 10001 by default).
+
+    ``fn`` is shipped once per :meth:`map` (``ray.put``) and each item becomes one task of a single module-level
+    remote function, so ``fn`` may be any picklable callable (a ``functools.partial`` too).  The cluster's workers
+    must be able to import ``cadence`` (install it in the cluster's environment, as for Dask).  :attr:`max_workers` is
+    the cluster's CPU count: ``core`` uses it to cut the CMA-ES population into one chunk per worker.
+
+    Known problem (Ray 2.61 with grpcio 1.86): the head's Ray Client proxy forks a server per client from a
+    multi-threaded gRPC process, and the child can die of SIGSEGV before it starts (the proxy logs "Other threads are
+    currently calling into gRPC, skipping fork() handlers", then "SpecificServer startup failed"); the client then
+    gets ``ConnectionAbortedError`` after about 30 s.  Starting the head with ``GRPC_ENABLE_FORK_SUPPORT=0`` in its
+    environment avoids it.
+    """
 
     def __init__(self, address: str) -> None:
         try:
             import ray
         except ImportError:
-            raise ConfigurationError(f"executor {address!r} needs Ray: pip install ray") from None
+            raise ConfigurationError(f"executor {address!r} needs Ray: pip install 'ray[client]'") from None
         self._ray = ray
         self.address = address
         if not ray.is_initialized():
-            ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
-        self._remote_cache: dict[Callable[[Any], Any], Any] = {}
+            try:
+                ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+            except (ConnectionError, TimeoutError) as exc:
+                raise ConfigurationError(f"cannot reach the Ray cluster at {address}: {exc}") from None
+        self._remote_apply: Any = ray.remote(_apply)
+
+    @property
+    def max_workers(self) -> int:
+        return max(1, int(self._ray.cluster_resources().get("CPU", 1)))
 
     def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
         batch = list(items)
         if not batch:
             return []
-        remote = self._remote_cache.get(fn)
-        if remote is None:
-            remote = self._remote_cache[fn] = self._ray.remote(fn)
-        return list(self._ray.get([remote.remote(item) for item in batch]))
+        fn_ref = self._ray.put(fn)
+        return list(self._ray.get([self._remote_apply.remote(fn_ref, item) for item in batch]))
 
     def shutdown(self) -> None:
-        self._remote_cache.clear()
+        """Nothing to release per map; the connection stays open for the next job of this process."""
 
     def __repr__(self) -> str:
         return f"RayExecutor({self.address!r})"

@@ -6,12 +6,18 @@ Without ``--url`` it starts its own server (uvicorn subprocess, temporary SQLite
 synthetic skill, and then runs ``--clients`` concurrent clients, each posting trajectory requests with a
 randomised goal for ``--duration`` seconds.  It prints the request count, errors, throughput and latency
 percentiles (goal: p95 ≤ 200 ms), and stops by itself: the loop is bounded in time, only loopback is targeted.
+
+The clients run on the same machine as the server, so the figures depend on what else the machine is doing: the
+summary also gives the 1-minute load average before and after the run and (on Linux, with its own server) the CPU
+seconds used during the run by the server and its worker processes, by this client process, and by everything else
+on the machine (``cpu.other_s``: other people's jobs competing for the same cores).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import threading
@@ -35,6 +41,8 @@ class LoadResult:
     duration_s: float
     latencies_ms: list[float] = field(default_factory=list)
     errors: dict[str, int] = field(default_factory=dict)
+    load_average: dict[str, float | None] = field(default_factory=dict)
+    cpu: dict[str, float] | None = None
 
     @property
     def requests(self) -> int:
@@ -60,6 +68,87 @@ class LoadResult:
             "p95_ms": round(self.percentile(95), 1),
             "p99_ms": round(self.percentile(99), 1),
             "max_ms": round(max(self.latencies_ms), 1) if self.latencies_ms else float("nan"),
+            "load_average": dict(self.load_average),
+            "cpu": None if self.cpu is None else dict(self.cpu),
+        }
+
+
+# ------------------------------------------------------------------------------------------------ machine load
+
+
+def _load_average() -> float | None:
+    try:
+        return round(os.getloadavg()[0], 2)
+    except (AttributeError, OSError):
+        return None
+
+
+def _proc_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process (all its threads), from /proc; 0 if it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
+def _descendants(root: int) -> list[int]:
+    """``root`` and every process below it, from /proc (Linux)."""
+    parents: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        parents.setdefault(ppid, []).append(int(entry))
+    out, todo = [], [root]
+    while todo:
+        pid = todo.pop()
+        out.append(pid)
+        todo.extend(parents.get(pid, ()))
+    return out
+
+
+def _machine_busy_s() -> float:
+    """CPU seconds all cores of the machine have spent busy (not idle, not waiting for I/O) since boot."""
+    with open("/proc/stat") as f:
+        values = [int(v) for v in f.readline().split()[1:]]
+    return (sum(values) - values[3] - values[4]) / os.sysconf("SC_CLK_TCK")
+
+
+class _CpuMeter:
+    """CPU used during the run: the server's process tree, this process, and the rest of the machine."""
+
+    def __init__(self, server_pid: int | None) -> None:
+        self.server_pid = server_pid
+        self._start: tuple[float, float, float, list[int]] | None = None
+
+    def _sample(self, pids: list[int]) -> tuple[float, float, float]:
+        times = os.times()
+        return _machine_busy_s(), sum(_proc_cpu_s(p) for p in pids), times.user + times.system
+
+    def start(self) -> None:
+        if self.server_pid is None or not os.path.exists("/proc/stat"):
+            return
+        pids = _descendants(self.server_pid)
+        self._start = (*self._sample(pids), pids)
+
+    def stop(self) -> dict[str, float] | None:
+        if self._start is None:
+            return None
+        busy0, server0, client0, pids = self._start
+        busy1, server1, client1 = self._sample(pids)
+        server, client = server1 - server0, client1 - client0
+        return {
+            "server_s": round(server, 2),
+            "client_s": round(client, 2),
+            "other_s": round(max(0.0, (busy1 - busy0) - server - client), 2),
+            "machine_busy_s": round(busy1 - busy0, 2),
+            "cores": float(os.cpu_count() or 1),
         }
 
 
@@ -107,10 +196,12 @@ def run_load(
     goal_jitter: float = 0.05,
     api_key: str | None = None,
     seed: int = 0,
+    server_pid: int | None = None,
 ) -> LoadResult:
     """``clients`` threads posting trajectory requests for ``duration`` seconds; the latency of each 201.
 
     Closed loop: each client (its own connection) sends its next request as soon as the previous one is answered.
+    With ``server_pid`` (a local server process) the CPU used by it and its workers is measured too.
     """
     host = urlparse(base_url).hostname
     if host not in _LOOPBACK:
@@ -146,6 +237,9 @@ def run_load(
             for k, v in local_err.items():
                 result.errors[k] = result.errors.get(k, 0) + v
 
+    meter = _CpuMeter(server_pid)
+    result.load_average["start_1min"] = _load_average()
+    meter.start()
     started = time.monotonic()
     threads = [threading.Thread(target=client_loop, args=(i,), daemon=True) for i in range(clients)]
     for t in threads:
@@ -153,6 +247,8 @@ def run_load(
     for t in threads:
         t.join(timeout=duration + 120.0)
     result.duration_s = time.monotonic() - started
+    result.cpu = meter.stop()
+    result.load_average["end_1min"] = _load_average()
     return result
 
 
@@ -200,7 +296,15 @@ def main(argv: list[str] | None = None) -> int:
             if warm.status_code != 201:
                 sys.stderr.write(f"warm-up request failed: {warm.status_code} {warm.text[:300]}\n")
                 return 1
-        result = run_load(base, skill_id, clients=args.clients, duration=args.duration, goal=goal, api_key=args.api_key)
+        result = run_load(
+            base,
+            skill_id,
+            clients=args.clients,
+            duration=args.duration,
+            goal=goal,
+            api_key=args.api_key,
+            server_pid=server.proc.pid if server is not None and server.proc is not None else None,
+        )
     finally:
         if server is not None:
             server.stop()
@@ -214,7 +318,18 @@ def main(argv: list[str] | None = None) -> int:
             f"{summary['errors']} errors {summary['error_kinds'] or ''}\n"
             f"throughput {summary['throughput_rps']} req/s; latency p50 {summary['p50_ms']} ms, "
             f"p95 {summary['p95_ms']} ms (goal <= 200 ms), p99 {summary['p99_ms']} ms, max {summary['max_ms']} ms\n"
+            f"load average (1 min) {summary['load_average'].get('start_1min')} before, "
+            f"{summary['load_average'].get('end_1min')} after\n"
         )
+        cpu = summary["cpu"]
+        if cpu is not None:
+            ok = max(1, summary["ok"])
+            sys.stdout.write(
+                f"CPU during the run: server and workers {cpu['server_s']} s ({1000 * cpu['server_s'] / ok:.2f} ms per "
+                f"request), clients {cpu['client_s']} s ({1000 * cpu['client_s'] / ok:.2f} ms per request), other "
+                f"processes on the machine {cpu['other_s']} s, of {cpu['cores'] * summary['duration_s']:.0f} "
+                "core-seconds\n"
+            )
     return 0 if result.n_errors == 0 else 1
 
 

@@ -51,6 +51,7 @@ __all__ = [
     "Store",
     "StoreError",
     "SchemaVersionError",
+    "UnknownSkillError",
     "SkillRecord",
     "JobRecord",
     "StoredResult",
@@ -150,6 +151,10 @@ class StoreError(RuntimeError):
 
 class SchemaVersionError(StoreError):
     """The database was created by a different schema version."""
+
+
+class UnknownSkillError(StoreError, LookupError):
+    """A result was to be stored for a skill that no longer exists (deleted meanwhile)."""
 
 
 # ------------------------------------------------------------------------------------------------ array format
@@ -623,16 +628,19 @@ class Store:
     ) -> tuple[str, float]:
         """Store a served trajectory (``result`` as data or as its JSON text); returns ``(id, created_at)``."""
         trajectory_id, created_at = _new_id(), time.time()
-        with self._tx() as conn:
-            conn.execute(
-                sa.insert(trajectories_table).values(
-                    id=trajectory_id,
-                    skill_id=skill_id,
-                    created_at=created_at,
-                    request=json.dumps(dict(request)),
-                    result=result if isinstance(result, str) else json.dumps(dict(result)),
+        try:
+            with self._tx() as conn:
+                conn.execute(
+                    sa.insert(trajectories_table).values(
+                        id=trajectory_id,
+                        skill_id=skill_id,
+                        created_at=created_at,
+                        request=json.dumps(dict(request)),
+                        result=result if isinstance(result, str) else json.dumps(dict(result)),
+                    )
                 )
-            )
+        except sa.exc.IntegrityError:
+            raise UnknownSkillError(f"skill {skill_id} was deleted before its trajectory could be stored") from None
         return trajectory_id, created_at
 
     def get_trajectory(self, trajectory_id: str) -> StoredResult | None:

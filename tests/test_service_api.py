@@ -404,3 +404,69 @@ def test_planned_trajectory_body_is_the_stored_json_with_ids():
         "skill_id": "s1",
         "created_at": 1.0,
     }
+
+
+# ------------------------------------------------------------------------------------------------ caching, storage
+
+
+def test_ready_skill_cache_keeps_only_ready_records_and_expires():
+    from service.api.deps import ReadySkillCache
+    from service.store import SkillRecord
+
+    def record(sid, status, has_model=True):
+        return SkillRecord(sid, "n", status, None, 0.0, 1.0, {}, 2, 2, None, None, has_model)
+
+    cache = ReadySkillCache(ttl=0.2, max_size=2)
+    cache.put(record("q", "queued", False))
+    cache.put(record("t", "training", False))
+    cache.put(record("f", "failed", False))
+    assert len(cache) == 0 and cache.get("q") is None
+    cache.put(record("a", "ready"))
+    cache.put(record("b", "ready"))
+    assert cache.get("a").id == "a"
+    cache.put(record("c", "ready"))  # LRU: "b" was the least recently used
+    assert cache.get("b") is None and cache.get("a") is not None and cache.get("c") is not None
+    cache.invalidate("a")
+    assert cache.get("a") is None
+    time.sleep(0.25)
+    assert cache.get("c") is None and len(cache) == 0
+
+
+def test_deleted_skill_is_404_for_trajectories_right_after_use(client):
+    created = client.post("/v1/skills?wait=true", json=synthetic_skill_body("short-lived", n_demos=3))
+    assert created.status_code == 201, created.text
+    sid = created.json()["skill_id"]
+    first = client.post(f"/v1/skills/{sid}/trajectories", json={"goal": [1.0, 0.0]})
+    assert first.status_code == 201, first.text  # the ready record is now cached
+    assert client.get(f"/v1/skills/{sid}/trajectories/{first.json()['id']}").status_code == 200
+    assert client.delete(f"/v1/skills/{sid}").status_code == 204
+    assert client.post(f"/v1/skills/{sid}/trajectories", json={"goal": [1.0, 0.0]}).status_code == 404
+    assert client.get(f"/v1/skills/{sid}").status_code == 404
+    assert client.get(f"/v1/skills/{sid}/trajectories/{first.json()['id']}").status_code == 404
+
+
+def test_worker_stores_feasible_plans_and_reports_a_skill_deleted_meanwhile(client):
+    """plan_and_store_task in this process: it stores what it plans; a skill deleted meanwhile is 'gone'."""
+    from service.compute import plan_and_store_task, raise_task_error
+    from service.store import Store, UnknownSkillError
+
+    created = client.post("/v1/skills?wait=true", json=synthetic_skill_body("worker-store", n_demos=3))
+    assert created.status_code == 201, created.text
+    sid = created.json()["skill_id"]
+    store = Store(client.app_settings.database_url)
+    try:
+        record = store.get_skill(sid)
+        ref = {"database_url": store.url, "skill_id": sid, "version": record.updated_at}
+        request = {"goal": [1.0, 0.02]}
+        out = raise_task_error(plan_and_store_task(ref, request, None))
+        assert out["feasible"] and out["id"]
+        stored = store.get_trajectory(out["id"])
+        assert stored is not None and stored.skill_id == sid and stored.request == request
+        assert stored.result == json.loads(out["json"])
+        store.delete_skill(sid)  # the skill stays in this process's model cache: planning works, storing cannot
+        gone = plan_and_store_task(ref, request, None)
+        assert gone["error"] == "gone"
+        with pytest.raises(UnknownSkillError):
+            raise_task_error(gone)
+    finally:
+        store.dispose()

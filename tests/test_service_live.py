@@ -64,10 +64,13 @@ def test_end_to_end_over_http_and_a_short_load_run(server):
             f"/v1/skills/{sid}/trajectories", content=b"[1, 2", headers={"content-type": "application/json"}
         )
         assert bad.status_code == 422
-    result = run_load(server.url, sid, clients=4, duration=3.0, goal=[1.0, 0.0])
+    result = run_load(server.url, sid, clients=4, duration=3.0, goal=[1.0, 0.0], server_pid=server.proc.pid)
     assert result.n_errors == 0, result.errors
     summary = result.summary()
     assert summary["ok"] == len(result.latencies_ms) > 0 and summary["p95_ms"] >= summary["p50_ms"]
+    assert set(summary["load_average"]) == {"start_1min", "end_1min"}
+    cpu = summary["cpu"]  # the server and its workers did the planning; this process only sent requests
+    assert cpu is not None and cpu["server_s"] > 0 and cpu["client_s"] > 0 and cpu["other_s"] >= 0
     with pytest.raises(ValueError, match="loopback"):
         run_load("http://10.1.2.3:80", sid, clients=1, duration=0.1)
 

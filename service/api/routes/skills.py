@@ -9,7 +9,7 @@ from fastapi import APIRouter, Query, Request, Response, status
 from fastapi.responses import JSONResponse
 
 from core.demos import demonstrations_from_dict, prepare
-from service.api.deps import JobsDep, SettingsDep, SkillDep, StoreDep
+from service.api.deps import JobsDep, SettingsDep, SkillDep, StateDep, StoreDep
 from service.api.views import skill_public
 from service.schemas import ErrorPublic, SkillCreate, SkillCreated, SkillList, SkillPublic
 
@@ -90,7 +90,9 @@ def get_skill(record: SkillDep, store: StoreDep) -> SkillPublic:
 
 
 @router.delete("/{skill_id}", status_code=status.HTTP_204_NO_CONTENT, responses={404: {"model": ErrorPublic}})
-def delete_skill(record: SkillDep, store: StoreDep) -> Response:
+def delete_skill(record: SkillDep, state: StateDep) -> Response:
     """Delete a skill with its demonstrations, jobs, trajectories and simulations (a running job stops)."""
-    store.delete_skill(record.id)
+    state.skills.invalidate(record.id)
+    state.store.delete_skill(record.id)
+    state.skills.invalidate(record.id)  # a request that looked the skill up meanwhile must not re-cache it
     return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -1,4 +1,10 @@
-"""Trajectories planned from a trained skill."""
+"""Trajectories planned from a trained skill.
+
+``POST`` is the service's hot path (see the load test, :mod:`service.loadtest`): it is an ``async`` endpoint that
+validates, sends the work to a compute worker process and awaits it without holding a thread; the worker plans and
+stores a feasible result (:func:`service.compute.plan_and_store_task`), and the answer is the worker's JSON text
+with the stored id prepended, not re-encoded.
+"""
 
 from __future__ import annotations
 
@@ -12,9 +18,9 @@ from fastapi.responses import JSONResponse, Response
 from service.api.deps import ComputeDep, SkillDep, StoreDep
 from service.api.errors import Infeasible
 from service.api.routes.common import check_trajectory_request, require_ready, skill_ref
-from service.compute import ComputePool, plan_task
+from service.compute import ComputePool, plan_and_store_task
 from service.schemas import ErrorPublic, TrajectoryPublic, TrajectoryRequest
-from service.store import SkillRecord, Store
+from service.store import SkillRecord, Store, UnknownSkillError
 
 router = APIRouter(prefix="/skills/{skill_id}/trajectories", tags=["trajectories"])
 
@@ -26,18 +32,43 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 }
 
 
-def plan_and_store(
-    record: SkillRecord, body: TrajectoryRequest, store: Store, compute: ComputePool
-) -> PlannedTrajectory:
-    """Plan, refuse an infeasible result (422 with reasons), store; returns the stored trajectory's id and JSON."""
+def _prepare(record: SkillRecord, body: TrajectoryRequest, store: Store) -> tuple[dict[str, Any], tuple[Any, ...]]:
     require_ready(record)
     check_trajectory_request(record, body)
     request = body.model_dump(mode="json")
-    result = compute.run(plan_task, skill_ref(store.url, record), request, record.config.get("robot"))
+    return request, (skill_ref(store.url, record), request, record.config.get("robot"))
+
+
+def _planned(record: SkillRecord, request: dict[str, Any], result: dict[str, Any]) -> PlannedTrajectory:
     if not result["feasible"]:
         raise Infeasible(result["reasons"] or ["the planner reported no feasible trajectory"])
-    trajectory_id, created_at = store.save_trajectory(record.id, request, result["json"])
-    return PlannedTrajectory(trajectory_id, record.id, created_at, result["json"], request)
+    return PlannedTrajectory(result["id"], record.id, result["created_at"], result["json"], request)
+
+
+def _deleted(record: SkillRecord) -> HTTPException:
+    return HTTPException(status.HTTP_404_NOT_FOUND, f"skill {record.id} was deleted")
+
+
+def plan_and_store(
+    record: SkillRecord, body: TrajectoryRequest, store: Store, compute: ComputePool
+) -> PlannedTrajectory:
+    """Plan and store (in a compute worker); an infeasible result is 422 with reasons, and is not stored."""
+    request, args = _prepare(record, body, store)
+    try:
+        return _planned(record, request, compute.run(plan_and_store_task, *args))
+    except UnknownSkillError:
+        raise _deleted(record) from None
+
+
+async def plan_and_store_async(
+    record: SkillRecord, body: TrajectoryRequest, store: Store, compute: ComputePool
+) -> PlannedTrajectory:
+    """:func:`plan_and_store` from the event loop (no thread is held while the worker plans)."""
+    request, args = _prepare(record, body, store)
+    try:
+        return _planned(record, request, await compute.run_async(plan_and_store_task, *args))
+    except UnknownSkillError:
+        raise _deleted(record) from None
 
 
 @dataclass(frozen=True)
@@ -65,9 +96,11 @@ class PlannedTrajectory:
     responses=_ERRORS,
     summary="plan an executable trajectory (stored with an id)",
 )
-def create_trajectory(record: SkillDep, body: TrajectoryRequest, store: StoreDep, compute: ComputeDep) -> Response:
+async def create_trajectory(
+    record: SkillDep, body: TrajectoryRequest, store: StoreDep, compute: ComputeDep
+) -> Response:
     """Condition the skill on start/goal/via-points, respect limits and avoid obstacles at risk level ε."""
-    planned = plan_and_store(record, body, store, compute)
+    planned = await plan_and_store_async(record, body, store, compute)
     return Response(planned.response_body(), status_code=status.HTTP_201_CREATED, media_type="application/json")
 
 
