@@ -933,7 +933,8 @@ def refine_arm_trajectory(
         The planned tool velocity/acceleration (default: finite differences of ``position``); replaced by
         finite differences of ``fk(joints)`` around the detour windows.
     planning_time : float
-        OMPL time budget (s) shared by the windows.
+        OMPL time budget (s) shared by the windows; a window whose detour cannot be re-timed within the joint
+        limits is planned again while its share lasts.
     planner : {"InformedRRTstar", "RRTstar", "BITstar"}
     deviation_weight : float
         ``w_dev`` of the objective (``w_len = 1``).
@@ -1034,38 +1035,47 @@ def refine_arm_trajectory(
             reasons.append(f"{where}; the colliding window is too short to re-plan")
             statuses.append("window too short")
             continue
-        path, status, _ = _solve_joint_detour(
-            checker,
-            Q[a],
-            Q[b],
-            float(clearance) + buffer,
-            window_spread([a, b]),
-            lower,
-            upper,
-            mean[a : b + 1],
-            cov[a : b + 1],
-            planning_time=float(planning_time) / len(windows),
-            planner=planner,
-            deviation_weight=deviation_weight,
-            regularisation=regularisation,
-            seed=seed,
-            motion_resolution=max(checker.resolution, 2.0 * buffer),
-            stall_time=stall_time,
-        )
-        statuses.append(status)
-        if path is None:
-            reasons.append(
-                f"{where}; OMPL found no collision-free joint-space detour within "
-                f"{planning_time / len(windows):.2f} s ({status}); raise planning_time or move the obstacle"
+        # OMPL is randomised: a detour that cannot be re-timed within the joint limits (or smoothed clear of the
+        # margin) is planned again while the window's share of planning_time lasts
+        budget = float(planning_time) / len(windows)
+        deadline = time.perf_counter() + budget
+        spliced, failure = None, ""
+        while True:
+            path, status, _ = _solve_joint_detour(
+                checker,
+                Q[a],
+                Q[b],
+                float(clearance) + buffer,
+                window_spread([a, b]),
+                lower,
+                upper,
+                mean[a : b + 1],
+                cov[a : b + 1],
+                planning_time=max(deadline - time.perf_counter(), 0.05),
+                planner=planner,
+                deviation_weight=deviation_weight,
+                regularisation=regularisation,
+                seed=seed,
+                motion_resolution=max(checker.resolution, 2.0 * buffer),
+                stall_time=stall_time,
             )
-            continue
-        target = _retime(path, Q[a : b + 1])
-        pulled = _pull_to_original(target, Q[a : b + 1], checker, float(clearance) + buffer, S[a : b + 1])
-        spliced, why = _fit_window(t, Q_new, a, b, pulled, checker, m, S, arm)
-        if spliced is None:  # the pulled path did not survive smoothing: the planner's own path
-            spliced, why = _fit_window(t, Q_new, a, b, target, checker, m, S, arm)
+            statuses.append(status)
+            if path is None:
+                failure = (
+                    f"{where}; OMPL found no collision-free joint-space detour within {budget:.2f} s ({status}); "
+                    "raise planning_time or move the obstacle"
+                )
+            else:
+                target = _retime(path, Q[a : b + 1])
+                pulled = _pull_to_original(target, Q[a : b + 1], checker, float(clearance) + buffer, S[a : b + 1])
+                spliced, why = _fit_window(t, Q_new, a, b, pulled, checker, m, S, arm)
+                if spliced is None:  # the pulled path did not survive smoothing: the planner's own path
+                    spliced, why = _fit_window(t, Q_new, a, b, target, checker, m, S, arm)
+                failure = f"{where}; the joint-space detour {why}"
+            if spliced is not None or path is None or time.perf_counter() >= deadline:
+                break
         if spliced is None:
-            reasons.append(f"{where}; the joint-space detour {why}")
+            reasons.append(failure)
             continue
         Q_new = spliced
         paths.append(path)

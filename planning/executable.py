@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy import stats
+from scipy import special
 
 from core.errors import ConfigurationError
 from planning.limits import (
@@ -449,7 +449,7 @@ def score_trajectory(
     std = np.sqrt(np.clip(np.diagonal(covariance, axis1=1, axis2=2), 0.0, None))
     dev = deviation_summary(position, reference_mean, covariance, phase, regularisation=1e-9)
     inside = np.all(np.abs(position - reference_mean) <= envelope_k * std + 1e-9, axis=1)
-    conf_ell = float(stats.chi2.cdf(envelope_k**2, 1))
+    conf_ell = float(special.chdtr(1, envelope_k**2))
     p_out = probability_outside_ellipsoid(position, reference_mean, covariance + 1e-9 * np.eye(d), conf_ell)
     risk = RiskSummary(
         max_mahalanobis=dev.max,

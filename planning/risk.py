@@ -29,7 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
+from scipy import special
 
 from core.errors import ConfigurationError
 
@@ -118,7 +118,7 @@ def z_quantile(risk: float | np.ndarray) -> np.ndarray | float:
     eps = np.asarray(risk, dtype=float)
     if not np.all(np.isfinite(eps)) or np.any(eps <= 0) or np.any(eps >= 1):
         raise ConfigurationError(f"risk must lie strictly between 0 and 1, got {risk!r}")
-    z = stats.norm.isf(eps)
+    z = -special.ndtri(eps)  # Φ⁻¹(1 − ε) = −Φ⁻¹(ε), exact for tiny ε; the ufunc costs ~1 µs, stats.norm.isf ~300
     return float(z) if z.ndim == 0 else z
 
 
@@ -137,11 +137,11 @@ def sigma_multiplier(confidence: float, n_dims: int = 1, *, kind: str = "per_dim
     """
     confidence = _check_probability(confidence, "confidence")
     if kind == "per_dimension":
-        return float(stats.norm.ppf(0.5 + 0.5 * confidence))
+        return float(special.ndtri(0.5 + 0.5 * confidence))
     if kind == "ellipsoidal":
         if n_dims < 1:
             raise ConfigurationError(f"n_dims must be >= 1, got {n_dims}")
-        return float(np.sqrt(stats.chi2.ppf(confidence, n_dims)))
+        return float(np.sqrt(special.chdtri(n_dims, 1.0 - confidence)))
     raise ConfigurationError(f"kind must be 'per_dimension' or 'ellipsoidal', got {kind!r}")
 
 
@@ -333,9 +333,10 @@ def probability_outside_ellipsoid(
     """
     mean, covariance = _as_trajectory(mean, covariance)
     d = mean.shape[1]
-    radius2 = stats.chi2.ppf(_check_probability(confidence, "confidence"), d)
+    # scipy.special's ufuncs, not scipy.stats (same values, ~100x less overhead per call on the serving path)
+    radius2 = special.chdtri(d, 1.0 - _check_probability(confidence, "confidence"))
     lam = mahalanobis(positions, mean, covariance, regularisation=regularisation) ** 2
-    out = np.where(lam > 1e-12, stats.ncx2.sf(radius2, d, np.maximum(lam, 1e-12)), stats.chi2.sf(radius2, d))
+    out = np.where(lam > 1e-12, 1.0 - special.chndtr(radius2, d, np.maximum(lam, 1e-12)), special.chdtrc(d, radius2))
     return np.clip(out, 0.0, 1.0)
 
 
@@ -358,9 +359,7 @@ def probability_outside_box(
     """
     positions = np.asarray(positions, dtype=float)
     std = np.sqrt(np.clip(np.diagonal(np.asarray(covariance, dtype=float), axis1=1, axis2=2), 1e-300, None))
-    tails = stats.norm.cdf((np.asarray(lower) - positions) / std) + stats.norm.sf(
-        (np.asarray(upper) - positions) / std
-    )
+    tails = special.ndtr((np.asarray(lower) - positions) / std) + special.ndtr((positions - np.asarray(upper)) / std)
     return np.minimum(1.0, tails.sum(axis=1))
 
 
@@ -548,5 +547,5 @@ def halfspace_violation_probability(
     slack = np.einsum("ij,ij->i", normals, positions) - np.asarray(offsets, dtype=float)
     sd = np.sqrt(np.clip(np.einsum("ti,tij,tj->t", normals, covariance, normals), 0.0, None))
     with np.errstate(divide="ignore", invalid="ignore"):
-        p = stats.norm.cdf(-slack / sd)
+        p = special.ndtr(-slack / sd)
     return np.where(sd > 1e-15, p, (slack < 0).astype(float))
