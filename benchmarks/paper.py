@@ -59,6 +59,7 @@ from benchmarks.domains import (
 from core.alignment import resample_on_semantic_nodes, semantic_time
 from core.demos import PreparedDemonstration, prepare
 from core.metrics import boundary_scores, boundary_tolerance, coverage_rate
+from core.onsets import refine_onsets
 from core.primitives.promp import ProMP
 from core.segmentation import (
     DEFAULT_OBSERVATION,
@@ -254,6 +255,7 @@ PAPER_TABLEA2 = {
 }
 
 OURS = "Ours: w* + TDA/NMS + HSMM + ProMP"
+OURS_ONSETS = "Ours + onset refinement (not in the paper)"
 HMM = "Multi-feat + TDA/NMS + HMM"
 BASELINES = ("Curvature + quantile", "Multi-feat (equal), no TDA/NMS", "BOCPD", "PELT", HMM)
 
@@ -350,6 +352,15 @@ def _timed(fn: Callable[[], Any]) -> tuple[Any, float]:
     return out, time.perf_counter() - t0
 
 
+def with_refined_onsets(det: Detection, prepared: Sequence[PreparedDemonstration]) -> Detection:
+    """The full method's boundaries moved to the movement onsets/ends by :func:`core.onsets.refine_onsets`."""
+    bounds = [
+        refine_onsets(p.positions, b, speed=np.linalg.norm(p.velocity, axis=1))
+        for p, b in zip(prepared, det.boundaries)
+    ]
+    return Detection(OURS_ONSETS, bounds, [b.copy() for b in bounds], det.keyframes, dict(det.extra))
+
+
 def run_methods(
     data: DomainData,
     profile: Profile,
@@ -392,6 +403,7 @@ def run_methods(
     det, t = _timed(lambda: pipeline_detector(inputs, n, weights=w, duration="gamma", name=OURS, **hsmm))
     dets[OURS] = det
     timings["full_align_s"] = t
+    dets[OURS_ONSETS], timings["onset_refinement_s"] = _timed(lambda: with_refined_onsets(det, prepared))
     if ablations:
         for label, switch in ABLATIONS.items():
             ww = EQUAL_WEIGHTS if switch.get("weights") == "equal" else w
@@ -511,7 +523,7 @@ def _pm(x: np.ndarray, digits: int, scale: float = 1.0) -> str:
 
 
 def _results_table(run: SuiteRun, profile: Profile, scale: float, unit: str) -> tuple[str, dict]:
-    names = [n for n in (*BASELINES, OURS) if n in run.metrics]
+    names = [n for n in (*BASELINES, OURS, OURS_ONSETS) if n in run.metrics]
     ours_jerk = float(np.nanmean(run.metrics[OURS]["Jerk"]))
     head = (
         f"| Method | SOD ({unit}) | AE (s) | GRE ({unit}) | TCR (%) | AAR (%) | Jerk (rel.) | CR (%) | "
@@ -552,7 +564,7 @@ def _results_table(run: SuiteRun, profile: Profile, scale: float, unit: str) -> 
 
 
 def _ci_table(run: SuiteRun, scale: float, n_boot: int) -> str:
-    names = [n for n in (*BASELINES, OURS) if n in run.metrics]
+    names = [n for n in (*BASELINES, OURS, OURS_ONSETS) if n in run.metrics]
     lines = ["| Method | AE (s) [BCa 95% CI] | SOD [BCa 95% CI] | F1@δ [BCa 95% CI] |", "|---|---|---|---|"]
     for name in names:
         m = run.metrics[name]
@@ -653,7 +665,11 @@ def _targets(run: SuiteRun, beats: dict[str, bool]) -> list[str]:
         f"{'**met**' if not lost else '**missed** — not for ' + ', '.join(lost)}."
     )
     f1 = float(np.mean(run.metrics[OURS]["F1"]))
-    out.append(f"- F1@δ ≥ 0.9: {'met' if f1 >= 0.9 else '**missed**'} (ours {f1:.3f}).")
+    f1_onsets = float(np.mean(run.metrics[OURS_ONSETS]["F1"])) if OURS_ONSETS in run.metrics else math.nan
+    out.append(
+        f"- F1@δ ≥ 0.9: {'met' if f1 >= 0.9 else '**missed**'} (ours {f1:.3f}; with the onset refinement, "
+        f"which is not the paper's method, {f1_onsets:.3f})."
+    )
     cr = run.metrics[OURS]["CR"]
     if np.isfinite(cr).any():
         c = float(np.nanmean(cr))
@@ -922,13 +938,13 @@ def stress_study(family: str, profile: Profile, seed: int) -> tuple[str, dict]:
 def realdata_study(profile: Profile, seed: int, data_dir: Path) -> tuple[str, dict]:
     """F1@δ of every method against the ICSC-HMM hand labels (benchmarks.realdata)."""
     lines = [
-        "| Data set | demos | N | δ (samples) | " + " | ".join((*BASELINES, OURS)) + " |",
-        "|---|---|---|---|" + "---|" * (len(BASELINES) + 1),
+        "| Data set | demos | N | δ (samples) | " + " | ".join((*BASELINES, OURS, OURS_ONSETS)) + " |",
+        "|---|---|---|---|" + "---|" * (len(BASELINES) + 2),
     ]
     out: dict[str, Any] = {}
     for name in realdata.DATASETS:
         groups = realdata.load(name, data_dir=data_dir, max_samples=profile.realdata_max_samples)
-        scores: dict[str, list[float]] = {k: [] for k in (*BASELINES, OURS)}
+        scores: dict[str, list[float]] = {k: [] for k in (*BASELINES, OURS, OURS_ONSETS)}
         n_list, m_total, tol = [], 0, 0
         for g in groups:
             dd = g.as_domain()

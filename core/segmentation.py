@@ -78,6 +78,7 @@ from typing import Any
 
 import numpy as np
 
+from core import onsets
 from core.demos import Demonstration, PreparedDemonstration, prepare
 from core.errors import ConfigurationError, DemonstrationError
 from core.features import FeatureStreams, fuse, kinematic_features, validate_weights
@@ -545,6 +546,7 @@ def segment(
     keyframe_options: dict[str, Any] | None = None,
     preprocess_options: dict[str, Any] | None = None,
     keyframe_init: str = "least-squares",
+    refine_onsets: bool = False,
     **hsmm_options: Any,
 ) -> Segmentation:
     """Demonstrations → phases: prepare, saliency, keyframes, HSMM alignment, selection of N, optional w
@@ -570,6 +572,10 @@ def segment(
         See :func:`build_inputs`, :func:`core.keyframes.extract_keyframes` and :func:`core.demos.prepare`.
     keyframe_init : {"equal-split", "least-squares"}
         How the keyframes become initial boundaries (module docstring).
+    refine_onsets : bool
+        Move every dwell ↔ move boundary to the movement's onset or end (:func:`core.onsets.refine_onsets`;
+        ``boundaries`` are then the refined ones, ``alignment.boundaries`` stay the Viterbi ones).  Off by default:
+        it helps on dwell-and-move demonstrations and can hurt on continuous ones (evidence in core/onsets.py).
     **hsmm_options
         Keyword arguments of :class:`core.hsmm.HSMM`.
     """
@@ -641,9 +647,15 @@ def segment(
             **hsmm_options,
         )
     model = alignment.model
+    boundaries = alignment.boundaries
+    if refine_onsets:
+        boundaries = [
+            onsets.refine_onsets(d.positions, b, speed=np.linalg.norm(d.velocity, axis=1))
+            for d, b in zip(inputs.demos, boundaries)
+        ]
     return Segmentation(
         n_phases=n_star,
-        boundaries=alignment.boundaries,
+        boundaries=boundaries,
         keyframes=alignment.keyframes,
         weights=w,
         durations=_phase_durations(model, inputs.dt),

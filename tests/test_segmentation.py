@@ -190,3 +190,24 @@ def test_default_observations_beat_positions_alone_on_small_simulated_suites() -
         assert scores["default"][0] >= f1_min and scores["default"][1] <= err_max, (data.name, scores)
         assert scores["default"][0] > scores["positions only"][0] + 0.3, (data.name, scores)
         assert scores["default"][1] < 0.6 * scores["positions only"][1], (data.name, scores)
+
+
+def test_onset_refinement_moves_dwell_boundaries_onto_the_movement() -> None:
+    """segment(refine_onsets=True): the Viterbi boundaries stay in ``alignment``; the refined ones are
+    core.onsets.refine_onsets of them, and on dwell-and-move demonstrations they are closer to the truth.  ~5 s."""
+    from benchmarks.domains import manip
+    from core.onsets import refine_onsets
+
+    data = manip(n_subjects=2, demos_per_subject=3, rate=50, seed=2)
+    plain = segment(list(data.demos), n_phases=data.n_phases)
+    refined = segment(list(data.demos), n_phases=data.n_phases, refine_onsets=True)
+    for a, b in zip(plain.boundaries, refined.alignment.boundaries):
+        np.testing.assert_array_equal(a, b)
+    for d, viterbi, b in zip(refined.inputs.demos, refined.alignment.boundaries, refined.boundaries):
+        speed = np.linalg.norm(d.velocity, axis=1)
+        np.testing.assert_array_equal(b, refine_onsets(d.positions, viterbi, speed=speed))
+    err = {
+        label: float(np.mean([np.mean(np.abs(b - g)) for b, g in zip(seg.boundaries, data.boundaries)]))
+        for label, seg in (("plain", plain), ("refined", refined))
+    }
+    assert err["refined"] < 0.8 * err["plain"], err
