@@ -64,6 +64,10 @@ T_min / (2 N_max) so that every candidate N stays feasible.  A phase is a macro-
 construction) become phases of their own, BIC keeps falling and the selected N over-segments; on data
 sampled from a known 4-phase HSMM, N* is 7 without D_min and 4 with it.
 
+Onset refinement (``segment(refine_onsets=True)``, off by default): a Gaussian emission puts a dwell → move
+boundary where the speed has already grown, after the onset; :mod:`core.onsets` moves such boundaries onto the
+movement's onset or end by a local least-squares fit (evidence for and against it there).
+
 Learning w with automatic N (``segment(n_phases="auto", learn_weights=True)``): N* is selected with equal
 weights w = (¼, ¼, ¼, ¼) first (the weights change the saliency, not the number of macro-actions), then w is
 calibrated at N*, then the demonstrations are re-aligned with the learned w at N*.
