@@ -29,7 +29,8 @@ were also tried on the benchmark suites (cubic model, equal weights, N given; F1
 0.80 / 0.48 without refinement: 0.52 / 0.90 / 0.95 with 0.2, 0.46 / 0.86 / 0.78 with 0.3, 0.48 / 0.88 / 0.81
 with 0.5); the default keeps 0.3 with the quartic term (0.53 / 0.85 / 0.98).  Against the ICSC-HMM hand labels
 (real robot demonstrations, mostly without dwells) it changes wiping and peeling by nothing and lowers grating
-from 0.50 to 0.33 (4 of 24 boundaries moved).  It is therefore off by default in :func:`core.segmentation.segment`
+from 0.50 to 0.33 with equal weights (4 of 24 boundaries moved), and changes none of the three with the learned
+weights of the benchmark report.  It is therefore off by default in :func:`core.segmentation.segment`
 (``refine_onsets=True`` turns it on) and reported as its own row in the benchmark report.
 """
 

@@ -118,7 +118,7 @@ def z_quantile(risk: float | np.ndarray) -> np.ndarray | float:
     eps = np.asarray(risk, dtype=float)
     if not np.all(np.isfinite(eps)) or np.any(eps <= 0) or np.any(eps >= 1):
         raise ConfigurationError(f"risk must lie strictly between 0 and 1, got {risk!r}")
-    z = -special.ndtri(eps)  # Φ⁻¹(1 − ε) = −Φ⁻¹(ε), exact for tiny ε; the ufunc costs ~1 µs, stats.norm.isf ~300
+    z = -special.ndtri(eps)  # Φ⁻¹(1 − ε) = −Φ⁻¹(ε), exact for tiny ε; ~1 µs a call, stats.norm.isf ~300 µs
     return float(z) if z.ndim == 0 else z
 
 
