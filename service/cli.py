@@ -222,6 +222,7 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         "n_phases": "auto" if args.n_phases == "auto" else _int(args.n_phases, "--n-phases"),
         "primitive": args.primitive,
         "learn_weights": not args.fixed_weights,
+        "refine_onsets": args.refine_onsets,
         "seed": args.seed,
     }
     progress = _Progress(enabled=not args.quiet)
@@ -240,6 +241,9 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         lines.append(f"  phase {d['phase']}: {d.get('mean_s') or 0:.3f} ± {d.get('std_s') or 0:.3f} s")
     _emit({"skill": args.out, **summary}, args.json, "\n".join(lines))
     return EXIT_OK
+
+
+_REFINE_HELP = "move dwell/move boundaries onto the movement's onset or end (core.onsets)"
 
 
 def _int(text: str, what: str) -> int:
@@ -266,6 +270,7 @@ def _cmd_segment(args: argparse.Namespace) -> int:
             random_state=args.seed,
             executor=executor,
             progress=progress,
+            refine_onsets=args.refine_onsets,
         )
     finally:
         progress.close()
@@ -414,6 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--n-phases", default="auto", help='"auto" or an integer')
     learn.add_argument("--primitive", choices=["promp", "gmr", "dmp"], default="promp")
     learn.add_argument("--fixed-weights", action="store_true", help="do not calibrate the saliency weights")
+    learn.add_argument("--refine-onsets", action="store_true", help=_REFINE_HELP)
     learn.add_argument("--seed", type=int, default=0)
     learn.add_argument("--dt", type=float, help="sample period for files without timing")
     learn.add_argument("--executor", default="local", help="local | serial | dask://host:port | ray://host:port")
@@ -424,6 +430,7 @@ def build_parser() -> argparse.ArgumentParser:
     seg.add_argument("demos")
     seg.add_argument("--n-phases", default="auto")
     seg.add_argument("--learn-weights", action="store_true")
+    seg.add_argument("--refine-onsets", action="store_true", help=_REFINE_HELP)
     seg.add_argument("--seed", type=int, default=0)
     seg.add_argument("--dt", type=float)
     seg.add_argument("--executor", default="local")

@@ -145,7 +145,8 @@ def train(
 ) -> tuple[Any, dict[str, Any]]:
     """Segment, then learn the skill on that segmentation; returns ``(skill, summary)``.
 
-    ``config`` holds ``n_phases``, ``primitive``, ``learn_weights`` and ``seed`` (the API's SkillConfig).
+    ``config`` holds ``n_phases``, ``primitive``, ``learn_weights``, ``refine_onsets`` and ``seed`` (the API's
+    SkillConfig).
     """
     from core.segmentation import segment
     from core.skill import learn_skill
@@ -153,7 +154,15 @@ def train(
     n_phases = config.get("n_phases", "auto")
     learn_weights = bool(config.get("learn_weights", True))
     seed = int(config.get("seed", 0))
-    seg = segment(demos, n_phases, learn_weights=learn_weights, random_state=seed, executor=executor, progress=progress)
+    seg = segment(
+        demos,
+        n_phases,
+        learn_weights=learn_weights,
+        random_state=seed,
+        executor=executor,
+        progress=progress,
+        refine_onsets=bool(config.get("refine_onsets", False)),
+    )
     skill = learn_skill(
         demos,
         n_phases=seg.n_phases,

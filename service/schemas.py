@@ -112,6 +112,11 @@ class SkillConfig(_Strict):
     )
     primitive: Literal["promp", "gmr", "dmp"] = "promp"
     learn_weights: bool = Field(default=True, description="calibrate the saliency weights with CMA-ES")
+    refine_onsets: bool = Field(
+        default=False,
+        description="move dwell/move boundaries onto the movement's onset or end (core.onsets; helps on "
+        "demonstrations with pauses between moves)",
+    )
     robot: Robot = Field(default="none", description="default robot for trajectories and simulations")
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
 

@@ -149,3 +149,24 @@ def test_simulate_a_skill_on_the_uav(uav_skill_file, capsys):
     report = json.loads(capsys.readouterr().out)
     assert code == (EXIT_OK if report["success"] else EXIT_INFEASIBLE)
     assert report["collisions"] == 0 and report["tracking_rmse"] is not None
+
+
+def test_segment_refine_onsets_flag_gives_the_refined_boundaries(tmp_path, capsys):
+    from benchmarks.domains import manip
+    from core.demos import load_demonstrations
+    from core.segmentation import segment
+
+    data = manip(n_subjects=2, demos_per_subject=2, rate=50, seed=2)  # moves with pauses: the refinement acts
+    path = tmp_path / "manip.json"
+    rows = [[[v if np.isfinite(v) else None for v in r] for r in d.positions.tolist()] for d in data.demos]
+    body = {"dt": data.dt, "demonstrations": [{"positions": r} for r in rows]}  # dropped samples as null
+    path.write_text(json.dumps(body))
+    n = str(data.n_phases)
+    argv = ["segment", str(path), "--n-phases", n, "--json", "--executor", "serial", "-q"]
+    assert main(argv) == EXIT_OK
+    plain = [b["samples"] for b in json.loads(capsys.readouterr().out)["boundaries"]]
+    assert main([*argv, "--refine-onsets"]) == EXIT_OK
+    refined = [b["samples"] for b in json.loads(capsys.readouterr().out)["boundaries"]]
+    expected = segment(load_demonstrations(str(path)), n_phases=data.n_phases, refine_onsets=True)
+    assert refined == [[int(x) for x in b] for b in expected.boundaries]
+    assert refined != plain

@@ -150,3 +150,21 @@ def test_a_worker_that_dies_fails_only_its_job_and_the_pool_recovers(store):
         assert "fewer than the 12 phases" in store.get_skill(next_skill).status_reason
     finally:
         manager.shutdown()
+
+
+def test_train_passes_refine_onsets_to_the_segmentation():
+    """config["refine_onsets"] (the API's SkillConfig field) reaches core.segmentation.segment."""
+    from benchmarks.domains import manip
+    from core.segmentation import segment
+    from service.jobs import train
+
+    data = manip(n_subjects=2, demos_per_subject=2, rate=50, seed=2)  # moves with pauses: the refinement acts
+    demos, n = list(data.demos), data.n_phases
+    config = {"n_phases": n, "learn_weights": False, "seed": 0}
+    plain, _ = train(demos, config, executor=None, progress=None)
+    refined, summary = train(demos, {**config, "refine_onsets": True}, executor=None, progress=None)
+    expected = segment(demos, n, learn_weights=False, random_state=0, refine_onsets=True)
+    for got, want in zip(refined.boundaries, expected.boundaries):
+        np.testing.assert_array_equal(got, want)
+    assert summary["n_phases"] == n
+    assert any(not np.array_equal(a, b) for a, b in zip(plain.boundaries, refined.boundaries))
