@@ -12,10 +12,11 @@ Model.  Near its start a movement that leaves rest smoothly (continuous velocity
 
 the leading terms of its Taylor expansion at τ (a minimum-jerk move, x ∝ 10s³ − 15s⁴ + 6s⁵, has a₂ = 0; a₂
 absorbs a sharper start).  For every candidate τ in a window around the decoded boundary the model is fitted by
-least squares (c, a₂, a₃, a₄ per coordinate; one batched pseudo-inverse) and the τ with the
-smallest residual is kept.  A move → dwell boundary is the same with time reversed (u = τ − t, the moving side
-before τ).  ``degree=3`` drops the quartic term; on a noise-free minimum-jerk move it then lands 2–5 % of the
-move's duration inside the move (tests/test_onsets.py), with the quartic term within 1 %.
+least squares (c, a₂, a₃, a₄ per coordinate; one batched pseudo-inverse) and the τ with the smallest residual is
+kept (windows of more than 512 candidates are searched on a grid of 256 and then around its best point, which
+bounds time and memory on long, high-rate recordings).  A move → dwell boundary is the same with time reversed
+(u = τ − t, the moving side before τ).  ``degree=3`` drops the quartic term; on a noise-free minimum-jerk move it
+then lands 2–5 % of the move's duration inside the move (tests/test_onsets.py), with the quartic term within 1 %.
 
 Which boundaries.  Only boundaries between a quasi-stationary phase and a moving one: the median speed of one
 adjacent phase (as decoded) is at least ``ratio`` times the other's.  Boundaries between two moving phases (a
@@ -45,7 +46,13 @@ from core.errors import ConfigurationError
 __all__ = ["onset_residuals", "refine_onsets"]
 
 
-def onset_residuals(x: np.ndarray, *, moving_after: bool, degree: int = 4) -> np.ndarray:
+_MAX_FULL_SEARCH = 512  # candidate onsets searched one by one; longer windows go coarse to fine
+_CHUNK_ELEMENTS = 1 << 21  # design-matrix entries per batched solve (16 MiB of float64)
+
+
+def onset_residuals(
+    x: np.ndarray, *, moving_after: bool, degree: int = 4, onsets: np.ndarray | None = None
+) -> np.ndarray:
     """Least-squares residual of the onset model for every onset position in a window.
 
     Parameters
@@ -56,11 +63,13 @@ def onset_residuals(x: np.ndarray, *, moving_after: bool, degree: int = 4) -> np
         ``True``: stationary before the onset, moving after it (dwell → move); ``False``: the reverse.
     degree : {3, 4}
         Highest power of u in the moving side's polynomial.
+    onsets : ndarray of int, optional
+        Window-local onsets τ to evaluate, each in [1, W − 2] (default: all of them).
 
     Returns
     -------
-    ndarray, shape (W − 2,)
-        Residual sum of squares for onsets τ = 1 … W − 2 (window-local sample indices).
+    ndarray, shape (len(onsets),)
+        Residual sum of squares for each onset (τ = 1 … W − 2 by default).
     """
     x = np.asarray(x, dtype=float)
     if degree not in (3, 4):
@@ -68,15 +77,34 @@ def onset_residuals(x: np.ndarray, *, moving_after: bool, degree: int = 4) -> np
     if x.ndim != 2 or x.shape[0] < 3:
         raise ConfigurationError(f"onset_residuals needs a (W >= 3, d) window, got shape {x.shape}")
     W = x.shape[0]
-    taus = np.arange(1, W - 1)
+    taus = np.arange(1, W - 1) if onsets is None else np.asarray(onsets, dtype=np.int64).reshape(-1)
+    if taus.size and (taus.min() < 1 or taus.max() > W - 2):
+        raise ConfigurationError(f"onsets must lie in [1, {W - 2}]")
     idx = np.arange(W)
-    u = (idx[None, :] - taus[:, None]) if moving_after else (taus[:, None] - idx[None, :])
-    u = np.maximum(u, 0).astype(float) / W  # scaled for conditioning; the fit is unchanged
-    A = np.stack([np.ones_like(u)] + [u**p for p in range(2, degree + 1)], axis=2)  # (n_tau, W, degree)
-    # batched pseudo-inverse (SVD): onsets near the window's end leave the polynomial columns rank-deficient
-    coef = np.linalg.pinv(A) @ x  # (n_tau, degree, d)
-    resid = x[None, :, :] - np.einsum("twi,tid->twd", A, coef)
-    return np.einsum("twd,twd->t", resid, resid)
+    out = np.empty(taus.size)
+    step = max(1, _CHUNK_ELEMENTS // (W * degree))
+    for start in range(0, taus.size, step):
+        t = taus[start : start + step]
+        u = (idx[None, :] - t[:, None]) if moving_after else (t[:, None] - idx[None, :])
+        u = np.maximum(u, 0).astype(float) / W  # scaled for conditioning; the fit is unchanged
+        A = np.stack([np.ones_like(u)] + [u**p for p in range(2, degree + 1)], axis=2)  # (n, W, degree)
+        # batched pseudo-inverse (SVD): onsets near the window's end leave the polynomial columns rank-deficient
+        coef = np.linalg.pinv(A) @ x  # (n, degree, d)
+        resid = x[None, :, :] - np.einsum("twi,tid->twd", A, coef)
+        out[start : start + t.size] = np.einsum("twd,twd->t", resid, resid)
+    return out
+
+
+def _best_onset(x: np.ndarray, moving_after: bool, degree: int) -> int:
+    """Window-local onset with the smallest residual: every candidate, or coarse to fine for long windows."""
+    n = x.shape[0] - 2
+    if n <= _MAX_FULL_SEARCH:
+        return 1 + int(np.argmin(onset_residuals(x, moving_after=moving_after, degree=degree)))
+    stride = -(-n // (_MAX_FULL_SEARCH // 2))
+    coarse = np.arange(1, n + 1, stride)
+    best = int(coarse[np.argmin(onset_residuals(x, moving_after=moving_after, degree=degree, onsets=coarse))])
+    fine = np.arange(max(1, best - stride), min(n, best + stride) + 1)
+    return int(fine[np.argmin(onset_residuals(x, moving_after=moving_after, degree=degree, onsets=fine))])
 
 
 def refine_onsets(
@@ -140,8 +168,7 @@ def refine_onsets(
         a, c = max(lo + 1, bk - half), min(hi - 1, bk + half)
         if c - a + 1 < 3:
             continue
-        rss = onset_residuals(X[a : c + 1], moving_after=moving_after, degree=degree)
-        out[k] = a + 1 + int(np.argmin(rss))
+        out[k] = a + _best_onset(X[a : c + 1], moving_after, degree)
     # windows stay inside their own two phases, so the order is kept; guard ties at shared ends anyway
     for k in range(1, out.size):
         out[k] = max(out[k], out[k - 1] + 1)

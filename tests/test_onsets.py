@@ -91,3 +91,26 @@ def test_bad_input_is_refused_with_the_reason():
         refine_onsets(x, [70], degree=5)
     with pytest.raises(ConfigurationError, match="window"):
         onset_residuals(np.zeros((2, 1)), moving_after=True)
+
+
+def test_chunked_and_selected_onsets_equal_the_full_evaluation(monkeypatch):
+    import core.onsets as onsets
+
+    x = np.random.default_rng(SEED).normal(size=(40, 3)).cumsum(axis=0)
+    full = onset_residuals(x, moving_after=True)
+    monkeypatch.setattr(onsets, "_CHUNK_ELEMENTS", 3 * 40 * 4)  # three onsets per batched solve
+    np.testing.assert_allclose(onset_residuals(x, moving_after=True), full, rtol=1e-10)
+    picked = np.array([1, 7, 38])
+    np.testing.assert_allclose(onset_residuals(x, moving_after=True, onsets=picked), full[picked - 1], rtol=1e-10)
+    with pytest.raises(ConfigurationError, match="onsets"):
+        onset_residuals(x, moving_after=True, onsets=np.array([0]))
+
+
+def test_a_long_high_rate_move_is_searched_coarse_to_fine(monkeypatch):
+    import core.onsets as onsets
+
+    x = _dwell_move_dwell(onset=1500, length=3000, tail=1500)  # windows of ~1800 samples: coarse to fine
+    refined = refine_onsets(x, [1700, 4300])
+    assert abs(refined[0] - 1500) <= 45 and abs(refined[1] - 4500) <= 45  # within 1.5 % of the move
+    monkeypatch.setattr(onsets, "_MAX_FULL_SEARCH", 10**9)  # every candidate: the same answer
+    np.testing.assert_array_equal(refine_onsets(x, [1700, 4300]), refined)
