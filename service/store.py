@@ -154,7 +154,7 @@ class SchemaVersionError(StoreError):
 
 
 class UnknownSkillError(StoreError, LookupError):
-    """A result was to be stored for a skill that no longer exists (deleted meanwhile)."""
+    """A result was to be stored for a skill that no longer exists (deleted meanwhile); the API answers 404."""
 
 
 # ------------------------------------------------------------------------------------------------ array format
@@ -628,20 +628,25 @@ class Store:
     ) -> tuple[str, float]:
         """Store a served trajectory (``result`` as data or as its JSON text); returns ``(id, created_at)``."""
         trajectory_id, created_at = _new_id(), time.time()
+        self._insert_result(
+            trajectories_table,
+            "trajectory",
+            id=trajectory_id,
+            skill_id=skill_id,
+            created_at=created_at,
+            request=json.dumps(dict(request)),
+            result=result if isinstance(result, str) else json.dumps(dict(result)),
+        )
+        return trajectory_id, created_at
+
+    def _insert_result(self, table: sa.Table, what: str, **values: Any) -> None:
+        """Insert a result row of a skill; a skill deleted meanwhile (foreign key) is :class:`UnknownSkillError`."""
         try:
             with self._tx() as conn:
-                conn.execute(
-                    sa.insert(trajectories_table).values(
-                        id=trajectory_id,
-                        skill_id=skill_id,
-                        created_at=created_at,
-                        request=json.dumps(dict(request)),
-                        result=result if isinstance(result, str) else json.dumps(dict(result)),
-                    )
-                )
+                conn.execute(sa.insert(table).values(**values))
         except sa.exc.IntegrityError:
-            raise UnknownSkillError(f"skill {skill_id} was deleted before its trajectory could be stored") from None
-        return trajectory_id, created_at
+            skill_id = values["skill_id"]
+            raise UnknownSkillError(f"skill {skill_id} was deleted before its {what} could be stored") from None
 
     def get_trajectory(self, trajectory_id: str) -> StoredResult | None:
         with self.engine.connect() as conn:
@@ -658,17 +663,16 @@ class Store:
         report: Mapping[str, Any],
     ) -> str:
         simulation_id = _new_id()
-        with self._tx() as conn:
-            conn.execute(
-                sa.insert(simulations_table).values(
-                    id=simulation_id,
-                    skill_id=skill_id,
-                    trajectory_id=trajectory_id,
-                    created_at=time.time(),
-                    request=json.dumps(dict(request)),
-                    report=json.dumps(dict(report)),
-                )
-            )
+        self._insert_result(
+            simulations_table,
+            "simulation",
+            id=simulation_id,
+            skill_id=skill_id,
+            trajectory_id=trajectory_id,
+            created_at=time.time(),
+            request=json.dumps(dict(request)),
+            report=json.dumps(dict(report)),
+        )
         return simulation_id
 
     def get_simulation(self, simulation_id: str) -> StoredResult | None:

@@ -470,3 +470,21 @@ def test_worker_stores_feasible_plans_and_reports_a_skill_deleted_meanwhile(clie
             raise_task_error(gone)
     finally:
         store.dispose()
+
+
+def test_a_skill_deleted_while_its_result_was_stored_is_answered_404():
+    from fastapi import FastAPI
+    from fastapi.testclient import TestClient
+
+    from service.api.errors import install_error_handlers
+    from service.store import UnknownSkillError
+
+    app = FastAPI()
+    install_error_handlers(app)
+
+    @app.post("/store")
+    def store_result() -> None:
+        raise UnknownSkillError("skill s1 was deleted before its simulation could be stored")
+
+    r = TestClient(app).post("/store")
+    assert r.status_code == 404 and "deleted" in r.json()["detail"]

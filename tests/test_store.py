@@ -15,6 +15,7 @@ from service.store import (
     SchemaVersionError,
     Store,
     StoreError,
+    UnknownSkillError,
     decode_array,
     encode_array,
     metadata,
@@ -156,6 +157,19 @@ def test_paging_results_and_delete(store):
     assert store.get_skill(ids[0]) is None and store.get_trajectory(traj_id) is None
     assert store.get_simulation(sim_id) is None and store.load_demonstrations(ids[0]) == []
     assert store.count_rows("skills") == 4 and store.count_rows("demonstrations") == 8
+
+
+def test_results_of_a_deleted_skill_are_refused_not_orphaned(store):
+    """Both result tables go through one insert that turns the foreign-key violation into UnknownSkillError."""
+    skill_id = store.create_skill("gone", {}, _demos())[0]
+    traj_id, _ = store.save_trajectory(skill_id, {}, {"t": [0.0]})
+    assert store.delete_skill(skill_id)
+    with pytest.raises(UnknownSkillError, match="trajectory"):
+        store.save_trajectory(skill_id, {}, {"t": [0.0]})
+    with pytest.raises(UnknownSkillError, match="simulation"):
+        store.save_simulation(skill_id, None, {"robot": "uav"}, {"success": True})
+    assert store.count_rows("trajectories") == 0 and store.count_rows("simulations") == 0
+    assert store.get_trajectory(traj_id) is None
 
 
 def test_unusable_url_is_a_store_error(tmp_path):

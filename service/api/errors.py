@@ -11,6 +11,7 @@ from fastapi.responses import JSONResponse
 from core.errors import CadenceError, InfeasibleRequestError, NotFittedError
 from service.compute import ComputeUnavailable
 from service.schemas import ErrorPublic, FieldError
+from service.store import UnknownSkillError
 
 __all__ = ["install_error_handlers", "field_error", "FieldProblem", "Infeasible"]
 
@@ -85,6 +86,10 @@ async def _unavailable(_request: Request, exc: ComputeUnavailable) -> JSONRespon
     )
 
 
+async def _unknown_skill(_request: Request, exc: UnknownSkillError) -> JSONResponse:
+    return JSONResponse({"detail": str(exc)}, status_code=status.HTTP_404_NOT_FOUND)
+
+
 async def _internal(request: Request, exc: Exception) -> JSONResponse:
     log.exception("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
     return JSONResponse({"detail": "internal error; this is a bug in Cadence"}, status_code=500)
@@ -96,4 +101,5 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(FieldProblem, _field_problem)  # type: ignore[arg-type]
     app.add_exception_handler(Infeasible, _infeasible)  # type: ignore[arg-type]
     app.add_exception_handler(ComputeUnavailable, _unavailable)  # type: ignore[arg-type]
+    app.add_exception_handler(UnknownSkillError, _unknown_skill)  # type: ignore[arg-type]
     app.add_exception_handler(Exception, _internal)

@@ -20,7 +20,7 @@ from service.api.errors import Infeasible
 from service.api.routes.common import check_trajectory_request, require_ready, skill_ref
 from service.compute import ComputePool, plan_and_store_task
 from service.schemas import ErrorPublic, TrajectoryPublic, TrajectoryRequest
-from service.store import SkillRecord, Store, UnknownSkillError
+from service.store import SkillRecord, Store
 
 router = APIRouter(prefix="/skills/{skill_id}/trajectories", tags=["trajectories"])
 
@@ -45,19 +45,15 @@ def _planned(record: SkillRecord, request: dict[str, Any], result: dict[str, Any
     return PlannedTrajectory(result["id"], record.id, result["created_at"], result["json"], request)
 
 
-def _deleted(record: SkillRecord) -> HTTPException:
-    return HTTPException(status.HTTP_404_NOT_FOUND, f"skill {record.id} was deleted")
-
-
 def plan_and_store(
     record: SkillRecord, body: TrajectoryRequest, store: Store, compute: ComputePool
 ) -> PlannedTrajectory:
-    """Plan and store (in a compute worker); an infeasible result is 422 with reasons, and is not stored."""
+    """Plan and store (in a compute worker); an infeasible result is 422 with reasons, and is not stored.
+
+    A skill deleted while its trajectory was planned surfaces as ``UnknownSkillError`` (404, api/errors.py).
+    """
     request, args = _prepare(record, body, store)
-    try:
-        return _planned(record, request, compute.run(plan_and_store_task, *args))
-    except UnknownSkillError:
-        raise _deleted(record) from None
+    return _planned(record, request, compute.run(plan_and_store_task, *args))
 
 
 async def plan_and_store_async(
@@ -65,10 +61,7 @@ async def plan_and_store_async(
 ) -> PlannedTrajectory:
     """:func:`plan_and_store` from the event loop (no thread is held while the worker plans)."""
     request, args = _prepare(record, body, store)
-    try:
-        return _planned(record, request, await compute.run_async(plan_and_store_task, *args))
-    except UnknownSkillError:
-        raise _deleted(record) from None
+    return _planned(record, request, await compute.run_async(plan_and_store_task, *args))
 
 
 @dataclass(frozen=True)
