@@ -20,10 +20,10 @@ import multiprocessing
 import threading
 import traceback
 from collections import OrderedDict
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures import TimeoutError as FutureTimeout
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -36,11 +36,11 @@ from core.errors import (
     NotFittedError,
 )
 from service.jsonable import to_jsonable
+from service.store import UnknownSkillError
 
 __all__ = [
     "ComputePool",
     "ComputeUnavailable",
-    "plan_task",
     "plan_and_store_task",
     "envelope_task",
     "score_task",
@@ -94,8 +94,6 @@ def _load_skill(ref: Mapping[str, Any]) -> Any:
 
 
 def _guard(fn: Callable[..., Any], *args: Any) -> dict[str, Any]:
-    from service.store import UnknownSkillError
-
     try:
         return {"ok": fn(*args)}
     except UnknownSkillError as exc:
@@ -167,11 +165,6 @@ def _plan(ref: Mapping[str, Any], request: Mapping[str, Any], default_robot: str
     }
 
 
-def plan_task(ref: Mapping[str, Any], request: Mapping[str, Any], default_robot: str | None) -> dict[str, Any]:
-    """Plan an executable trajectory for a stored skill: ``{"json": text, "feasible": bool, "reasons": [...]}``."""
-    return _guard(_plan, ref, request, default_robot)
-
-
 def _plan_and_store(ref: Mapping[str, Any], request: Mapping[str, Any], default_robot: str | None) -> dict[str, Any]:
     from service.jobs import _worker_store
 
@@ -186,7 +179,9 @@ def _plan_and_store(ref: Mapping[str, Any], request: Mapping[str, Any], default_
 def plan_and_store_task(
     ref: Mapping[str, Any], request: Mapping[str, Any], default_robot: str | None
 ) -> dict[str, Any]:
-    """:func:`plan_task`, and a feasible trajectory is stored by the worker: ``id`` and ``created_at`` are added.
+    """Plan an executable trajectory for a stored skill and store it if feasible.
+
+    Returns ``{"json": text, "feasible": bool, "reasons": [...]}``, plus ``id`` and ``created_at`` when stored.
 
     Storing here rather than in the server keeps the insert (and its thread-pool hop) off the server's event loop;
     the row is committed before the answer is sent, so the trajectory can be read back as soon as the client has
@@ -454,8 +449,6 @@ def raise_task_error(result: Mapping[str, Any]) -> Any:
     if kind == "not_fitted":
         raise NotFittedError(message)
     if kind == "gone":
-        from service.store import UnknownSkillError
-
         raise UnknownSkillError(message)
     if kind == "configuration":
         raise ConfigurationError(message)
@@ -493,29 +486,29 @@ class ComputePool:
                 raise ComputeUnavailable("the service is shutting down")
             return self._pool
 
-    def run(self, fn: Callable[..., dict[str, Any]], *args: Any) -> Any:
-        """Run a task and return its value; Cadence errors are re-raised, worker loss is ComputeUnavailable."""
-        pool = self._current()
+    @contextmanager
+    def _worker_failures(self, pool: ProcessPoolExecutor) -> Iterator[None]:
+        """Worker loss (the pool is replaced) and time-outs become :class:`ComputeUnavailable`."""
         try:
-            result = pool.submit(fn, *args).result(timeout=self.timeout)
+            yield
         except BrokenProcessPool:
             self._replace(pool)
             raise ComputeUnavailable("a compute worker process died; retry the request") from None
-        except FutureTimeout:
+        except TimeoutError:  # concurrent.futures' and asyncio's TimeoutError are this one since Python 3.11
             raise ComputeUnavailable(f"the computation took longer than {self.timeout:.0f} s") from None
+
+    def run(self, fn: Callable[..., dict[str, Any]], *args: Any) -> Any:
+        """Run a task and return its value; Cadence errors are re-raised, worker loss is ComputeUnavailable."""
+        pool = self._current()
+        with self._worker_failures(pool):
+            result = pool.submit(fn, *args).result(timeout=self.timeout)
         return raise_task_error(result)
 
     async def run_async(self, fn: Callable[..., dict[str, Any]], *args: Any) -> Any:
         """:meth:`run` for the event loop: awaits the worker's answer without holding a thread of the pool."""
         pool = self._current()
-        try:
-            future = pool.submit(fn, *args)
-            result = await asyncio.wait_for(asyncio.wrap_future(future), self.timeout)
-        except BrokenProcessPool:
-            self._replace(pool)
-            raise ComputeUnavailable("a compute worker process died; retry the request") from None
-        except TimeoutError:
-            raise ComputeUnavailable(f"the computation took longer than {self.timeout:.0f} s") from None
+        with self._worker_failures(pool):
+            result = await asyncio.wait_for(asyncio.wrap_future(pool.submit(fn, *args)), self.timeout)
         return raise_task_error(result)
 
     def _replace(self, broken: ProcessPoolExecutor) -> None:
