@@ -34,10 +34,6 @@ log = logging.getLogger(__name__)
 API_VERSION = "v1"
 
 
-def _settings_for(app: FastAPI) -> Settings:
-    return settings_for_app(app)
-
-
 def _build_state(settings: Settings) -> ServiceState:
     store = Store(settings.database_url)
     store.init_schema()
@@ -62,7 +58,7 @@ def _teardown(state: ServiceState) -> None:
 
 @asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-    settings = _settings_for(app)
+    settings = settings_for_app(app)
     state = await run_in_threadpool(_build_state, settings)
     app.state.cadence = state
     log.info("Cadence service ready (database %s)", settings.database_url.split("@")[-1])
@@ -76,7 +72,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
 def _body_limit(scope: dict[str, Any]) -> int:
     app = scope.get("app")
     if isinstance(app, FastAPI):
-        return int(_settings_for(app).max_body_bytes)
+        return int(settings_for_app(app).max_body_bytes)
     return int(get_settings().max_body_bytes)
 
 

@@ -81,10 +81,6 @@ class ReadySkillCache:
         with self._lock:
             self._entries.pop(skill_id, None)
 
-    def clear(self) -> None:
-        with self._lock:
-            self._entries.clear()
-
     def __len__(self) -> int:
         return len(self._entries)
 
@@ -157,14 +153,15 @@ async def require_api_key(request: Request, key: Annotated[str | None, Security(
 
 
 async def get_skill_or_404(skill_id: str, state: StateDep) -> SkillRecord:
-    record = state.skills.get(skill_id) if len(skill_id) <= 64 else None
-    if record is None and len(skill_id) <= 64:
-        record = await run_in_threadpool(state.store.get_skill, skill_id)
+    if len(skill_id) <= 64:
+        record = state.skills.get(skill_id)
+        if record is None:  # a miss: read the row (in the thread pool) and cache it if ready
+            record = await run_in_threadpool(state.store.get_skill, skill_id)
+            if record is not None:
+                state.skills.put(record)
         if record is not None:
-            state.skills.put(record)
-    if record is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no skill with id {skill_id!r}")
-    return record
+            return record
+    raise HTTPException(status.HTTP_404_NOT_FOUND, f"no skill with id {skill_id!r}")
 
 
 SkillDep = Annotated[SkillRecord, Depends(get_skill_or_404)]

@@ -92,7 +92,6 @@ def get_skill(record: SkillDep, store: StoreDep) -> SkillPublic:
 @router.delete("/{skill_id}", status_code=status.HTTP_204_NO_CONTENT, responses={404: {"model": ErrorPublic}})
 def delete_skill(record: SkillDep, state: StateDep) -> Response:
     """Delete a skill with its demonstrations, jobs, trajectories and simulations (a running job stops)."""
-    state.skills.invalidate(record.id)
     state.store.delete_skill(record.id)
-    state.skills.invalidate(record.id)  # a request that looked the skill up meanwhile must not re-cache it
+    state.skills.invalidate(record.id)  # after the delete: a lookup made meanwhile must not stay cached
     return Response(status_code=status.HTTP_204_NO_CONTENT)
