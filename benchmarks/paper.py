@@ -59,7 +59,6 @@ from benchmarks.domains import (
 from core.alignment import resample_on_semantic_nodes, semantic_time
 from core.demos import PreparedDemonstration, prepare
 from core.metrics import boundary_scores, boundary_tolerance, coverage_rate
-from core.onsets import refine_onsets
 from core.primitives.promp import ProMP
 from core.segmentation import (
     DEFAULT_OBSERVATION,
@@ -67,6 +66,7 @@ from core.segmentation import (
     SegmentationInputs,
     build_inputs,
     keyframe_boundaries,
+    refined_onsets,
 )
 from core.selection import select_n_phases
 
@@ -354,10 +354,7 @@ def _timed(fn: Callable[[], Any]) -> tuple[Any, float]:
 
 def with_refined_onsets(det: Detection, prepared: Sequence[PreparedDemonstration]) -> Detection:
     """The full method's boundaries moved to the movement onsets/ends by :func:`core.onsets.refine_onsets`."""
-    bounds = [
-        refine_onsets(p.positions, b, speed=np.linalg.norm(p.velocity, axis=1))
-        for p, b in zip(prepared, det.boundaries)
-    ]
+    bounds = refined_onsets(prepared, det.boundaries)
     return Detection(OURS_ONSETS, bounds, [b.copy() for b in bounds], det.keyframes, dict(det.extra))
 
 

@@ -104,6 +104,7 @@ __all__ = [
     "observation_columns",
     "keyframe_boundaries",
     "align",
+    "refined_onsets",
     "segment",
 ]
 
@@ -480,6 +481,16 @@ def align(
     )
 
 
+def refined_onsets(
+    demos: Sequence[PreparedDemonstration], boundaries: Sequence[np.ndarray]
+) -> list[np.ndarray]:
+    """:func:`core.onsets.refine_onsets` of every demonstration's boundaries, on its smoothed positions and speed."""
+    return [
+        onsets.refine_onsets(d.positions, b, speed=np.linalg.norm(d.velocity, axis=1))
+        for d, b in zip(demos, boundaries)
+    ]
+
+
 @dataclass(frozen=True)
 class PhaseDuration:
     """Fitted duration distribution of one phase, in samples and seconds."""
@@ -651,12 +662,7 @@ def segment(
             **hsmm_options,
         )
     model = alignment.model
-    boundaries = alignment.boundaries
-    if refine_onsets:
-        boundaries = [
-            onsets.refine_onsets(d.positions, b, speed=np.linalg.norm(d.velocity, axis=1))
-            for d, b in zip(inputs.demos, boundaries)
-        ]
+    boundaries = refined_onsets(inputs.demos, alignment.boundaries) if refine_onsets else alignment.boundaries
     return Segmentation(
         n_phases=n_star,
         boundaries=boundaries,
