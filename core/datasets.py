@@ -2,7 +2,8 @@
 
 - ``hammer``: 6 demonstrations of a person hammering with a Kinova j2s6s300 arm, end-effector pose at ~10 Hz
   (PUMA repository of R. Pérez-Dattari, MIT licence, ``core/data/LICENSE-puma``).  Positions are x, y, z in metres;
-  the quaternion (qx, qy, qz, qw) is the extra channel ``orientation``.
+  the quaternion (qx, qy, qz, qw) is the extra channel ``orientation`` or, with ``orientation="pose"``, the
+  demonstration's ``orientations``.
 - ``letters``: 2-D handwritten letters A–Z, 10–16 demonstrations each, 200 samples (pbdlib-python by E. Pignat and
   S. Calinon, MIT, ``core/data/LICENSE-pbdlib``).  The recordings carry no time base; we use dt = 0.01 s.
 """
@@ -27,16 +28,32 @@ def _open(name: str) -> Any:
         return np.load(path, allow_pickle=False)
 
 
-def load_hammer(*, with_orientation: bool = True) -> list[Demonstration]:
-    """The six hammering demonstrations (timestamped, ~10 Hz, positions in metres)."""
+def load_hammer(*, orientation: str = "channel") -> list[Demonstration]:
+    """The six hammering demonstrations (timestamped, ~10 Hz, positions in metres).
+
+    Parameters
+    ----------
+    orientation : {"channel", "pose", "none"}
+        Where the recorded quaternions go: the extra channel ``"orientation"`` (raw components, as before
+        orientation was part of a demonstration), ``Demonstration.orientations`` (``"pose"``: the full tool pose,
+        modelled by the skill in the tangent space), or nowhere.
+    """
+    if orientation not in ("channel", "pose", "none"):
+        raise ConfigurationError(f'orientation must be "channel", "pose" or "none", got {orientation!r}')
     demos = []
     with _open("hammer.npz") as data:
         i = 0
         while f"demo{i}__pose" in data.files:
             pose = data[f"demo{i}__pose"]
-            channels = {"orientation": pose[:, 3:7]} if with_orientation else None
+            quat = pose[:, 3:7]
             demos.append(
-                Demonstration(pose[:, :3], timestamps=data[f"demo{i}__t"], channels=channels, name=f"hammer[{i}]")
+                Demonstration(
+                    pose[:, :3],
+                    timestamps=data[f"demo{i}__t"],
+                    channels={"orientation": quat} if orientation == "channel" else None,
+                    orientations=quat if orientation == "pose" else None,
+                    name=f"hammer[{i}]",
+                )
             )
             i += 1
     return demos

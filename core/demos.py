@@ -1,9 +1,10 @@
 """Demonstrations in: validation, loading, and the pre-processing of Sec 2.2.1.
 
 A :class:`Demonstration` is what a user hands over: positions ``(T, d)`` sampled either at a fixed period ``dt`` or
-at explicit ``timestamps``, plus optional named extra channels (force, orientation, ...).  It is validated when it is
-built; problems that depend on pre-processing options (gap lengths, smoothing window) are raised by
-:func:`preprocess`, which is the first computation on any demonstration.
+at explicit ``timestamps``, optional orientations (unit quaternions ``(T, 4)``, x y z w, normalised when the
+demonstration is built; a quaternion of norm 0 is an error) and optional named extra channels (force, gripper,
+...).  It is validated when it is built; problems that depend on pre-processing options (gap lengths, smoothing
+window) are raised by :func:`preprocess`, which is the first computation on any demonstration.
 
 Pre-processing (Sec 2.2.1) turns it into a :class:`PreparedDemonstration`:
 
@@ -15,6 +16,12 @@ Pre-processing (Sec 2.2.1) turns it into a :class:`PreparedDemonstration`:
 3. Savitzky–Golay smoothing of the positions (``scipy.signal.savgol_filter``, window W ∈ {5, 7, 9} by default 7,
    polynomial order 2), the P̃ of Sec 2.2.1;
 4. velocity and acceleration of P̃ by central differences (``numpy.gradient``; one-sided at the two ends).
+
+Orientations are made sign-continuous first (:func:`core.rotations.sign_continuous`: each quaternion takes the sign
+nearest its predecessor, the first one a canonical sign, so q and −q recordings become the same array), then
+resampled and gap-filled with the positions by linear interpolation of the sign-aligned components followed by
+renormalisation (nlerp: the same great-circle arc as slerp, traversed at a slightly different speed), and not
+smoothed.
 
 Several demonstrations are prepared together by :func:`prepare`, which also checks that they agree in dimension and
 puts them on one common Δt (the ``dt`` argument, else the median sample period over all demonstrations).
@@ -33,6 +40,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from core.errors import ConfigurationError, DemonstrationError
+from core.rotations import normalise_quaternions, sign_continuous
 
 __all__ = [
     "Demonstration",
@@ -76,9 +84,12 @@ class Demonstration:
     timestamps : array_like, shape (T,), optional
         Per-sample times in seconds, strictly increasing.
     channels : mapping of str to array_like (T,) or (T, k), optional
-        Extra named channels (``{"force": (T, 3), "orientation": (T, 4)}``), same sampling as ``positions``.
+        Extra named channels (``{"force": (T, 3), "gripper": (T,)}``), same sampling as ``positions``.
     name : str, optional
         A label used in messages.
+    orientations : array_like, shape (T, 4), optional
+        Unit quaternions (x, y, z, w) of the tool, same sampling as ``positions``; stored normalised.  A row of NaN
+        marks a gap; a quaternion of norm 0 is an error.
     """
 
     positions: np.ndarray
@@ -86,6 +97,7 @@ class Demonstration:
     timestamps: np.ndarray | None
     channels: Mapping[str, np.ndarray] = field(default_factory=dict)
     name: str = "demonstration"
+    orientations: np.ndarray | None = None
 
     def __init__(
         self,
@@ -95,6 +107,7 @@ class Demonstration:
         timestamps: object | None = None,
         channels: Mapping[str, object] | None = None,
         name: str | None = None,
+        orientations: object | None = None,
     ) -> None:
         where = name or "demonstration"
         pos = _as_2d_float("positions", positions, where)
@@ -141,11 +154,19 @@ class Demonstration:
                     f"{where}: channel {key!r} has {arr.shape[0]} samples but positions have {n}"
                 )
             chans[str(key)] = arr
+        quats: np.ndarray | None = None
+        if orientations is not None:
+            quats = normalise_quaternions(orientations, f"{where}: orientations")
+            if quats.shape[0] != n:
+                raise DemonstrationError(
+                    f"{where}: orientations have {quats.shape[0]} samples but positions have {n}"
+                )
         object.__setattr__(self, "positions", pos)
         object.__setattr__(self, "dt", dt)
         object.__setattr__(self, "timestamps", ts)
         object.__setattr__(self, "channels", chans)
         object.__setattr__(self, "name", where)
+        object.__setattr__(self, "orientations", quats)
 
     @property
     def n_samples(self) -> int:
@@ -185,6 +206,8 @@ class Demonstration:
             out["timestamps"] = self.timestamps.tolist()
         if self.channels:
             out["channels"] = {k: lst(v) for k, v in self.channels.items()}
+        if self.orientations is not None:
+            out["orientations"] = lst(self.orientations)
         return out
 
 
@@ -202,6 +225,7 @@ class PreparedDemonstration:
     channels : dict[str, ndarray (T, k)]  Extra channels, resampled and gap-filled (not smoothed).
     n_filled : int                  Samples that were filled by interpolation (NaN runs and missing timestamps).
     name : str
+    orientations : ndarray (T, 4) or None   Unit quaternions (x, y, z, w), sign-continuous, resampled by nlerp.
     """
 
     positions: np.ndarray
@@ -213,6 +237,7 @@ class PreparedDemonstration:
     channels: dict[str, np.ndarray]
     n_filled: int
     name: str
+    orientations: np.ndarray | None = None
 
     @property
     def n_samples(self) -> int:
@@ -306,7 +331,8 @@ def preprocess(
     values = demo.positions
     chan_names = list(demo.channels)
     chan_widths = [demo.channels[k].shape[1] for k in chan_names]
-    stacked = np.concatenate([values] + [demo.channels[k] for k in chan_names], axis=1)
+    extra = [] if demo.orientations is None else [sign_continuous(demo.orientations)]
+    stacked = np.concatenate([values] + [demo.channels[k] for k in chan_names] + extra, axis=1)
     n_filled = 0
 
     # 1. Resample to a uniform grid.
@@ -350,6 +376,10 @@ def preprocess(
     for name, width in zip(chan_names, chan_widths):
         chans[name] = filled[:, col : col + width]
         col += width
+    quats = None
+    if demo.orientations is not None:
+        q = filled[:, col : col + 4]
+        quats = q / np.linalg.norm(q, axis=1, keepdims=True)  # nlerp between sign-aligned neighbours
 
     # 3. Savitzky–Golay smoothing of P (Sec 2.2.1).
     smooth = savgol_filter(raw, window_length=int(window), polyorder=int(polyorder), axis=0, mode="interp")
@@ -366,6 +396,7 @@ def preprocess(
         channels=chans,
         n_filled=n_filled,
         name=where,
+        orientations=quats,
     )
 
 
@@ -398,6 +429,12 @@ def prepare(
     if len(dims) > 1:
         detail = ", ".join(f"{demo.name}: d={demo.n_dims}" for demo in demos)
         raise DemonstrationError(f"demonstrations must all have the same position dimension ({detail})")
+    with_q = [demo.orientations is not None for demo in demos]
+    if any(with_q) and not all(with_q):
+        raise DemonstrationError(
+            "either every demonstration carries orientations or none does; missing in "
+            + ", ".join(demo.name for demo, w in zip(demos, with_q) if not w)
+        )
     keys = [tuple(sorted((k, v.shape[1]) for k, v in demo.channels.items())) for demo in demos]
     if len(set(keys)) > 1:
         raise DemonstrationError(
@@ -447,6 +484,7 @@ def demonstrations_from_dict(payload: Mapping[str, object]) -> list[Demonstratio
         channels = item.get("channels") or {}
         if not isinstance(channels, Mapping):
             raise DemonstrationError(f'demonstrations[{i}].channels must be an object of arrays')
+        quats = item.get("orientations")
         demos.append(
             Demonstration(
                 _nullable(item["positions"]),
@@ -454,6 +492,7 @@ def demonstrations_from_dict(payload: Mapping[str, object]) -> list[Demonstratio
                 timestamps=ts,
                 channels={k: _nullable(v) for k, v in channels.items()},
                 name=str(item.get("name") or f"demonstrations[{i}]"),
+                orientations=None if quats is None else _nullable(quats),
             )
         )
     return demos

@@ -54,6 +54,8 @@ __all__ = [
     "validate_weights",
     "fuse",
     "saliency",
+    "angular_velocity",
+    "angular_change",
 ]
 
 FEATURE_NAMES: tuple[str, str, str, str] = ("velocity", "acceleration", "curvature", "dcr")
@@ -92,6 +94,48 @@ class FeatureStreams:
     @property
     def n_samples(self) -> int:
         return int(self.raw.shape[0])
+
+
+def _quaternions_2d(quaternions: object) -> np.ndarray:
+    q = np.asarray(quaternions, dtype=float)
+    if q.ndim != 2 or q.shape[1] != 4 or q.shape[0] < 2:
+        raise DemonstrationError(f"quaternions must have shape (T, 4) (x, y, z, w) with T ≥ 2, got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise DemonstrationError("quaternions must be finite (fill gaps first: core.demos.preprocess)")
+    return q
+
+
+def angular_velocity(quaternions: object, dt: float) -> np.ndarray:
+    """World-frame angular velocity ω(t) (T, 3) in rad/s of unit quaternions (x, y, z, w) sampled every Δt.
+
+    The rotational counterpart of the central-difference velocity: ω(t) = log(R(t+1) R(t−1)ᵀ) / (2Δt), one-sided
+    (log(R(t+1) R(t)ᵀ) / Δt) at the two ends.  Independent of the quaternions' signs (q and −q are one rotation).
+    """
+    from scipy.spatial.transform import Rotation
+
+    q = _quaternions_2d(quaternions)
+    step = _check_dt(dt)
+    rot = Rotation.from_quat(q)
+    out = np.empty((q.shape[0], 3))
+    if q.shape[0] > 2:
+        out[1:-1] = (rot[2:] * rot[:-2].inv()).as_rotvec() / (2.0 * step)
+    out[0] = (rot[1] * rot[0].inv()).as_rotvec() / step
+    out[-1] = (rot[-1] * rot[-2].inv()).as_rotvec() / step
+    return out
+
+
+def angular_change(quaternions: object) -> np.ndarray:
+    """Rotation angle (T,) in radians between consecutive orientations, angle(R(t−1)ᵀ R(t)); 0 at t = 0.
+
+    The rotational analogue of DCR (Eq 5): how far the attitude turned in one step, in [0, π].
+    """
+    from scipy.spatial.transform import Rotation
+
+    q = _quaternions_2d(quaternions)
+    rot = Rotation.from_quat(q)
+    out = np.zeros(q.shape[0])
+    out[1:] = (rot[:-1].inv() * rot[1:]).magnitude()
+    return out
 
 
 def _positions_2d(positions: object) -> np.ndarray:
