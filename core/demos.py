@@ -35,11 +35,13 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.signal import savgol_filter
 
 from core.errors import ConfigurationError, DemonstrationError
+from core.io import Recording, detect_format, read_recordings
 from core.rotations import normalise_quaternions, sign_continuous
 
 __all__ = [
@@ -558,19 +560,65 @@ def _load_csv_folder(path: Path, dt: float | None) -> list[Demonstration]:
     return demos
 
 
-def load_demonstrations(path: str | Path, *, dt: float | None = None) -> list[Demonstration]:
-    """Read demonstrations from a JSON file, an ``.npz`` archive, or a folder of CSV files.
+def load_demonstrations(
+    path: str | Path | Sequence[str | Path],
+    *,
+    dt: float | None = None,
+    format: str | None = None,
+    **reader_options: Any,
+) -> list[Demonstration]:
+    """Read demonstrations from one or several files, in any of the formats below (picked from the path).
 
-    - JSON: ``{"dt": ..., "demonstrations": [{"positions": [[...]], "timestamps": [...]?, "channels": {...}?}]}``
-      — the shape the HTTP API accepts; ``null`` marks a missing sample.
+    - JSON: ``{"dt": ..., "demonstrations": [{"positions": [[...]], "timestamps": [...]?, "orientations": [[x, y,
+      z, w], ...]?, "channels": {...}?}]}`` — the shape the HTTP API accepts; ``null`` marks a missing sample.
     - ``.npz``: arrays ``demo0``, ``demo1``, ... of shape (T, d), plus a scalar ``dt`` or per-demo ``t0``, ``t1``, ...
-    - folder: one CSV per demonstration (sorted by file name) with a header row; a column named ``t``/``time``/
-      ``timestamp`` holds the times (else pass ``dt``); columns named ``<channel>.<x>`` form extra channels; the rest
-      are positions.
+    - folder of CSV files: one per demonstration (sorted by file name) with a header row; a column named ``t``/
+      ``time``/``timestamp`` holds the times (else pass ``dt``); columns named ``<channel>.<x>`` form extra
+      channels; the rest are positions.
+    - ROS 1 ``.bag``, ROS 2 bag folder or its ``.db3`` / ``.mcap`` file (:mod:`core.io.rosbag`; options ``topic``,
+      ``frame``, ``channels``, ``cuts``, ``orientation``).
+    - robomimic / LIBERO ``.hdf5`` (:mod:`core.io.robomimic`; options ``position``, ``orientation``, ``channels``,
+      ``episodes``; ``dt`` overrides the file's control frequency).
+    - LeRobot dataset folder with ``meta/info.json`` (:mod:`core.io.lerobot`; options ``position``,
+      ``orientation``, ``channels``, ``episodes``).
+
+    Parameters
+    ----------
+    path : path or sequence of paths
+        Several paths give the concatenation of their demonstrations, in order.
+    dt : float, optional
+        Sample period for formats without timing.
+    format : str, optional
+        Force a reader: ``"rosbag1"``, ``"rosbag2"``, ``"robomimic"`` or ``"lerobot"``.
+    **reader_options
+        Options of the recording reader (above); an error for JSON, ``.npz`` and CSV.
+
+    Raises
+    ------
+    DemonstrationError
+        A missing file, an unknown format, or any reader or validation error (naming the file and the topic, key
+        or episode).  Nothing is returned unless every file was read.
     """
+    if not isinstance(path, str | Path):
+        demos: list[Demonstration] = []
+        paths = list(path)
+        if not paths:
+            raise DemonstrationError("no demonstration files given")
+        for one in paths:
+            demos.extend(load_demonstrations(one, dt=dt, format=format, **reader_options))
+        return demos
     p = Path(path)
     if not p.exists():
         raise DemonstrationError(f"{p}: no such file or folder")
+    fmt = format if format is not None else detect_format(p)
+    if fmt is not None:
+        if fmt == "robomimic" and dt is not None:
+            reader_options["dt"] = dt
+        return [_from_recording(r) for r in read_recordings(p, fmt, **reader_options)]
+    if reader_options:
+        raise ConfigurationError(
+            f"{p}: options {sorted(reader_options)} apply to bags, HDF5 and LeRobot datasets, not to this file"
+        )
     if p.is_dir():
         return _load_csv_folder(p, dt)
     suffix = p.suffix.lower()
@@ -584,4 +632,18 @@ def load_demonstrations(path: str | Path, *, dt: float | None = None) -> list[De
         return demonstrations_from_dict(payload)
     if suffix == ".npz":
         return _load_npz(p)
-    raise DemonstrationError(f"{p}: unknown format {suffix!r}; use .json, .npz or a folder of .csv files")
+    raise DemonstrationError(
+        f"{p}: unknown format {suffix!r}; use .json, .npz, a folder of .csv files, a ROS bag (.bag, a ROS 2 bag "
+        "folder, .db3, .mcap), a robomimic .hdf5 or a LeRobot dataset folder"
+    )
+
+
+def _from_recording(rec: Recording) -> Demonstration:
+    return Demonstration(
+        rec.positions,
+        dt=rec.dt,
+        timestamps=rec.timestamps,
+        channels=dict(rec.channels),
+        orientations=rec.orientations,
+        name=rec.name,
+    )

@@ -217,7 +217,7 @@ def _cmd_learn(args: argparse.Namespace) -> int:
     from service.executors import make_executor
     from service.jobs import train
 
-    demos = load_demonstrations(args.demos, dt=args.dt)
+    demos = load_demonstrations(args.demos, dt=args.dt, **_reader_options(args))
     config = {
         "n_phases": "auto" if args.n_phases == "auto" else _int(args.n_phases, "--n-phases"),
         "primitive": args.primitive,
@@ -244,6 +244,51 @@ def _cmd_learn(args: argparse.Namespace) -> int:
 
 
 _REFINE_HELP = "move dwell/move boundaries onto the movement's onset or end (core.onsets)"
+_DEMOS_HELP = (".json, .npz, a folder of .csv files, ROS bags (.bag, ROS 2 bag folder, .db3, .mcap), robomimic .hdf5 "
+               "or a LeRobot dataset folder; several give all their demonstrations")
+
+
+def _add_reader_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of the recording readers (core.io): bags, robomimic HDF5, LeRobot."""
+    g = p.add_argument_group("recordings (ROS bags, robomimic, LeRobot)")
+    g.add_argument("--topic", help="bag: the pose topic (default: the only pose-type topic)")
+    g.add_argument("--frame", help="bag: child frame of TF / TransformStamped topics")
+    g.add_argument("--cut", type=float, action="append", default=[], metavar="SECONDS",
+                   help="bag: cut into separate demonstrations at this time after the first stamp (repeat)")
+    g.add_argument("--position", help="HDF5 / LeRobot: position key, e.g. obs/robot0_eef_pos, observation.state[0:3]")
+    g.add_argument("--orientation", help="HDF5 / LeRobot: quaternion key (x y z w), e.g. observation.state[3:7]")
+    g.add_argument("--no-orientation", action="store_true", help="read positions only")
+    g.add_argument("--channel", action="append", default=[], metavar="NAME=SOURCE",
+                   help="an extra channel from a topic or key (repeat), e.g. wrench=/ft_sensor")
+    g.add_argument("--episode", action="append", default=[], metavar="EPISODE",
+                   help="HDF5 / LeRobot: read only this episode (repeat)")
+
+
+def _reader_options(args: argparse.Namespace) -> dict[str, Any]:
+    """Reader keyword options from the command line (only those given, so JSON/.npz/CSV take none)."""
+    opts: dict[str, Any] = {}
+    for key in ("topic", "frame", "position"):
+        if getattr(args, key) is not None:
+            opts[key] = getattr(args, key)
+    if args.cut:
+        opts["cuts"] = list(args.cut)
+    if args.no_orientation and args.orientation is not None:
+        raise _BadInput("give --orientation KEY or --no-orientation, not both")
+    if args.no_orientation:
+        opts["orientation"] = None
+    elif args.orientation is not None:
+        opts["orientation"] = args.orientation
+    if args.channel:
+        channels = {}
+        for item in args.channel:
+            name, sep, source = item.partition("=")
+            if not sep or not name or not source:
+                raise _BadInput(f"--channel must look like NAME=SOURCE, got {item!r}")
+            channels[name] = source
+        opts["channels"] = channels
+    if args.episode:
+        opts["episodes"] = [int(e) if e.isdigit() else e for e in args.episode]
+    return opts
 
 
 def _int(text: str, what: str) -> int:
@@ -258,7 +303,7 @@ def _cmd_segment(args: argparse.Namespace) -> int:
     from core.segmentation import segment
     from service.executors import make_executor
 
-    demos = load_demonstrations(args.demos, dt=args.dt)
+    demos = load_demonstrations(args.demos, dt=args.dt, **_reader_options(args))
     n_phases: Any = "auto" if args.n_phases == "auto" else _int(args.n_phases, "--n-phases")
     progress = _Progress(enabled=not args.quiet)
     executor = make_executor(args.executor)
@@ -414,7 +459,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     learn = sub.add_parser("learn", help="learn a skill from demonstrations")
-    learn.add_argument("demos", help=".json, .npz or a folder of .csv files")
+    learn.add_argument("demos", nargs="+", help=_DEMOS_HELP)
     learn.add_argument("--out", required=True, help="where to write the skill JSON")
     learn.add_argument("--n-phases", default="auto", help='"auto" or an integer')
     learn.add_argument("--primitive", choices=["promp", "gmr", "dmp"], default="promp")
@@ -425,9 +470,10 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--executor", default="local", help="local | serial | dask://host:port | ray://host:port")
     learn.add_argument("--json", action="store_true")
     learn.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    _add_reader_arguments(learn)
 
     seg = sub.add_parser("segment", help="phases and boundaries of demonstrations")
-    seg.add_argument("demos")
+    seg.add_argument("demos", nargs="+", help=_DEMOS_HELP)
     seg.add_argument("--n-phases", default="auto")
     seg.add_argument("--learn-weights", action="store_true")
     seg.add_argument("--refine-onsets", action="store_true", help=_REFINE_HELP)
@@ -436,6 +482,7 @@ def build_parser() -> argparse.ArgumentParser:
     seg.add_argument("--executor", default="local")
     seg.add_argument("--json", action="store_true")
     seg.add_argument("-q", "--quiet", action="store_true")
+    _add_reader_arguments(seg)
 
     gen = sub.add_parser("generate", help="plan a trajectory from a skill")
     gen.add_argument("skill")

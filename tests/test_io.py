@@ -1,0 +1,250 @@
+"""Recording import: ROS 1/2 bags (sqlite3, MCAP), robomimic HDF5, LeRobot parquet — files written by each
+ecosystem's own writer, read back exactly; bad inputs named; `cadence learn FILE` equals learning from JSON."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from _recordings import T0_NS, Demo, make_demos, write_lerobot, write_robomimic, write_ros1, write_ros2
+
+from core.demos import Demonstration, demonstrations_from_dict, load_demonstrations
+from core.errors import DemonstrationError
+
+SEED = 14
+
+
+@pytest.fixture(scope="module")
+def demos() -> list[Demo]:
+    return make_demos(3, 60, seed=SEED)
+
+
+def _assert_same(got: Demonstration, demo: Demo, *, stamps: bool = True) -> None:
+    np.testing.assert_array_equal(got.positions, demo.positions)
+    assert got.orientations is not None
+    np.testing.assert_allclose(got.orientations, demo.quats, rtol=0, atol=1e-15)  # only the idempotent normalisation
+    if stamps:
+        assert got.timestamps is not None
+        # integer-nanosecond stamps made relative before the conversion: exact to the nanosecond
+        np.testing.assert_allclose(got.timestamps, (demo.t_ns - demo.t_ns[0]) * 1e-9, rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+@pytest.mark.parametrize("kind", ["pose", "odom", "tf"])
+def test_ros2_bags_read_exactly(tmp_path: Path, demos: list[Demo], storage: str, kind: str) -> None:
+    bag = write_ros2(tmp_path / "bag", demos[0], storage=storage, kind=kind)
+    frame = "tool" if kind == "tf" else None
+    got = load_demonstrations(bag, frame=frame, channels={"wrench": "/wrench"})
+    assert len(got) == 1 and got[0].name == "bag:/tool_pose"
+    _assert_same(got[0], demos[0])
+    np.testing.assert_array_equal(got[0].channels["wrench"], demos[0].wrench)  # same stamps: interpolation exact
+    storage_file = next(bag.glob("*.mcap" if storage == "mcap" else "*.db3"))
+    again = load_demonstrations(storage_file, frame=frame, channels={"wrench": "/wrench"})
+    np.testing.assert_array_equal(again[0].positions, got[0].positions)
+
+
+@pytest.mark.parametrize("kind", ["pose", "odom"])
+def test_ros1_bag_reads_exactly(tmp_path: Path, demos: list[Demo], kind: str) -> None:
+    got = load_demonstrations(write_ros1(tmp_path / "d.bag", demos[1], kind=kind), channels={"wrench": "/wrench"})
+    _assert_same(got[0], demos[1])
+    np.testing.assert_array_equal(got[0].channels["wrench"], demos[1].wrench)
+
+
+def test_bag_cut_into_segments_and_channel_interpolated(tmp_path: Path, demos: list[Demo]) -> None:
+    bag = write_ros2(tmp_path / "bag", demos[0], wrench_topic=None)
+    parts = load_demonstrations(bag, cuts=[1.0, 2.0])
+    times = (demos[0].t_ns - demos[0].t_ns[0]) * 1e-9
+    expected = np.split(np.arange(60), np.searchsorted(times, [1.0, 2.0]))
+    assert [p.name for p in parts] == ["bag:/tool_pose[0]", "bag:/tool_pose[1]", "bag:/tool_pose[2]"]
+    for part, idx in zip(parts, expected):
+        np.testing.assert_array_equal(part.positions, demos[0].positions[idx])
+        assert part.timestamps is not None and part.timestamps[0] == 0.0
+    with pytest.raises(DemonstrationError, match=r"tool_pose\[1\]: the segment from 1.0 s to 1.001 s has 0 samples"):
+        load_demonstrations(bag, cuts=[1.0, 1.001])
+
+
+def test_robomimic_episodes_in_numeric_order(tmp_path: Path, demos: list[Demo]) -> None:
+    path = write_robomimic(tmp_path / "low_dim.hdf5", demos * 4, control_freq=20)  # demo_0 … demo_11
+    got = load_demonstrations(path, channels={"gripper": "obs/robot0_gripper_qpos", "action": "actions[0:3]"})
+    assert [g.name.rsplit("/", 1)[1] for g in got] == [f"demo_{k}" for k in range(12)]
+    for g, d in zip(got, demos * 4):
+        _assert_same(g, d, stamps=False)
+        assert g.dt == 0.05
+        np.testing.assert_array_equal(g.channels["gripper"], d.wrench[:, :2])
+        np.testing.assert_array_equal(g.channels["action"], d.wrench[:, :3])
+    assert load_demonstrations(path, dt=0.1, episodes=["demo_3"])[0].dt == 0.1
+
+
+def test_lerobot_dataset(tmp_path: Path, demos: list[Demo]) -> None:
+    root = write_lerobot(tmp_path / "ds", demos, fps=20)
+    got = load_demonstrations(root, position="observation.state[0:3]", orientation="observation.state[3:7]",
+                              channels={"action": "action"})
+    assert [g.name for g in got] == ["ds:episode 0", "ds:episode 1", "ds:episode 2"]
+    for g, d in zip(got, demos):
+        np.testing.assert_array_equal(g.positions, d.positions.astype(np.float32).astype(float))
+        assert g.timestamps is not None
+        np.testing.assert_allclose(g.timestamps, np.arange(60) / 20, atol=1e-6)
+        assert g.orientations is not None
+        np.testing.assert_allclose(g.orientations, d.quats, atol=1e-6)
+    assert [g.name for g in load_demonstrations(root, episodes=[2])] == ["ds:episode 2"]
+
+
+# ------------------------------------------------------------------------------------------- bad inputs
+
+
+def _ros2_with(tmp_path: Path, build) -> Path:  # type: ignore[no-untyped-def]
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    path = tmp_path / "bad"
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        build(w, ts)
+    return path
+
+
+def _pose(ts, stamp_ns: int, q=(0.0, 0.0, 0.0, 1.0)):  # type: ignore[no-untyped-def]
+    t = ts.types
+    header = t["std_msgs/msg/Header"](
+        stamp=t["builtin_interfaces/msg/Time"](sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9), frame_id="w")
+    pose = t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=1.0, y=2.0, z=3.0),
+                                       orientation=t["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]))
+    return ts.serialize_cdr(t["geometry_msgs/msg/PoseStamped"](header=header, pose=pose),
+                            "geometry_msgs/msg/PoseStamped")
+
+
+def test_bag_errors_name_the_topic(tmp_path: Path, demos: list[Demo]) -> None:
+    bag = write_ros2(tmp_path / "ok", demos[0])
+    with pytest.raises(DemonstrationError, match=r"no topic /missing \(the pose\); topics in the bag: /tool_pose"):
+        load_demonstrations(bag, topic="/missing")
+    with pytest.raises(DemonstrationError, match=r"no topic /ft \(the channel 'force'\)"):
+        load_demonstrations(bag, channels={"force": "/ft"})
+    with pytest.raises(DemonstrationError, match="topic /wrench is geometry_msgs/WrenchStamped, not a pose"):
+        load_demonstrations(bag, topic="/wrench")
+
+    def string_and_empty(w, ts):  # type: ignore[no-untyped-def]
+        c = w.add_connection("/chatter", "std_msgs/msg/String", typestore=ts)
+        w.write(c, T0_NS, ts.serialize_cdr(ts.types["std_msgs/msg/String"](data="hi"), "std_msgs/msg/String"))
+        w.add_connection("/pose", "geometry_msgs/msg/PoseStamped", typestore=ts)
+
+    bad = _ros2_with(tmp_path, string_and_empty)
+    with pytest.raises(DemonstrationError, match="topic /chatter is std_msgs/String, not a pose"):
+        load_demonstrations(bad, topic="/chatter")
+    with pytest.raises(DemonstrationError, match="topic /pose has no messages"):
+        load_demonstrations(bad)
+
+
+def test_bag_stamps_going_back_and_zero_quaternion(tmp_path: Path) -> None:
+    def backwards(w, ts):  # type: ignore[no-untyped-def]
+        c = w.add_connection("/pose", "geometry_msgs/msg/PoseStamped", typestore=ts)
+        for k, stamp in enumerate([0, 10, 20, 15, 30]):
+            w.write(c, T0_NS + 10 * k, _pose(ts, T0_NS + stamp * 10**6))
+
+    with pytest.raises(DemonstrationError, match=r"topic /pose \(header stamps\).*sample 3 .*does not come after"):
+        load_demonstrations(_ros2_with(tmp_path, backwards))
+
+    def zero(w, ts):  # type: ignore[no-untyped-def]
+        c = w.add_connection("/pose", "geometry_msgs/msg/PoseStamped", typestore=ts)
+        for k in range(5):
+            w.write(c, T0_NS + k, _pose(ts, T0_NS + k * 10**7, q=(0.0, 0.0, 0.0, 0.0 if k == 2 else 1.0)))
+
+    (tmp_path / "bad").rename(tmp_path / "bad0")
+    with pytest.raises(DemonstrationError, match="bad:/pose: orientations: the quaternion at sample 2 has norm 0"):
+        load_demonstrations(_ros2_with(tmp_path, zero))
+
+
+def test_tf_needs_frame_and_several_pose_topics_need_topic(tmp_path: Path, demos: list[Demo]) -> None:
+    bag = write_ros2(tmp_path / "tf", demos[0], kind="tf", pose_topic="/tf")
+    with pytest.raises(DemonstrationError, match="topic /tf is a TF tree; name the child frame"):
+        load_demonstrations(bag)
+    with pytest.raises(DemonstrationError, match="topic /tf has no messages with child frame 'gripper'"):
+        load_demonstrations(bag, frame="gripper")
+
+    def two(w, ts):  # type: ignore[no-untyped-def]
+        for name in ("/a", "/b"):
+            c = w.add_connection(name, "geometry_msgs/msg/PoseStamped", typestore=ts)
+            w.write(c, T0_NS, _pose(ts, T0_NS))
+
+    with pytest.raises(DemonstrationError, match=r"several pose topics \(/a, /b\); name one"):
+        load_demonstrations(_ros2_with(tmp_path, two))
+
+
+def test_hdf5_and_lerobot_errors_name_key_and_episode(tmp_path: Path, demos: list[Demo]) -> None:
+    import h5py
+
+    path = write_robomimic(tmp_path / "x.hdf5", demos)
+    with h5py.File(path, "a") as f:
+        del f["data/demo_1/obs/robot0_eef_quat"]
+    with pytest.raises(DemonstrationError, match=r"x.hdf5:data/demo_1: no key 'obs/robot0_eef_quat'"):
+        load_demonstrations(path)
+    with pytest.raises(DemonstrationError, match=r"data/demo_0: no key 'obs/nope'"):
+        load_demonstrations(path, position="obs/nope")
+    with pytest.raises(DemonstrationError, match="data/demo_0: obs/robot0_eef_pos has 3 columns, a quaternion"):
+        load_demonstrations(path, orientation="obs/robot0_eef_pos")
+
+    root = write_lerobot(tmp_path / "ds", demos)
+    with pytest.raises(DemonstrationError, match=r"ds:episode 0: no column 'observation.pose'"):
+        load_demonstrations(root, position="observation.pose")
+    with pytest.raises(DemonstrationError, match=r"ds:episode 7: not in the dataset; episodes: \[0, 1, 2\]"):
+        load_demonstrations(root, episodes=[7])
+
+
+def test_failure_in_any_file_returns_nothing(tmp_path: Path, demos: list[Demo]) -> None:
+    good = write_ros2(tmp_path / "good", demos[0])
+    with pytest.raises(DemonstrationError, match="missing.bag: no such file"):
+        load_demonstrations([good, tmp_path / "missing.bag"])
+    assert len(load_demonstrations([good, good])) == 2
+
+
+# ------------------------------------------------------------------------------------------- the command line
+
+
+def _learn(args: list[str], out: Path) -> str:
+    from service.cli import main
+
+    rc = main(["learn", *args, "--out", str(out), "--fixed-weights", "--n-phases", "2", "--seed", str(SEED),
+               "-q", "--executor", "serial"])
+    assert rc == 0
+    return out.read_text()
+
+
+@pytest.mark.parametrize("fmt", ["rosbag1", "rosbag2-mcap", "rosbag2-sqlite3", "robomimic", "lerobot"])
+def test_cadence_learn_from_each_format_equals_learning_from_json(tmp_path: Path, demos: list[Demo],
+                                                                   fmt: str) -> None:
+    extra: list[str] = []
+    if fmt == "rosbag1":
+        files = [write_ros1(tmp_path / f"d{k}.bag", d) for k, d in enumerate(demos)]
+        extra = ["--channel", "wrench=/wrench"]
+    elif fmt.startswith("rosbag2"):
+        files = [write_ros2(tmp_path / f"d{k}", d, storage=fmt.split("-")[1]) for k, d in enumerate(demos)]
+        extra = ["--channel", "wrench=/wrench"]
+    elif fmt == "robomimic":
+        files = [write_robomimic(tmp_path / "d.hdf5", demos)]
+    else:
+        files = [write_lerobot(tmp_path / "ds", demos)]
+        extra = ["--position", "observation.state[0:3]", "--orientation", "observation.state[3:7]"]
+    from_file = _learn([*map(str, files), *extra], tmp_path / "skill.json")
+    kw: dict = {"channels": {"wrench": "/wrench"}} if fmt.startswith("rosbag") else {}
+    if fmt == "lerobot":
+        kw = {"position": "observation.state[0:3]", "orientation": "observation.state[3:7]"}
+    loaded = load_demonstrations(files, **kw)
+    payload = {"demonstrations": [d.to_dict() for d in loaded]}
+    (tmp_path / "demos.json").write_text(json.dumps(payload))
+    assert all(a.orientations is not None for a in demonstrations_from_dict(payload))
+    from_json = _learn([str(tmp_path / "demos.json")], tmp_path / "skill_json.json")
+    a, b = json.loads(from_file), json.loads(from_json)
+    assert a == b  # every array bit-identical (floats round-trip exactly through JSON)
+    assert a["n_phases"] == 2
+
+
+def test_cadence_learn_bad_bag_exits_2_naming_the_topic(tmp_path: Path, demos: list[Demo],
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    from service.cli import main
+
+    bag = write_ros2(tmp_path / "bag", demos[0])
+    rc = main(["learn", str(bag), "--topic", "/nope", "--out", str(tmp_path / "s.json"), "-q"])
+    assert rc == 2
+    assert "no topic /nope" in capsys.readouterr().err
+    assert not (tmp_path / "s.json").exists()
