@@ -1,7 +1,9 @@
 """The FastAPI application: ``create_app()`` builds it; the lifespan builds the heavy state.
 
-Nothing happens at import: the database engine, the schema check, the training pool (with the re-queueing of jobs
-interrupted by a previous stop) and the compute pool are built in :func:`lifespan` and torn down with it.  The
+Nothing happens at import: the database engine, the schema check, the in-process training worker (unless
+``CADENCE_SERVE_WORKER=false``: an API replica beside ``cadence worker`` processes) and the compute pool are built
+in :func:`lifespan` and torn down with it.  Start-up re-queues nothing: jobs another process is training keep their
+lease, and jobs of a process that died are taken over by any worker once their lease expires.  The
 settings come from the cached :func:`service.settings.get_settings` dependency; tests override it with
 ``app.dependency_overrides[get_settings]`` (the lifespan honours the override) or pass settings to ``create_app``.
 
@@ -18,14 +20,14 @@ from typing import Any
 from fastapi import APIRouter, Depends, FastAPI
 from starlette.concurrency import run_in_threadpool
 
-from service.api.deps import ServiceState, require_api_key, settings_for_app
+from service.api.deps import KeyCache, ServiceState, get_owner, settings_for_app
 from service.api.errors import install_error_handlers
 from service.api.middleware import BodySizeLimit
 from service.api.routes import health, jobs, risk, simulations, skills, trajectories
 from service.compute import ComputePool
-from service.jobs import JobManager
 from service.settings import Settings, get_settings
 from service.store import Store
+from service.worker import Worker
 
 __all__ = ["create_app", "lifespan", "API_VERSION"]
 
@@ -37,21 +39,33 @@ API_VERSION = "v1"
 def _build_state(settings: Settings) -> ServiceState:
     store = Store(settings.database_url)
     store.init_schema()
-    jobs_manager = JobManager(store, workers=settings.training_workers, executor_spec=settings.executor)
+    worker = None
+    if settings.serve_worker:
+        worker = Worker(
+            store,
+            slots=settings.training_workers,
+            executor_spec=settings.executor,
+            lease_s=settings.job_lease_s,
+            heartbeat_s=settings.job_heartbeat_s,
+            poll_s=settings.job_poll_s,
+        )
     compute = ComputePool(settings.compute_workers, timeout=settings.compute_timeout_s)
     try:
-        jobs_manager.start()
-        jobs_manager.warm_up()  # spawns the training workers while the compute workers warm up
+        if worker is not None:
+            worker.start()  # spawns the training children while the compute workers warm up
         compute.warm_up()
     except BaseException:
-        jobs_manager.shutdown()
+        if worker is not None:
+            worker.stop()
         compute.shutdown()
         raise
-    return ServiceState(settings=settings, store=store, jobs=jobs_manager, compute=compute)
+    keys = KeyCache(store, settings.key_cache_s)
+    return ServiceState(settings=settings, store=store, worker=worker, compute=compute, keys=keys)
 
 
 def _teardown(state: ServiceState) -> None:
-    state.jobs.shutdown()
+    if state.worker is not None:
+        state.worker.stop(release=True)
     state.compute.shutdown()
     state.store.dispose()
 
@@ -88,7 +102,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.dependency_overrides[get_settings] = lambda: settings
     install_error_handlers(app)
     app.add_middleware(BodySizeLimit, limit=_body_limit)
-    v1 = APIRouter(prefix=f"/{API_VERSION}", dependencies=[Depends(require_api_key)])
+    v1 = APIRouter(prefix=f"/{API_VERSION}", dependencies=[Depends(get_owner)])
     for module in (skills, jobs, trajectories, risk, simulations):
         v1.include_router(module.router)
     app.include_router(v1)

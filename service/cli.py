@@ -5,7 +5,9 @@
     cadence generate SKILL --goal X Y Z [--obstacle sphere:cx,cy,cz,r] [--out TRAJ.json]
     cadence risk SKILL [--trajectory TRAJ.json]   envelope summary, or score a trajectory
     cadence simulate SKILL|TRAJ --robot uav    closed-loop check (TRAJ: a generate --out file)
-    cadence serve [--host 127.0.0.1 --port 8000]
+    cadence serve [--host 127.0.0.1 --port 8000] [--no-worker]
+    cadence worker [--slots N]                 train jobs claimed from CADENCE_DATABASE_URL (no HTTP)
+    cadence keys create NAME | list | revoke ID   API keys per team (CADENCE_DATABASE_URL)
     cadence bench profile|paper ...
     cadence demo [--out demo-output]
 
@@ -424,12 +426,111 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
+    import os
+
     import uvicorn
 
     if not 0 < args.port < 65536:
         raise _BadInput("--port must be between 1 and 65535")
+    if args.no_worker:
+        os.environ["CADENCE_SERVE_WORKER"] = "false"
     uvicorn.run("service.app:create_app", factory=True, host=args.host, port=args.port, log_level=args.log_level)
     return EXIT_OK
+
+
+def _settings() -> Any:
+    from pydantic import ValidationError
+
+    from service.settings import Settings
+
+    try:
+        return Settings()
+    except ValidationError as exc:
+        raise _BadInput(f"the CADENCE_* settings are invalid: {exc}") from None
+
+
+def _open_store(settings: Any) -> Any:
+    from service.store import Store, StoreError
+
+    try:
+        store = Store(settings.database_url)
+        store.init_schema()
+    except StoreError as exc:
+        raise _BadInput(str(exc)) from None
+    return store
+
+
+def _cmd_worker(args: argparse.Namespace) -> int:
+    """Claim and train jobs until SIGTERM/SIGINT; then release the jobs in hand back to the queue."""
+    import signal
+    import threading
+
+    from service.worker import Worker
+
+    settings = _settings()
+    store = _open_store(settings)
+    slots = args.slots or settings.training_workers
+    worker = Worker(
+        store,
+        slots=slots,
+        executor_spec=settings.executor,
+        lease_s=settings.job_lease_s,
+        heartbeat_s=settings.job_heartbeat_s,
+        poll_s=settings.job_poll_s,
+    )
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    worker.start()
+    where = settings.database_url.split("@")[-1]
+    sys.stderr.write(
+        f"cadence worker {worker.name} ready: {slots} slot(s), lease {worker.lease_s:g} s, "
+        f"heartbeat {worker.heartbeat_s:g} s, database {where}\n"
+    )
+    sys.stderr.flush()
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        worker.stop(release=True)
+        store.dispose()
+    sys.stderr.write(f"cadence worker {worker.name} stopped\n")
+    return EXIT_OK
+
+
+def _cmd_keys(args: argparse.Namespace) -> int:
+    """API keys per team; the token is printed once, on creation, and stored only as its SHA-256."""
+    store = _open_store(_settings())
+    try:
+        if args.action == "create":
+            try:
+                record, token = store.create_api_key(args.name)
+            except ValueError as exc:
+                raise _BadInput(str(exc)) from None
+            _emit(
+                {"id": record.id, "name": record.name, "token": token},
+                args.json,
+                f"created key {record.id} for {record.name!r}; send it as X-API-Key (shown only now):\n{token}",
+            )
+            return EXIT_OK
+        if args.action == "revoke":
+            if not store.revoke_api_key(args.key_id):
+                raise _BadInput(f"no active key with id {args.key_id!r} (cadence keys list)")
+            _emit({"id": args.key_id, "revoked": True}, args.json, f"revoked key {args.key_id}")
+            return EXIT_OK
+        keys = store.list_api_keys()
+        rows = [
+            {"id": k.id, "name": k.name, "created_at": k.created_at, "revoked_at": k.revoked_at} for k in keys
+        ]
+        lines = [
+            f"{k.id}  {'revoked' if k.revoked else 'active '}  "
+            f"{time.strftime('%Y-%m-%d %H:%M:%S', time.gmtime(k.created_at))} UTC  {k.name}"
+            for k in keys
+        ]
+        _emit(rows, args.json, "\n".join(lines) or "no keys (requests need none unless CADENCE_API_KEY is set)")
+        return EXIT_OK
+    finally:
+        store.dispose()
 
 
 # ------------------------------------------------------------------------------------------------ parser
@@ -512,6 +613,23 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--host", default="127.0.0.1")
     serve.add_argument("--port", type=int, default=8000)
     serve.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
+    serve.add_argument(
+        "--no-worker", action="store_true", help="API only: leave training to `cadence worker` processes"
+    )
+
+    worker = sub.add_parser("worker", help="train jobs claimed from the database (settings from CADENCE_* variables)")
+    worker.add_argument("--slots", type=int, help="jobs trained at once (default CADENCE_TRAINING_WORKERS)")
+
+    keys = sub.add_parser("keys", help="API keys per team: create NAME | list | revoke ID")
+    keys_sub = keys.add_subparsers(dest="action", required=True)
+    keys_create = keys_sub.add_parser("create", help="a new key; its token is printed once")
+    keys_create.add_argument("name", help="the team or client the key is for")
+    keys_create.add_argument("--json", action="store_true")
+    keys_list = keys_sub.add_parser("list", help="every key: id, state, created, name")
+    keys_list.add_argument("--json", action="store_true")
+    keys_revoke = keys_sub.add_parser("revoke", help="revoke a key by id (its requests get 401)")
+    keys_revoke.add_argument("key_id")
+    keys_revoke.add_argument("--json", action="store_true")
 
     demo = sub.add_parser("demo", help="run the end-to-end demo on the bundled real data")
     demo.add_argument("--out", default="demo-output", help="folder for the figures and summary")
@@ -529,6 +647,8 @@ _COMMANDS = {
     "risk": _cmd_risk,
     "simulate": _cmd_simulate,
     "serve": _cmd_serve,
+    "worker": _cmd_worker,
+    "keys": _cmd_keys,
 }
 
 
@@ -544,7 +664,7 @@ def main(argv: list[str] | None = None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
     )
     if args.command == "demo":
-        from service.demo import run_demo
+        from tools.demo import run_demo
 
         return run_demo(args.out)
     if args.command == "bench":

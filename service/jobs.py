@@ -1,18 +1,14 @@
-"""Training jobs: run ``core.skill.learn_skill`` outside the request, in worker processes.
+"""What a training job does: segment and learn the skill of a claimed job, in a child process of a worker.
 
-The request handler stores the demonstrations and a queued job (one transaction, :meth:`Store.create_skill`) and
-only then hands the job id to the :class:`JobManager`, which submits :func:`run_training_job` to a
-``ProcessPoolExecutor`` with the *spawn* start method.  The worker opens its own database connection, claims the job
-(attempt + 1), loads the demonstrations from the database, trains, and writes progress and the result to the job
-and skill rows; every write is conditioned on the claimed attempt, so a stale worker cannot overwrite a newer run.
+:class:`service.worker.Worker` claims a job (with a lease) and runs :func:`run_training_job` in a child process;
+the child opens its own database connection, loads the demonstrations, trains (:func:`train`: ``core.segmentation``
+then ``core.skill.learn_skill``), and writes progress and the result to the job and skill rows, every write
+conditioned on the claimed attempt so a stale run cannot overwrite a newer one.
 
 - Heavy inner work (the N sweep, the CMA-ES population) goes through the ``core.parallel`` executor named by
   ``CADENCE_EXECUTOR`` (``local`` process pool, ``serial``, ``dask://…``, ``ray://…``; see :mod:`service.executors`).
-- A job that raises is marked failed with the error text, which becomes the skill's failure reason; other jobs go
-  on.  A worker process that dies (segfault, OOM kill) breaks the pool: the manager marks the job that was running
-  as failed, builds a new pool and resubmits the jobs still queued.
-- On start-up, jobs left queued or running by a previous process are re-queued (:meth:`Store.requeue_interrupted`).
-- A worker whose parent (the server) has died stops at its next progress report without writing anything.
+- A job that raises is marked failed with the error text, which becomes the skill's failure reason.
+- A child whose worker process has died stops at its next progress report without writing anything.
 """
 
 from __future__ import annotations
@@ -20,12 +16,10 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import os
-import threading
 import time
 import traceback
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor, TimeoutError
-from concurrent.futures.process import BrokenProcessPool
+from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -34,7 +28,15 @@ from core.errors import CadenceError
 from service.jsonable import to_jsonable
 from service.store import Store
 
-__all__ = ["JobManager", "run_training_job", "train", "skill_summary", "ping_worker", "ProgressRecorder"]
+__all__ = [
+    "run_training_job",
+    "train",
+    "skill_summary",
+    "ping_worker",
+    "ProgressRecorder",
+    "spawn_pool",
+    "terminate_pool",
+]
 
 log = logging.getLogger(__name__)
 
@@ -176,17 +178,20 @@ def train(
     return skill, skill_summary(skill, demos, getattr(seg, "selection", None))
 
 
-def run_training_job(database_url: str, job_id: str, executor_spec: str, parent_pid: int | None = None) -> str:
-    """Worker-process entry point: train the skill of ``job_id``.  Returns the job's final status.
+def run_training_job(
+    database_url: str, job_id: str, attempt: int, executor_spec: str, parent_pid: int | None = None
+) -> str:
+    """Child-process entry point: train the skill of ``job_id`` as ``attempt`` (claimed by the calling worker).
 
-    Never raises for a failure of the job itself: the error is stored on the job and the skill.
+    Returns the job's final status.  Never raises for a failure of the job itself: the error is stored on the job
+    and the skill.  Every write is fenced by ``attempt``: when the job was taken over or deleted meanwhile nothing is
+    written and the result is ``"abandoned"`` or ``"skipped"``.
     """
     store = _worker_store(database_url)
-    claimed = store.claim_job(job_id)
-    if claimed is None:
+    job = store.get_job(job_id)
+    if job is None or job.attempt != attempt or job.status != "running":
         return "skipped"
-    attempt, skill_id = claimed
-    record = store.get_skill(skill_id)
+    record = store.get_skill(job.skill_id)
     if record is None:
         return "skipped"
     recorder = ProgressRecorder(lambda state: store.update_progress(job_id, attempt, state), parent_pid=parent_pid)
@@ -194,14 +199,14 @@ def run_training_job(database_url: str, job_id: str, executor_spec: str, parent_
     try:
         from service.executors import make_executor
 
-        demos = store.load_demonstrations(skill_id)
+        demos = store.load_demonstrations(job.skill_id)
         executor = make_executor(executor_spec)
         recorder("loading", n_demonstrations=len(demos))
         skill, summary = train(demos, record.config, executor=executor, progress=recorder)
         recorder.state["stage"] = "done"
         recorder.state["updated_at"] = time.time()
         ok = store.finish_job(job_id, attempt, skill.to_json(), summary, recorder.state)
-        return "done" if ok else "skipped"
+        return "done" if ok else "abandoned"
     except _Abandoned as exc:
         log.info("job %s abandoned: %s", job_id, exc)
         return "abandoned"
@@ -220,15 +225,16 @@ def run_training_job(database_url: str, job_id: str, executor_spec: str, parent_
                 log.warning("could not shut the executor down cleanly", exc_info=True)
 
 
-def _spawn_pool(workers: int) -> ProcessPoolExecutor:
+def spawn_pool(workers: int) -> ProcessPoolExecutor:
+    """A process pool with the *spawn* start method (no fork of a threaded server)."""
     return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
 
 
 def terminate_pool(pool: ProcessPoolExecutor) -> None:
     """Shut a pool down now: cancel what is pending and terminate the worker processes.
 
-    ``ProcessPoolExecutor.shutdown`` cannot interrupt a running task, and a training run can take minutes; an
-    interrupted job is simply re-queued at the next start-up, so terminating is safe.
+    ``ProcessPoolExecutor.shutdown`` cannot interrupt a running task, and a training run can take minutes; the job
+    of a terminated training child is released or taken over under the lease rules, so terminating is safe.
     """
     processes = list(getattr(pool, "_processes", {}).values())
     pool.shutdown(wait=False, cancel_futures=True)
@@ -237,113 +243,3 @@ def terminate_pool(pool: ProcessPoolExecutor) -> None:
             proc.terminate()
     for proc in processes:
         proc.join(timeout=5)
-
-
-class JobManager:
-    """Owns the training worker pool; built in the app's lifespan and shut down with it."""
-
-    def __init__(self, store: Store, *, workers: int = 1, executor_spec: str = "local") -> None:
-        self.store = store
-        self.workers = workers
-        self.executor_spec = executor_spec
-        self._lock = threading.Lock()
-        self._pool: ProcessPoolExecutor | None = _spawn_pool(workers)
-        self._futures: dict[str, Future[str]] = {}
-        self._closed = False
-
-    def start(self) -> list[str]:
-        """Re-queue and submit the jobs interrupted by a previous stop; returns their ids."""
-        job_ids = self.store.requeue_interrupted()
-        for job_id in job_ids:
-            self.submit(job_id)
-        if job_ids:
-            log.info("re-queued %d interrupted training job(s)", len(job_ids))
-        return job_ids
-
-    def warm_up(self) -> None:
-        """Start the worker processes now (in the background) rather than on the first job."""
-        with self._lock:
-            pool = self._pool
-        if pool is not None and not self._closed:
-            for _ in range(self.workers):
-                pool.submit(ping_worker)
-
-    def submit(self, job_id: str) -> Future[str]:
-        args = (run_training_job, self.store.url, job_id, self.executor_spec, os.getpid())
-        with self._lock:
-            if self._closed or self._pool is None:
-                raise RuntimeError("the job manager is shut down")
-            try:
-                future = self._pool.submit(*args)
-            except BrokenProcessPool:  # a worker died earlier: the job is stored, so rebuild and submit again
-                self._pool.shutdown(wait=False, cancel_futures=True)
-                self._pool = _spawn_pool(self.workers)
-                future = self._pool.submit(*args)
-            pool = self._pool
-            self._futures[job_id] = future
-        future.add_done_callback(lambda f, job_id=job_id, pool=pool: self._done(job_id, f, pool))
-        return future
-
-    def wait(self, job_id: str, timeout: float) -> str | None:
-        """Wait for a submitted job; its final status, or None on timeout."""
-        future = self._futures.get(job_id)
-        if future is None:
-            return None
-        try:
-            return future.result(timeout=timeout)
-        except TimeoutError:
-            return None
-        except BrokenProcessPool:
-            return "failed"
-
-    def _done(self, job_id: str, future: Future[str], pool: ProcessPoolExecutor) -> None:
-        with self._lock:
-            if self._futures.get(job_id) is future:
-                del self._futures[job_id]
-        if future.cancelled() or self._closed:
-            return  # a job interrupted by shutdown stays "running" and is re-queued at the next start
-        exc = future.exception()
-        if exc is None:
-            return
-        if isinstance(exc, BrokenProcessPool):
-            self._recover(job_id, pool)
-        else:  # the worker catches everything; this is an unpicklable result or similar
-            log.error("training job %s raised in the pool: %r", job_id, exc)
-            self.store.fail_job(job_id, None, f"internal error while training: {exc!r}")
-
-    def _recover(self, job_id: str, broken: ProcessPoolExecutor) -> None:
-        """A worker of ``broken`` died: fail the job it was running, rebuild the pool, resubmit what was queued."""
-        job = self.store.get_job(job_id)
-        if job is not None and job.status == "running":
-            self.store.fail_job(job_id, None, "the training worker process died (crash or out of memory)")
-        with self._lock:
-            if self._closed:
-                return
-            if self._pool is broken:  # the first callback of the broken pool replaces it; later ones reuse that
-                self._pool = _spawn_pool(self.workers)
-        broken.shutdown(wait=False, cancel_futures=True)
-        job = self.store.get_job(job_id)
-        if job is not None and job.status == "queued":
-            self.submit(job_id)
-
-    def alive(self, timeout: float = 10.0) -> bool:
-        """True when a worker process answers a ping within ``timeout`` seconds (or all are busy training)."""
-        with self._lock:
-            pool = self._pool
-            busy = len(self._futures)
-        if pool is None or self._closed:
-            return False
-        if busy >= self.workers:
-            return True  # every worker is training; the pool is up
-        try:
-            pool.submit(ping_worker).result(timeout=timeout)
-            return True
-        except Exception:
-            return False
-
-    def shutdown(self) -> None:
-        with self._lock:
-            self._closed = True
-            pool, self._pool = self._pool, None
-        if pool is not None:
-            terminate_pool(pool)

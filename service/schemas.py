@@ -259,8 +259,8 @@ class SkillPublic(BaseModel):
     skill_id: str
     name: str
     status: Literal["queued", "training", "ready", "failed"]
-    reason: str | None = Field(default=None, description="why it failed, or a note such as re-queued after restart")
-    requeued: int = Field(default=0, description="how often training was re-queued after a restart")
+    reason: str | None = Field(default=None, description="why it failed, or a note such as taken over by a worker")
+    requeued: int = Field(default=0, description="how often training was released or taken over by another worker")
     created_at: float
     updated_at: float
     config: SkillConfig
@@ -275,14 +275,24 @@ class SkillPublic(BaseModel):
     boundaries: list[BoundaryPublic] | None = None
     weights: dict[str, float] | None = None
     selection: SelectionPublic | None = None
+    view_url: str | None = Field(default=None, description="the skill viewer (HTML), when the skill is ready")
 
 
 class SkillList(BaseModel):
     items: list[SkillPublic]
-    total: int
-    offset: int
+    total: int = Field(description="skills of this API key")
     limit: int
-    next: str | None = None
+    next_cursor: str | None = Field(default=None, description="pass as ?cursor= for the next page")
+    next: str | None = Field(default=None, description="URL of the next page")
+
+
+class AttemptPublic(BaseModel):
+    attempt: int
+    worker: str
+    claimed_at: float
+    heartbeat_at: float
+    ended_at: float | None
+    outcome: str | None = Field(description="done, failed, released, lease expired; null while running")
 
 
 class JobPublic(BaseModel):
@@ -297,6 +307,9 @@ class JobPublic(BaseModel):
     created_at: float
     started_at: float | None
     finished_at: float | None
+    lease_owner: str | None = Field(default=None, description="the worker holding the job while it runs")
+    lease_expires_at: float | None = None
+    attempts: list[AttemptPublic] = Field(default_factory=list, description="who trained it, when, and how it ended")
 
 
 # ================================================================================================= trajectories
@@ -598,6 +611,6 @@ class HealthPublic(BaseModel):
 class ReadyPublic(BaseModel):
     status: Literal["ready", "not ready"]
     database: bool
-    training_workers: bool
+    training_workers: bool | None = Field(description="null when this process runs no worker (API replica)")
     compute_workers: bool
     schema_version: int | None = None

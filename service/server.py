@@ -1,9 +1,10 @@
-"""Run the service as a real uvicorn subprocess on loopback (for the demo client, the load test and tests).
+"""Run the service as real subprocesses on loopback (for the demo client, the load test and tests).
 
 :class:`ServerProcess` starts ``python -m uvicorn service.app:create_app --factory`` in its own process group with
 the ``CADENCE_*`` variables it is given, waits until ``/readyz`` answers 200, and stops it with SIGTERM (graceful)
 or :meth:`ServerProcess.kill` (SIGKILL to the whole group: the server and its worker processes, as a crash would).
-Only ever binds to a loopback address.
+Only ever binds to a loopback address.  :class:`WorkerProcess` does the same for ``cadence worker`` (ready when it
+prints its ``ready`` line).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from typing import IO, Any
 
 import httpx
 
-__all__ = ["ServerProcess", "free_port"]
+__all__ = ["ServerProcess", "WorkerProcess", "free_port"]
 
 _LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
@@ -80,7 +81,20 @@ class ServerProcess:
         if self.log_path is not None:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
             self._log = self.log_path.open("ab")
-        cmd = [
+        self.proc = subprocess.Popen(
+            self.command(),
+            cwd=self.cwd,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=self._log or subprocess.DEVNULL,
+            stderr=subprocess.STDOUT if self._log else subprocess.DEVNULL,
+            start_new_session=True,
+        )
+        self.wait_ready(timeout=timeout)
+        return self
+
+    def command(self) -> list[str]:
+        return [
             sys.executable,
             "-m",
             "uvicorn",
@@ -93,17 +107,6 @@ class ServerProcess:
             "--log-level",
             "warning",
         ]
-        self.proc = subprocess.Popen(
-            cmd,
-            cwd=self.cwd,
-            env=env,
-            stdin=subprocess.DEVNULL,
-            stdout=self._log or subprocess.DEVNULL,
-            stderr=subprocess.STDOUT if self._log else subprocess.DEVNULL,
-            start_new_session=True,
-        )
-        self.wait_ready(timeout=timeout)
-        return self
 
     def wait_ready(self, *, timeout: float = 120.0) -> None:
         deadline = time.monotonic() + timeout
@@ -163,3 +166,46 @@ class ServerProcess:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+class WorkerProcess(ServerProcess):
+    """``cadence worker`` in a subprocess (own process group), ready once it printed its ``ready`` line.
+
+    ``log_path`` is required: readiness and the worker id are read from it.
+    """
+
+    def __init__(
+        self,
+        database_url: str,
+        *,
+        env: dict[str, str] | None = None,
+        log_path: str | Path,
+        slots: int | None = None,
+        cwd: str | Path | None = None,
+    ) -> None:
+        super().__init__(database_url, env=env, log_path=log_path, cwd=cwd)
+        self.slots = slots
+        self.name: str | None = None
+
+    def command(self) -> list[str]:
+        cmd = [sys.executable, "-m", "service.cli", "worker"]
+        if self.slots is not None:
+            cmd += ["--slots", str(self.slots)]
+        return cmd
+
+    def wait_ready(self, *, timeout: float = 120.0) -> None:
+        assert self.log_path is not None
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc is not None and self.proc.poll() is not None:
+                raise RuntimeError(f"the worker exited with code {self.proc.returncode} (log: {self.log_path})")
+            for line in self.log_path.read_text(errors="replace").splitlines():
+                if line.startswith("cadence worker ") and " ready:" in line:
+                    self.name = line.split()[2]
+                    return
+            time.sleep(0.1)
+        raise TimeoutError(f"the worker was not ready within {timeout:.0f} s (log: {self.log_path})")
+
+    @property
+    def pid(self) -> int | None:
+        return self.proc.pid if self.proc is not None else None

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from service.cli import EXIT_BAD_INPUT, EXIT_INFEASIBLE, EXIT_OK, _obstacle, _via, main
-from service.demo_client import uav_demonstrations
-from service.loadtest import synthetic_skill_body
+from tools.demo_client import uav_demonstrations
+from tools.loadtest import synthetic_skill_body
 
 
 @pytest.fixture(scope="module")

@@ -10,9 +10,9 @@ import pytest
 from fastapi.testclient import TestClient
 
 from service.app import create_app
-from service.demo_client import uav_demonstrations
-from service.loadtest import synthetic_skill_body
 from service.settings import Settings, get_settings
+from tools.demo_client import uav_demonstrations
+from tools.loadtest import synthetic_skill_body
 
 
 def _settings(tmp_path, **kw) -> Settings:
@@ -133,10 +133,17 @@ def test_list_paging_and_delete(client, skill2d):
     body = synthetic_skill_body("to-delete", n_demos=2)
     created = client.post("/v1/skills", json=body).json()
     page = client.get("/v1/skills", params={"limit": 1}).json()
-    assert page["total"] >= 2 and len(page["items"]) == 1 and page["next"]
-    assert "limit=1" in page["next"] and "offset=1" in page["next"]
-    ids = {i["skill_id"] for i in client.get("/v1/skills", params={"limit": 100}).json()["items"]}
-    assert {created["skill_id"], skill2d["skill_id"]} <= ids
+    assert page["total"] >= 2 and len(page["items"]) == 1 and page["next"] and page["next_cursor"]
+    assert "limit=1" in page["next"] and f"cursor={page['next_cursor']}" in page["next"]
+    walked, url = [], "/v1/skills?limit=1"
+    while url:  # the cursor pages together are every skill, newest first, each once
+        page = client.get(url).json()
+        walked += [i["skill_id"] for i in page["items"]]
+        url = page["next"]
+    everything = client.get("/v1/skills", params={"limit": 100}).json()
+    assert walked == [i["skill_id"] for i in everything["items"]] and len(walked) == everything["total"]
+    assert {created["skill_id"], skill2d["skill_id"]} <= set(walked)
+    assert client.get("/v1/skills", params={"cursor": "not-a-cursor"}).status_code == 422
     assert client.delete(f"/v1/skills/{created['skill_id']}").status_code == 204
     assert client.get(f"/v1/skills/{created['skill_id']}").status_code == 404
     assert client.delete(f"/v1/skills/{created['skill_id']}").status_code == 404

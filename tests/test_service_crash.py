@@ -1,4 +1,5 @@
-"""Crash recovery: SIGKILL the server (and its workers) during training, restart it, the job finishes."""
+"""Crash recovery: SIGKILL the server (and its workers) during training, restart it, the job is taken over once its
+lease has expired and finishes; a second replica starting meanwhile re-queues nothing."""
 
 from __future__ import annotations
 
@@ -11,6 +12,9 @@ from service.server import ServerProcess
 from service.store import Store
 
 
+_ENV = {"CADENCE_EXECUTOR": "serial", "CADENCE_COMPUTE_WORKERS": "1"}
+
+
 def _hammer_body():
     return {
         "name": "hammer",
@@ -21,7 +25,7 @@ def _hammer_body():
 
 def test_sigkill_during_training_loses_nothing_and_the_job_finishes_after_restart(tmp_path):
     url = f"sqlite:///{tmp_path / 'crash.sqlite'}"
-    env = {"CADENCE_EXECUTOR": "serial", "CADENCE_COMPUTE_WORKERS": "1"}
+    env = {**_ENV, "CADENCE_JOB_LEASE_S": "3", "CADENCE_JOB_HEARTBEAT_S": "0.5"}
     body = _hammer_body()
     server = ServerProcess(url, env=env, log_path=tmp_path / "server1.log").start()
     try:
@@ -60,10 +64,9 @@ def test_sigkill_during_training_loses_nothing_and_the_job_finishes_after_restar
     try:
         with httpx.Client(base_url=server.url, timeout=60) as client:
             first = client.get(f"/v1/skills/{sid}").json()
-            assert first["requeued"] == 1
-            assert first["status"] in ("queued", "training", "ready")
-            if first["status"] != "ready":
-                assert "re-queued" in first["reason"]
+            assert first["status"] in ("training", "ready")
+            if first["status"] == "training" and first["requeued"] == 1:
+                assert "taken over" in first["reason"]
             deadline = time.monotonic() + 240
             skill = first
             while skill["status"] not in ("ready", "failed") and time.monotonic() < deadline:
@@ -74,5 +77,33 @@ def test_sigkill_during_training_loses_nothing_and_the_job_finishes_after_restar
             assert skill["reason"] is None and skill["progress"]["stage"] == "done"
             job = client.get(f"/v1/jobs/{skill['job_id']}").json()
             assert job["status"] == "done" and job["attempt"] == 2 and job["requeued"] == 1
+            assert [a["outcome"] for a in job["attempts"]] == ["lease expired", "done"]
+            first_attempt, second_attempt = job["attempts"]
+            assert second_attempt["claimed_at"] >= first_attempt["heartbeat_at"] + 3.0  # only once the lease expired
     finally:
         server.stop()
+
+
+def test_a_replica_starting_while_another_trains_requeues_nothing(tmp_path):
+    url = f"sqlite:///{tmp_path / 'replicas.sqlite'}"
+    env = {**_ENV, "CADENCE_JOB_LEASE_S": "5", "CADENCE_JOB_HEARTBEAT_S": "0.5"}
+    first = ServerProcess(url, env=env, log_path=tmp_path / "first.log").start()
+    try:
+        with httpx.Client(base_url=first.url, timeout=60) as client:
+            sid = client.post("/v1/skills", json=_hammer_body()).json()["skill_id"]
+            deadline = time.monotonic() + 120
+            while client.get(f"/v1/skills/{sid}").json()["status"] != "training" and time.monotonic() < deadline:
+                time.sleep(0.05)
+            with ServerProcess(url, env=env, log_path=tmp_path / "second.log") as second:  # a second replica
+                with httpx.Client(base_url=second.url, timeout=60) as other:
+                    seen = other.get(f"/v1/skills/{sid}").json()
+                    assert seen["status"] in ("training", "ready") and seen["requeued"] == 0, seen
+                    while seen["status"] not in ("ready", "failed") and time.monotonic() < deadline + 120:
+                        time.sleep(0.25)
+                        seen = other.get(f"/v1/skills/{sid}").json()
+            assert seen["status"] == "ready", seen
+            job = client.get(f"/v1/jobs/{seen['job_id']}").json()
+            assert job["attempt"] == 1 and job["requeued"] == 0  # trained once, by the first replica's worker
+            assert [a["outcome"] for a in job["attempts"]] == ["done"]
+    finally:
+        first.stop()

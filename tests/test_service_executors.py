@@ -57,8 +57,8 @@ def test_unreachable_scheduler_is_a_configuration_error():
 def test_training_job_runs_its_inner_work_on_the_dask_cluster(cluster, tmp_path):
     from core.demos import demonstrations_from_dict
     from service.jobs import run_training_job
-    from service.loadtest import synthetic_skill_body
     from service.store import Store
+    from tools.loadtest import synthetic_skill_body
 
     store = Store(f"sqlite:///{tmp_path / 'dask.sqlite'}")
     store.init_schema()
@@ -79,7 +79,8 @@ def test_training_job_runs_its_inner_work_on_the_dask_cluster(cluster, tmp_path)
     counter = Counter()
     cluster.scheduler.add_plugin(counter)
     spec = "dask://" + cluster.scheduler_address[len("tcp://") :]
-    assert run_training_job(store.url, job_id, spec) == "done", store.get_skill(skill_id).status_reason
+    attempt = store.claim_next_job("test", lease_s=600.0).attempt
+    assert run_training_job(store.url, job_id, attempt, spec) == "done", store.get_skill(skill_id).status_reason
     record = store.get_skill(skill_id)
     assert record.status == "ready" and record.summary["n_phases"] == 2
     assert record.summary["weights"] and abs(sum(record.summary["weights"].values()) - 1) < 1e-9

@@ -1,4 +1,4 @@
-"""service.jobs: progress recording, ownership of jobs by attempt, failure isolation, the worker pool."""
+"""service.jobs and service.worker: progress recording, fenced attempts, failure isolation, leases and heartbeats."""
 
 from __future__ import annotations
 
@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from core.demos import Demonstration
-from service.jobs import JobManager, ProgressRecorder, _Abandoned, run_training_job, skill_summary
+from service.jobs import ProgressRecorder, _Abandoned, run_training_job, skill_summary
 from service.store import Store
+from service.worker import Worker
 
 
 def _demos(n=3, T=40, d=2, seed=0):
@@ -85,7 +86,9 @@ def test_a_failing_job_stores_its_reason_and_leaves_others_alone(store):
     bad_demos = [Demonstration(np.zeros((5, 2)) + i, dt=0.1, name=f"short{i}") for i in range(2)]
     bad_skill, bad_job = store.create_skill("bad", {"n_phases": 2, "learn_weights": False}, bad_demos)
     other_skill, other_job = store.create_skill("other", {"n_phases": 2}, _demos())
-    assert run_training_job(store.url, bad_job, "serial") == "failed"
+    claim = store.claim_next_job("w", lease_s=60.0)
+    assert claim.job_id == bad_job
+    assert run_training_job(store.url, bad_job, claim.attempt, "serial") == "failed"
     record = store.get_skill(bad_skill)
     assert record.status == "failed" and record.status_reason
     assert "internal error" not in record.status_reason  # a CadenceError with a message, not a crash
@@ -94,62 +97,125 @@ def test_a_failing_job_stores_its_reason_and_leaves_others_alone(store):
     assert store.get_job(other_job).status == "queued"
 
 
-def test_a_job_that_is_not_queued_is_skipped(store):
+def test_a_job_that_is_not_this_attempts_is_skipped(store):
     _, job_id = store.create_skill("s", {}, _demos())
-    store.claim_job(job_id)
-    assert run_training_job(store.url, job_id, "serial") == "skipped"
-    assert run_training_job(store.url, "no-such-job", "serial") == "skipped"
+    assert run_training_job(store.url, job_id, 1, "serial") == "skipped"  # queued: nobody claimed attempt 1
+    claim = store.claim_next_job("w", lease_s=60.0)
+    assert run_training_job(store.url, job_id, claim.attempt + 1, "serial") == "skipped"  # not the claimed attempt
+    assert run_training_job(store.url, "no-such-job", 1, "serial") == "skipped"
 
 
-def test_job_manager_pool_answers_and_shuts_down(store):
-    manager = JobManager(store, workers=1, executor_spec="serial")
+def _wait(predicate, timeout, what):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.02)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def _slow_body():
+    """A job that trains for several seconds (CMA-ES weights, automatic N) on the synthetic load-test skill."""
+    from core.demos import demonstrations_from_dict
+    from tools.loadtest import synthetic_skill_body
+
+    body = synthetic_skill_body("slow", n_demos=4)
+    return demonstrations_from_dict(body), {"n_phases": "auto", "learn_weights": True, "seed": 0}
+
+
+def test_worker_trains_a_queued_job_and_records_its_attempt(store):
+    skill_id, job_id = store.create_skill("s", {"n_phases": 2, "learn_weights": False}, _demos())
+    worker = Worker(store, slots=1, executor_spec="serial", lease_s=5.0, heartbeat_s=0.5, name="w-test").start()
     try:
-        assert manager.alive(timeout=60)
-        # a job id that does not exist is skipped by the worker, through the real process pool
-        future = manager.submit("0" * 32)
-        assert future.result(timeout=60) == "skipped"
-        deadline = time.monotonic() + 10
-        while manager._futures and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert not manager._futures
+        worker.wake()
+        _wait(lambda: store.get_job(job_id).status == "done", 120, "the job to finish")
+        assert store.get_skill(skill_id).status == "ready"
+        history = store.attempts(job_id)
+        assert [(a.attempt, a.worker, a.outcome) for a in history] == [(1, "w-test", "done")]
+        assert worker.alive(timeout=30)
     finally:
-        manager.shutdown()
-    assert not manager.alive(timeout=1)
-    with pytest.raises(RuntimeError):
-        manager.submit("x")
+        worker.stop()
+    assert not worker.alive(timeout=1)
 
 
-def test_a_worker_that_dies_fails_only_its_job_and_the_pool_recovers(store):
+def test_delete_stops_a_running_job_within_one_heartbeat(store):
+    demos, config = _slow_body()
+    skill_id, job_id = store.create_skill("victim", config, demos)
+    heartbeat = 0.5
+    worker = Worker(store, slots=1, executor_spec="serial", lease_s=10.0, heartbeat_s=heartbeat).start()
+    try:
+        worker.wake()
+        pid = _wait(lambda: worker.running().get(job_id), 120, "the job to start training")
+        _wait(lambda: store.get_job(job_id).progress.get("stage") not in ("starting", "loading"), 60, "training")
+        deleted_at = time.monotonic()
+        assert store.delete_skill(skill_id)
+        _wait(lambda: not worker.running(), heartbeat + 5.0, "the worker to drop the job")
+        stopped_after = time.monotonic() - deleted_at
+        _wait(lambda: not _pid_alive(pid), 10, "the training child to exit")
+        assert stopped_after <= heartbeat + 1.0, stopped_after  # one heartbeat, plus the terminate itself
+        assert store.count_rows("jobs") == 0 and store.count_rows("job_attempts") == 0
+        # the slot has a new child and goes on with the next job
+        next_skill, next_job = store.create_skill("next", {"n_phases": 2, "learn_weights": False}, _demos())
+        worker.wake()
+        _wait(lambda: store.get_job(next_job).status == "done", 120, "the next job")
+    finally:
+        worker.stop()
+
+
+def _pid_alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie still answers kill(0): look at its state
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_a_stopped_worker_releases_its_job_and_another_finishes_it(store):
+    demos, config = _slow_body()
+    skill_id, job_id = store.create_skill("handover", config, demos)
+    first = Worker(store, slots=1, executor_spec="serial", lease_s=30.0, heartbeat_s=0.5, name="first").start()
+    try:
+        first.wake()
+        _wait(lambda: first.running().get(job_id), 120, "the first worker to train")
+    finally:
+        first.stop(release=True)
+    job = store.get_job(job_id)
+    assert job.status == "queued" and job.requeued == 1  # at once, not after the 30 s lease
+    second = Worker(store, slots=1, executor_spec="serial", lease_s=30.0, heartbeat_s=0.5, name="second").start()
+    try:
+        second.wake()
+        _wait(lambda: store.get_job(job_id).status == "done", 180, "the second worker to finish")
+    finally:
+        second.stop()
+    assert [(a.worker, a.outcome) for a in store.attempts(job_id)] == [("first", "released"), ("second", "done")]
+    assert store.get_skill(skill_id).status == "ready"
+
+
+def test_a_training_child_that_dies_fails_only_its_job_and_the_slot_recovers(store):
     import signal
 
-    from core.demos import demonstrations_from_dict
-    from service.loadtest import synthetic_skill_body
-
-    demos = demonstrations_from_dict(synthetic_skill_body("victim", n_demos=3))
-    victim_skill, victim_job = store.create_skill("victim", {"n_phases": "auto", "learn_weights": True}, demos)
-    # the job queued behind it is a quick one (it is refused before any EM): it shows that the rebuilt pool runs jobs
+    demos, config = _slow_body()
+    victim_skill, victim_job = store.create_skill("victim", config, demos)
+    # the job queued behind it is a quick one (it is refused before any EM): it shows that the new child runs jobs
     short = [Demonstration(np.linspace(0, 1, 9)[:, None] * [1.0, 0.5] + i, dt=0.1) for i in range(2)]
     next_skill, next_job = store.create_skill("next", {"n_phases": 12, "learn_weights": False}, short)
-    manager = JobManager(store, workers=1, executor_spec="serial")
+    worker = Worker(store, slots=1, executor_spec="serial", lease_s=10.0, heartbeat_s=0.5).start()
     try:
-        manager.submit(victim_job)
-        manager.submit(next_job)  # queued behind the victim in the same pool
-        deadline = time.monotonic() + 120
-        while store.get_job(victim_job).status != "running" and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert store.get_job(victim_job).status == "running"
-        pids = [p.pid for p in manager._pool._processes.values()]
-        assert len(pids) == 1
-        os.kill(pids[0], signal.SIGKILL)  # an out-of-memory kill, say
-        deadline = time.monotonic() + 180
-        while store.get_job(next_job).status not in ("done", "failed") and time.monotonic() < deadline:
-            time.sleep(0.1)
+        worker.wake()
+        pid = _wait(lambda: worker.running().get(victim_job), 120, "the victim to train")
+        os.kill(pid, signal.SIGKILL)  # an out-of-memory kill, say
+        _wait(lambda: store.get_job(next_job).status in ("done", "failed"), 180, "the next job")
         victim = store.get_skill(victim_skill)
         assert victim.status == "failed" and "worker process died" in victim.status_reason
-        assert store.get_job(next_job).attempt == 1  # it ran once, in the new pool
+        assert store.get_job(next_job).attempt == 1  # it ran once, in the new child
         assert "fewer than the 12 phases" in store.get_skill(next_skill).status_reason
     finally:
-        manager.shutdown()
+        worker.stop()
 
 
 def test_train_passes_refine_onsets_to_the_segmentation():

@@ -19,8 +19,8 @@ from hypothesis import strategies as st  # noqa: E402
 from schemathesis import GenerationMode  # noqa: E402
 
 from service.app import create_app  # noqa: E402
-from service.loadtest import run_load, synthetic_skill_body, train_skill  # noqa: E402
 from service.server import ServerProcess  # noqa: E402
+from tools.loadtest import run_load, synthetic_skill_body, train_skill  # noqa: E402
 
 MAX_EXAMPLES = 6
 

@@ -144,15 +144,16 @@ def test_ray_scheme_is_registered(ray_address):
 def _train(tmp_path, name: str, spec: str):
     from core.demos import demonstrations_from_dict
     from service.jobs import run_training_job
-    from service.loadtest import synthetic_skill_body
     from service.store import Store
+    from tools.loadtest import synthetic_skill_body
 
     store = Store(f"sqlite:///{tmp_path / (name + '.sqlite')}")
     store.init_schema()
     demos = demonstrations_from_dict(synthetic_skill_body(name, n_demos=3))
     skill_id, job_id = store.create_skill(name, {"n_phases": 2, "learn_weights": True, "seed": 1}, demos)
     try:
-        status = run_training_job(store.url, job_id, spec)
+        attempt = store.claim_next_job("test", lease_s=600.0).attempt
+        status = run_training_job(store.url, job_id, attempt, spec)
         record = store.get_skill(skill_id, include_model=True)
         assert status == "done", record.status_reason
         return record

@@ -4,10 +4,15 @@ The dependencies on the request path are ``async def`` and do no blocking work: 
 dependency in the thread pool, and a thread hop per dependency (seven on the trajectory endpoint) cost more CPU in
 the event loop than the endpoint's own work.  The one that may touch the database, :func:`get_skill_or_404`, answers
 ready skills from :class:`ReadySkillCache` and only goes to the database (in the thread pool) on a miss.
+
+Authentication gives every request an *owner* (:func:`get_owner`): ``""`` without keys or with the one-key shortcut
+``CADENCE_API_KEY``, else the id of the stored key (:mod:`service.store.keys`) it presented.  A skill of another
+owner is answered exactly like a skill that does not exist (404), on every route.
 """
 
 from __future__ import annotations
 
+import logging
 import secrets
 import threading
 import time
@@ -20,9 +25,11 @@ from fastapi.security import APIKeyHeader
 from starlette.concurrency import run_in_threadpool
 
 from service.compute import ComputePool
-from service.jobs import JobManager
 from service.settings import Settings, get_settings
-from service.store import SkillRecord, Store
+from service.store import ApiKeyRecord, SkillRecord, Store, parse_token, token_digest
+from service.worker import Worker
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "ServiceState",
@@ -30,10 +37,11 @@ __all__ = [
     "SettingsDep",
     "StateDep",
     "StoreDep",
-    "JobsDep",
     "ComputeDep",
+    "OwnerDep",
+    "KeyCache",
     "settings_for_app",
-    "require_api_key",
+    "get_owner",
     "get_skill_or_404",
     "SkillDep",
 ]
@@ -85,14 +93,64 @@ class ReadySkillCache:
         return len(self._entries)
 
 
+class KeyCache:
+    """What this process read of the stored API keys, trusted for ``ttl`` seconds (0: read every time).
+
+    Whether any key exists, and each key's record by id.  A key revoked through another process (the CLI, another
+    replica) is refused here at the latest ``ttl`` seconds later.
+    """
+
+    def __init__(self, store: Store, ttl: float) -> None:
+        self.store = store
+        self.ttl = ttl
+        self._lock = threading.Lock()
+        self._any: tuple[float, bool] | None = None
+        self._keys: dict[str, tuple[float, ApiKeyRecord | None]] = {}
+
+    def _fresh(self, stamp: float) -> bool:
+        return self.ttl > 0 and time.monotonic() - stamp <= self.ttl
+
+    def cached_any(self) -> bool | None:
+        with self._lock:
+            return self._any[1] if self._any is not None and self._fresh(self._any[0]) else None
+
+    def any_keys(self) -> bool:
+        cached = self.cached_any()
+        if cached is not None:
+            return cached
+        value = self.store.has_api_keys()
+        with self._lock:
+            self._any = (time.monotonic(), value)
+        return value
+
+    def cached_key(self, key_id: str) -> tuple[bool, ApiKeyRecord | None]:
+        with self._lock:
+            entry = self._keys.get(key_id)
+        if entry is not None and self._fresh(entry[0]):
+            return True, entry[1]
+        return False, None
+
+    def key(self, key_id: str) -> ApiKeyRecord | None:
+        hit, record = self.cached_key(key_id)
+        if hit:
+            return record
+        record = self.store.get_api_key(key_id)
+        with self._lock:
+            if len(self._keys) > 10_000:
+                self._keys.clear()
+            self._keys[key_id] = (time.monotonic(), record)
+        return record
+
+
 @dataclass
 class ServiceState:
     """Everything heavy the app holds; built in the lifespan, torn down with it."""
 
     settings: Settings
     store: Store
-    jobs: JobManager
+    worker: Worker | None  # the in-process training worker of ``cadence serve`` (None on an API replica)
     compute: ComputePool
+    keys: KeyCache
     skills: ReadySkillCache = field(default_factory=ReadySkillCache)
 
 
@@ -119,47 +177,63 @@ async def get_store(state: StateDep) -> Store:
     return state.store
 
 
-async def get_jobs(state: StateDep) -> JobManager:
-    return state.jobs
-
-
 async def get_compute(state: StateDep) -> ComputePool:
     return state.compute
 
 
 StoreDep = Annotated[Store, Depends(get_store)]
-JobsDep = Annotated[JobManager, Depends(get_jobs)]
 ComputeDep = Annotated[ComputePool, Depends(get_compute)]
 
-_api_key_header = APIKeyHeader(name="X-API-Key", auto_error=False, description="required when CADENCE_API_KEY is set")
+_api_key_header = APIKeyHeader(
+    name="X-API-Key", auto_error=False, description="required when CADENCE_API_KEY is set or keys were created"
+)
 
 
-async def require_api_key(request: Request, key: Annotated[str | None, Security(_api_key_header)]) -> None:
-    """401 unless ``X-API-Key`` matches ``CADENCE_API_KEY`` (no check when the setting is unset).
+def _unauthorized(detail: str) -> HTTPException:
+    return HTTPException(status.HTTP_401_UNAUTHORIZED, detail, headers={"WWW-Authenticate": "X-API-Key"})
 
-    The settings are resolved like the ``get_settings`` dependency (overrides honoured, read at each request) but
-    without a thread-pool hop.
+
+async def get_owner(
+    request: Request, state: StateDep, key: Annotated[str | None, Security(_api_key_header)]
+) -> str:
+    """The owner of this request: 401 unless the ``X-API-Key`` is the ``CADENCE_API_KEY`` or an active stored key.
+
+    Without ``CADENCE_API_KEY`` and without stored keys every request is the anonymous owner ``""``.  The key is
+    never logged; what is compared is its SHA-256.
     """
-    settings = settings_for_app(request.app)
-    if settings.api_key is None:
-        return
-    expected = settings.api_key.get_secret_value()
-    if key is None or not secrets.compare_digest(key.encode(), expected.encode()):
-        raise HTTPException(
-            status.HTTP_401_UNAUTHORIZED,
-            "missing or wrong API key: send it in the X-API-Key header",
-            headers={"WWW-Authenticate": "X-API-Key"},
-        )
+    env_key = settings_for_app(request.app).api_key  # resolved per request: overrides honoured, no thread hop
+    any_keys = state.keys.cached_any()
+    if any_keys is None:
+        any_keys = await run_in_threadpool(state.keys.any_keys)
+    if env_key is None and not any_keys:
+        return ""
+    if key is None:
+        raise _unauthorized("missing API key: send it in the X-API-Key header")
+    if env_key is not None and secrets.compare_digest(key.encode(), env_key.get_secret_value().encode()):
+        return ""
+    key_id = parse_token(key) if any_keys else None
+    if key_id is not None:
+        hit, record = state.keys.cached_key(key_id)
+        if not hit:
+            record = await run_in_threadpool(state.keys.key, key_id)
+        if record is not None and secrets.compare_digest(record.secret_sha256, token_digest(key)):
+            if record.revoked:
+                raise _unauthorized(f"API key {key_id} was revoked; ask for a new one (cadence keys create)")
+            return record.id
+    raise _unauthorized("wrong API key: send a valid key in the X-API-Key header")
 
 
-async def get_skill_or_404(skill_id: str, state: StateDep) -> SkillRecord:
+OwnerDep = Annotated[str, Depends(get_owner)]
+
+
+async def get_skill_or_404(skill_id: str, state: StateDep, owner: OwnerDep) -> SkillRecord:
     if len(skill_id) <= 64:
         record = state.skills.get(skill_id)
         if record is None:  # a miss: read the row (in the thread pool) and cache it if ready
             record = await run_in_threadpool(state.store.get_skill, skill_id)
             if record is not None:
                 state.skills.put(record)
-        if record is not None:
+        if record is not None and record.owner == owner:
             return record
     raise HTTPException(status.HTTP_404_NOT_FOUND, f"no skill with id {skill_id!r}")
 

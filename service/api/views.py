@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-from service.schemas import JobPublic, ProgressPublic, SkillConfig, SkillPublic
-from service.store import JobRecord, SkillRecord
+from collections.abc import Sequence
+
+from service.schemas import AttemptPublic, JobPublic, ProgressPublic, SkillConfig, SkillPublic
+from service.store import AttemptRecord, JobRecord, SkillRecord
 
 __all__ = ["skill_public", "job_public"]
 
 
-def job_public(job: JobRecord) -> JobPublic:
+def job_public(job: JobRecord, attempts: Sequence[AttemptRecord] = ()) -> JobPublic:
     return JobPublic(
         id=job.id,
         skill_id=job.skill_id,
@@ -21,10 +23,23 @@ def job_public(job: JobRecord) -> JobPublic:
         created_at=job.created_at,
         started_at=job.started_at,
         finished_at=job.finished_at,
+        lease_owner=job.lease_owner if job.status == "running" else None,
+        lease_expires_at=job.lease_expires_at if job.status == "running" else None,
+        attempts=[
+            AttemptPublic(
+                attempt=a.attempt,
+                worker=a.worker,
+                claimed_at=a.claimed_at,
+                heartbeat_at=a.heartbeat_at,
+                ended_at=a.ended_at,
+                outcome=a.outcome,
+            )
+            for a in attempts
+        ],
     )
 
 
-def skill_public(record: SkillRecord, job: JobRecord | None) -> SkillPublic:
+def skill_public(record: SkillRecord, job: JobRecord | None, view_url: str | None = None) -> SkillPublic:
     summary = record.summary or {}
     return SkillPublic(
         id=record.id,
@@ -47,4 +62,5 @@ def skill_public(record: SkillRecord, job: JobRecord | None) -> SkillPublic:
         boundaries=summary.get("boundaries"),
         weights=summary.get("weights"),
         selection=summary.get("selection"),
+        view_url=view_url if record.status == "ready" else None,
     )

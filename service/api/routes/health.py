@@ -30,9 +30,9 @@ def readyz(state: StateDep) -> JSONResponse:
             version = state.store.schema_version()
         except Exception:
             database = False
-    training = state.jobs.alive(timeout=10.0)
+    training = state.worker.alive(timeout=10.0) if state.worker is not None else None
     compute = state.compute.alive(timeout=10.0)
-    ok = database and training and compute
+    ok = database and training is not False and compute
     body = ReadyPublic(
         status="ready" if ok else "not ready",
         database=database,

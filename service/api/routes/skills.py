@@ -1,20 +1,50 @@
-"""Skills: post demonstrations (stored first, then trained in a worker), read, list, delete."""
+"""Skills: post demonstrations (stored first, then trained by a worker), read, list by cursor, delete."""
 
 from __future__ import annotations
 
+import base64
+import hashlib
+import json
 import logging
+import time
 from typing import Annotated
 
-from fastapi import APIRouter, Query, Request, Response, status
+from fastapi import APIRouter, Header, Query, Request, Response, status
 from fastapi.responses import JSONResponse
+from starlette.routing import NoMatchFound
 
 from core.demos import demonstrations_from_dict, prepare
-from service.api.deps import JobsDep, SettingsDep, SkillDep, StateDep, StoreDep
+from service.api.deps import OwnerDep, SettingsDep, SkillDep, StateDep, StoreDep
+from service.api.errors import FieldProblem
 from service.api.views import skill_public
 from service.schemas import ErrorPublic, SkillCreate, SkillCreated, SkillList, SkillPublic
+from service.store import Cursor
 
 router = APIRouter(prefix="/skills", tags=["skills"])
 log = logging.getLogger(__name__)
+
+_WAIT_POLL_S = 0.05
+
+
+def _encode_cursor(cursor: Cursor) -> str:
+    return base64.urlsafe_b64encode(json.dumps([cursor[0], cursor[1]]).encode()).decode().rstrip("=")
+
+
+def _decode_cursor(text: str) -> Cursor:
+    try:
+        created, sid = json.loads(base64.urlsafe_b64decode(text + "=" * (-len(text) % 4)))
+        if not isinstance(sid, str) or not isinstance(created, (int, float)) or len(sid) > 64:
+            raise ValueError
+        return float(created), sid
+    except (ValueError, TypeError, UnicodeDecodeError):
+        raise FieldProblem("query.cursor", "is not a cursor of this API; give a page's next_cursor") from None
+
+
+def _view_url(request: Request, skill_id: str) -> str | None:
+    try:
+        return str(request.url_for("view_skill", skill_id=skill_id))
+    except NoMatchFound:
+        return None
 
 
 @router.post(
@@ -32,17 +62,27 @@ log = logging.getLogger(__name__)
 def create_skill(
     body: SkillCreate,
     request: Request,
-    store: StoreDep,
-    jobs: JobsDep,
+    state: StateDep,
     settings: SettingsDep,
+    owner: OwnerDep,
     wait: Annotated[bool, Query(description="train inline and answer 201 with the skill (small inputs only)")] = False,
+    idempotency_key: Annotated[
+        str | None,
+        Header(
+            min_length=1,
+            max_length=200,
+            description="the same key (per API key) with the same body creates one skill; a retry gets its ids",
+        ),
+    ] = None,
 ) -> JSONResponse:
     """Validate and store the demonstrations, then queue training.
 
-    The demonstrations are committed before the job is queued: a crash after this point loses nothing, and the job
-    is re-queued at the next start.  With ``?wait=true`` and at most ``CADENCE_INLINE_MAX_SAMPLES`` samples in
-    total, the answer waits for training (201 with the skill); bigger inputs are queued as usual (202).
+    The demonstrations are committed before the job is queued: a crash after this point loses nothing, and a worker
+    claims the job.  With ``?wait=true`` and at most ``CADENCE_INLINE_MAX_SAMPLES`` samples in total, the answer
+    waits for training (201 with the skill); bigger inputs are queued as usual (202).  With an ``Idempotency-Key``
+    a repeated request answers with the skill the first one created (header ``Idempotent-Replayed: true``).
     """
+    store = state.store
     payload = {
         "dt": body.dt,
         "demonstrations": [d.model_dump(exclude_none=True) for d in body.demonstrations],
@@ -50,48 +90,64 @@ def create_skill(
     demos = demonstrations_from_dict(payload)
     prepare(demos, min_demos=2)  # cheap pre-flight: resampling, gaps and smoothing window problems become 422 now
     config = body.config.model_dump()
-    skill_id, job_id = store.create_skill(body.name, config, demos)
-    jobs.submit(job_id)
+    replayed = False
+    if idempotency_key is None:
+        skill_id, job_id = store.create_skill(body.name, config, demos, owner=owner)
+    else:
+        digest = hashlib.sha256(json.dumps(body.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()
+        skill_id, job_id, replayed = store.create_skill_idempotent(
+            body.name, config, demos, owner=owner, key=idempotency_key, body_sha256=digest
+        )
+    if state.worker is not None and not replayed:
+        state.worker.wake()
     skill_url = str(request.url_for("get_skill", skill_id=skill_id))
     job_url = str(request.url_for("get_job", job_id=job_id))
+    headers = {"Location": skill_url}
+    if replayed:
+        headers["Idempotent-Replayed"] = "true"
     if wait and body.total_samples <= settings.inline_max_samples:
-        if jobs.wait(job_id, timeout=settings.inline_timeout_s) is not None:
-            record = store.get_skill(skill_id)
-            if record is not None:
-                public = skill_public(record, store.get_job(job_id))
-                return JSONResponse(
-                    public.model_dump(mode="json"),
-                    status_code=status.HTTP_201_CREATED,
-                    headers={"Location": skill_url},
-                )
+        deadline = time.monotonic() + settings.inline_timeout_s
+        job = store.get_job(job_id)
+        while job is not None and job.status in ("queued", "running") and time.monotonic() < deadline:
+            time.sleep(_WAIT_POLL_S)
+            job = store.get_job(job_id)
+        record = store.get_skill(skill_id)
+        if job is not None and job.status in ("done", "failed") and record is not None:
+            public = skill_public(record, job, _view_url(request, skill_id))
+            return JSONResponse(public.model_dump(mode="json"), status_code=status.HTTP_201_CREATED, headers=headers)
     created = SkillCreated(skill_id=skill_id, status="queued", job_id=job_id, job_url=job_url, skill_url=skill_url)
-    return JSONResponse(created.model_dump(), status_code=status.HTTP_202_ACCEPTED, headers={"Location": skill_url})
+    return JSONResponse(created.model_dump(), status_code=status.HTTP_202_ACCEPTED, headers=headers)
 
 
-@router.get("", response_model=SkillList, summary="list skills, newest first")
+@router.get("", response_model=SkillList, summary="list skills, newest first (cursor pages)")
 def list_skills(
     request: Request,
     store: StoreDep,
-    offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
+    owner: OwnerDep,
+    cursor: Annotated[str | None, Query(max_length=200, description="next_cursor of the previous page")] = None,
     limit: Annotated[int, Query(ge=1, le=100)] = 20,
 ) -> SkillList:
-    records, total = store.list_skills(offset=offset, limit=limit)
-    items = [skill_public(r, None) for r in records]
-    nxt = None
-    if offset + len(items) < total:
-        nxt = str(request.url.include_query_params(offset=offset + limit, limit=limit))
-    return SkillList(items=items, total=total, offset=offset, limit=limit, next=nxt)
+    after = _decode_cursor(cursor) if cursor is not None else None
+    records, total, nxt = store.list_skills(owner=owner, after=after, limit=limit)
+    items = [skill_public(r, None, _view_url(request, r.id)) for r in records]
+    next_cursor = _encode_cursor(nxt) if nxt is not None else None
+    next_url = None
+    if next_cursor is not None:
+        next_url = str(request.url.remove_query_params("cursor").include_query_params(cursor=next_cursor, limit=limit))
+    return SkillList(items=items, total=total, limit=limit, next_cursor=next_cursor, next=next_url)
 
 
 @router.get("/{skill_id}", response_model=SkillPublic, responses={404: {"model": ErrorPublic}})
-def get_skill(record: SkillDep, store: StoreDep) -> SkillPublic:
-    """Status and progress; when ready, N*, phase durations, per-demo boundaries, weights and selection curves."""
-    return skill_public(record, store.latest_job(record.id))
+def get_skill(record: SkillDep, store: StoreDep, request: Request) -> SkillPublic:
+    """Status and progress; when ready, N*, phase durations, per-demo boundaries, weights, selection curves and the
+    viewer's URL."""
+    return skill_public(record, store.latest_job(record.id), _view_url(request, record.id))
 
 
 @router.delete("/{skill_id}", status_code=status.HTTP_204_NO_CONTENT, responses={404: {"model": ErrorPublic}})
 def delete_skill(record: SkillDep, state: StateDep) -> Response:
-    """Delete a skill with its demonstrations, jobs, trajectories and simulations (a running job stops)."""
+    """Delete a skill with its demonstrations, jobs, trajectories and simulations; a worker training it stops at
+    its next heartbeat."""
     state.store.delete_skill(record.id)
     state.skills.invalidate(record.id)  # after the delete: a lookup made meanwhile must not stay cached
     return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -1,6 +1,6 @@
 """Trajectories planned from a trained skill.
 
-``POST`` is the service's hot path (see the load test, :mod:`service.loadtest`): it is an ``async`` endpoint that
+``POST`` is the service's hot path (see the load test, :mod:`tools.loadtest`): it is an ``async`` endpoint that
 validates, sends the work to a compute worker process and awaits it without holding a thread; the worker plans and
 stores a feasible result (:func:`service.compute.plan_and_store_task`), and the answer is the worker's JSON text
 with the stored id prepended, not re-encoded.

@@ -1,6 +1,6 @@
 """Bounded load test of the trajectory endpoint on loopback.
 
-    python -m service.loadtest [--clients 32] [--duration 30] [--url http://127.0.0.1:8000 --skill-id ID]
+    python -m tools.loadtest [--clients 32] [--duration 30] [--url http://127.0.0.1:8000 --skill-id ID]
 
 Without ``--url`` it starts its own server (uvicorn subprocess, temporary SQLite database), trains a small
 synthetic skill, and then runs ``--clients`` concurrent clients, each posting trajectory requests with a
@@ -259,7 +259,7 @@ def _final_mean(client: httpx.Client, skill_id: str) -> list[float]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m service.loadtest", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="python -m tools.loadtest", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--clients", type=int, default=32)
     parser.add_argument("--duration", type=float, default=30.0, help="seconds of load (bounded)")

@@ -169,9 +169,10 @@ def _tight_point(skill: Any, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
 
 
 def _stage_execution(out: Path, hammer_skill: Any) -> dict[str, Any]:
-    from benchmarks.domains import uav
+    from core.demos import demonstrations_from_dict
     from core.skill import learn_skill
     from planning import Limits, PlanRequest, Sphere
+    from tools.demo_client import uav_demonstrations
 
     _say("[4] planning and closed-loop checks in MuJoCo")
     limits_arm = Limits(velocity=0.5, acceleration=2.0, jerk=20.0)
@@ -184,8 +185,8 @@ def _stage_execution(out: Path, hammer_skill: Any) -> dict[str, Any]:
     )
     results = {"panda": _execute(out, "panda_hammer", hammer_skill, arm_request)}
 
-    flights = uav(n_subjects=3, demos_per_subject=3, rate=50.0, seed=0)
-    uav_skill = learn_skill(flights.demos, n_phases="auto", learn_weights=False, random_state=0)
+    flights = demonstrations_from_dict({"dt": 0.02, "demonstrations": uav_demonstrations(9, dt=0.02, seed=0)})
+    uav_skill = learn_skill(flights, n_phases="auto", learn_weights=False, random_state=0)
     uenv = uav_skill.envelope()
     uav_goal = uenv.mean[-1] + np.array([0.5, -0.3, 0.0])
     uav_request = PlanRequest(
@@ -193,7 +194,7 @@ def _stage_execution(out: Path, hammer_skill: Any) -> dict[str, Any]:
         obstacles=(Sphere(center=tuple(_tight_point(uav_skill, uenv.mean[0], uav_goal)), radius=0.3),),
         limits=Limits(velocity=4.0, acceleration=6.0, jerk=30.0), robot="uav", dt=0.05,
     )
-    _say(f"    UAV-Sim skill: {len(flights.demos)} simulated flights, N = {uav_skill.n_phases}")
+    _say(f"    UAV skill: {len(flights)} synthetic flights (climb, cruise, land), N = {uav_skill.n_phases}")
     results["uav"] = _execute(out, "uav", uav_skill, uav_request)
     push = (0.4 * float(uenv.t[-1]), (6.0, 0.0, 0.0))
     results["uav_push"] = _execute(out, "uav_push", uav_skill, uav_request, push=push)
@@ -211,7 +212,7 @@ def run_demo(out_dir: str | Path = "demo-output") -> int:
     summary["segmentation"] = _stage_segmentation(out)
     skill, summary["skill"] = _stage_skill(out)
     summary["execution"] = _stage_execution(out, skill)
-    from service.demo_client import run_demo_client
+    from tools.demo_client import run_demo_client
 
     _say("[5] the service: the same story over HTTP against a server started on loopback")
     code = run_demo_client(out / "service", say=lambda line: _say("    " + line))

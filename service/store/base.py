@@ -1,0 +1,150 @@
+"""The database connection shared by the table groups: engine, schema check, transactions, the database clock.
+
+Lease times (claims, heartbeats, expiry) are read from the *database's* clock (:meth:`StoreBase.db_now`), so workers
+on machines whose clocks disagree still agree on when a lease has expired.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import sqlalchemy as sa
+from sqlalchemy.engine import Connection, Engine
+
+from service.store.schema import SCHEMA_VERSION, meta_table, metadata
+
+__all__ = ["StoreError", "SchemaVersionError", "UnknownSkillError", "StoreBase", "new_id"]
+
+
+class StoreError(RuntimeError):
+    """The database cannot be used (unreachable, or written by an incompatible version)."""
+
+
+class SchemaVersionError(StoreError):
+    """The database was created by a different schema version."""
+
+
+class UnknownSkillError(StoreError, LookupError):
+    """A result was to be stored for a skill that no longer exists (deleted meanwhile); the API answers 404."""
+
+
+def new_id() -> str:
+    return uuid.uuid4().hex
+
+
+def _make_engine(url: str) -> Engine:
+    if url.startswith("sqlite"):
+        db_path = sa.engine.make_url(url).database
+        if db_path and db_path != ":memory:":
+            Path(db_path).parent.mkdir(parents=True, exist_ok=True)
+        engine = sa.create_engine(url, connect_args={"check_same_thread": False, "timeout": 30.0})
+
+        @sa.event.listens_for(engine, "connect")
+        def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
+            cur = dbapi_connection.cursor()
+            cur.execute("PRAGMA journal_mode=WAL")
+            cur.execute("PRAGMA synchronous=NORMAL")
+            cur.execute("PRAGMA foreign_keys=ON")
+            cur.execute("PRAGMA busy_timeout=30000")
+            cur.close()
+
+        return engine
+    return sa.create_engine(url, pool_pre_ping=True, pool_size=8, max_overflow=16)
+
+
+class StoreBase:
+    """Engine, schema and transactions; the table groups (skills, jobs, results, keys) are mixins over it.
+
+    Parameters
+    ----------
+    url : str
+        SQLAlchemy URL: ``sqlite:///path/to/file.sqlite`` or ``postgresql+psycopg://user:pw@host/db``.
+    """
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        try:
+            self.engine = _make_engine(url)
+        except (sa.exc.ArgumentError, sa.exc.NoSuchModuleError) as exc:
+            raise StoreError(f"CADENCE_DATABASE_URL is not a usable SQLAlchemy URL: {exc}") from None
+        self.dialect = self.engine.dialect.name
+
+    # ---------------------------------------------------------------------------------------------- lifecycle
+
+    def init_schema(self) -> None:
+        """Create missing tables and check (or record) the schema version."""
+        try:
+            metadata.create_all(self.engine)
+            with self.engine.begin() as conn:
+                row = conn.execute(sa.select(meta_table.c.value).where(meta_table.c.key == "schema_version")).first()
+                if row is None:
+                    try:
+                        with conn.begin_nested():
+                            conn.execute(
+                                sa.insert(meta_table).values(key="schema_version", value=str(SCHEMA_VERSION))
+                            )
+                    except sa.exc.IntegrityError:  # another process recorded it at the same moment
+                        row = conn.execute(
+                            sa.select(meta_table.c.value).where(meta_table.c.key == "schema_version")
+                        ).first()
+                if row is not None and row.value != str(SCHEMA_VERSION):
+                    raise SchemaVersionError(
+                        f"the database has schema version {row.value} but this Cadence uses version "
+                        f"{SCHEMA_VERSION}; point CADENCE_DATABASE_URL at a new database or migrate it"
+                    )
+        except sa.exc.OperationalError as exc:
+            raise StoreError(f"cannot open the database: {exc.orig}") from None
+
+    def schema_version(self) -> int:
+        with self.engine.connect() as conn:
+            row = conn.execute(sa.select(meta_table.c.value).where(meta_table.c.key == "schema_version")).first()
+        if row is None:
+            raise StoreError("the database has no schema version; call init_schema first")
+        return int(row.value)
+
+    def ping(self) -> bool:
+        """True when the database answers a trivial query."""
+        try:
+            with self.engine.connect() as conn:
+                conn.execute(sa.text("SELECT 1"))
+            return True
+        except sa.exc.SQLAlchemyError:
+            return False
+
+    def dispose(self) -> None:
+        self.engine.dispose()
+
+    @contextmanager
+    def _tx(self) -> Iterator[Connection]:
+        with self.engine.begin() as conn:
+            yield conn
+
+    # ---------------------------------------------------------------------------------------------- clock
+
+    def _now_sql(self) -> Any:
+        """The database's current time in seconds since the epoch, as an SQL expression."""
+        if self.dialect == "postgresql":
+            return sa.cast(sa.func.extract("epoch", sa.func.clock_timestamp()), sa.Float)
+        if self.dialect == "sqlite":
+            return sa.literal_column("((julianday('now') - 2440587.5) * 86400.0)", sa.Float)
+        return sa.literal(time.time(), sa.Float)
+
+    def db_now(self) -> float:
+        """The database's clock (seconds since the epoch): the time base of leases and attempt history."""
+        with self.engine.connect() as conn:
+            return float(conn.execute(sa.select(self._now_sql())).scalar_one())
+
+    # ---------------------------------------------------------------------------------------------- diagnostics
+
+    def count_rows(self, table: str) -> int:
+        """Rows in one of the tables (diagnostics and tests)."""
+        tables = {t.name: t for t in metadata.sorted_tables}
+        if table not in tables:
+            raise KeyError(table)
+        with self.engine.connect() as conn:
+            return int(conn.execute(sa.select(sa.func.count()).select_from(tables[table])).scalar_one())
