@@ -94,7 +94,7 @@ def profile_planning(quick: bool = True, skill_json: str | None = None) -> dict[
         obstacles=obstacles,
         planning_time=0.2,
     )
-    opts = PlanOptions(seed=SEED)
+    opts = PlanOptions()
     out: dict[str, Any] = {
         "skill": repr(skill),
         "learn_time_s": learn_time,

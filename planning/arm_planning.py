@@ -70,6 +70,8 @@ import numpy as np
 import pinocchio as pin
 
 from core.errors import ConfigurationError
+from planning.ompl_budget import SolveOutcome, WorkBudget, reseed
+from planning.ompl_budget import solve as solve_with_budget
 from planning.reference import Box, Sphere
 from planning.risk import regularised_precision
 
@@ -84,8 +86,7 @@ __all__ = [
 ]
 
 #: Planners accepted for the joint-space detour (PRM/PRM* hang with a Python objective, see STACK.md).
-JOINT_PLANNERS = ("InformedRRTstar", "RRTstar", "BITstar")
-_SEEDED = False
+JOINT_PLANNERS = ("InformedRRTstar", "RRTstar", "BITstar", "RRTConnect")
 _GOLDEN = 0.5 * (np.sqrt(5.0) - 1.0)
 
 
@@ -722,19 +723,6 @@ def _smooth_window(Q_ext_fixed: np.ndarray, target: np.ndarray, lam: float) -> n
     return np.linalg.solve(A, rhs)
 
 
-def _seed_ompl(seed: int) -> None:
-    """Seed OMPL once per process (shared with the task-space planner's flag)."""
-    global _SEEDED
-    from ompl import util as ou
-
-    from planning import ompl_planner
-
-    if not _SEEDED and not getattr(ompl_planner, "_SEEDED", False):
-        ou.RNG.setSeed(int(seed) + 1)
-        ompl_planner._SEEDED = True
-    _SEEDED = True
-
-
 def _solve_joint_detour(
     checker: ArmCollisionChecker,
     q_start: np.ndarray,
@@ -746,15 +734,17 @@ def _solve_joint_detour(
     tool_reference: np.ndarray,
     tool_covariance: np.ndarray,
     *,
-    planning_time: float,
+    budget: WorkBudget,
     planner: str,
     deviation_weight: float,
     regularisation: float,
     seed: int,
     motion_resolution: float,
-    stall_time: float | None = None,
-) -> tuple[np.ndarray | None, str, float]:
-    """OMPL detour in joint space; returns ``(path (n, nq) or None, status, solve time)``."""
+) -> tuple[np.ndarray | None, str, SolveOutcome]:
+    """OMPL detour in joint space; returns ``(path (n, nq) or None, status, outcome)``.
+
+    ``RRTConnect`` (bidirectional, no objective) is the fallback when the optimising planners find nothing.
+    """
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
@@ -763,7 +753,7 @@ def _solve_joint_detour(
 
     nq = checker.nq
     ou.setLogLevel(ou.LOG_ERROR)
-    _seed_ompl(seed)
+    reseed(seed)  # before any OMPL object of this solve is constructed
     space = ob.RealVectorStateSpace(nq)
     bounds = ob.RealVectorBounds(nq)
     for i in range(nq):
@@ -837,30 +827,11 @@ def _solve_joint_detour(
         s_state[i] = float(q_start[i])
         g_state[i] = float(q_goal[i])
     ss.setStartAndGoalStates(s_state, g_state)
-    t0 = time.perf_counter()
-    if stall_time is None:
-        status = ss.solve(float(planning_time))
-    else:
-        # stop once the best cost has not improved by 2 % for stall_time (planning_time stays the hard limit):
-        # the re-timing and the pull towards the IK joints reshape the path anyway
-        deadline = t0 + float(planning_time)
-        progress = {"best": np.inf, "since": np.inf}
-
-        def stop() -> bool:
-            now = time.perf_counter()
-            if now >= deadline:
-                return True
-            c = float(algo.bestCost().value())  # infinite until the goal is connected
-            if np.isfinite(c) and c < progress["best"] * 0.98:
-                progress["best"], progress["since"] = c, now
-            return now - progress["since"] >= float(stall_time)
-
-        status = ss.solve(ob.PlannerTerminationCondition(stop))
-    solve_time = time.perf_counter() - t0
+    outcome = solve_with_budget(ss, algo, budget)
     if not ss.haveExactSolutionPath():
-        return None, str(status), solve_time
+        return None, outcome.status, outcome
     states = np.array([s[0:nq] for s in ss.getSolutionPath().getStates()], dtype=float)
-    return states, str(status), solve_time
+    return states, outcome.status, outcome
 
 
 def _retime(path: np.ndarray, original: np.ndarray) -> np.ndarray:
@@ -907,7 +878,9 @@ def refine_arm_trajectory(
     resolution: float = 0.005,
     pad: int = 3,
     seed: int = 0,
-    stall_time: float | None = 0.2,
+    max_iterations: int = 4000,
+    stall_iterations: int | None = 300,
+    attempts: int = 3,
 ) -> ArmPlanResult:
     """Check a Panda joint trajectory against the obstacles with the whole arm; detour in joint space.
 
@@ -933,8 +906,8 @@ def refine_arm_trajectory(
         The planned tool velocity/acceleration (default: finite differences of ``position``); replaced by
         finite differences of ``fk(joints)`` around the detour windows.
     planning_time : float
-        OMPL time budget (s) shared by the windows; a window whose detour cannot be re-timed within the joint
-        limits is planned again while its share lasts.
+        Wall-clock safety cap (s) of each OMPL search (reported when hit); the work is bounded by
+        ``max_iterations`` / ``stall_iterations`` (:class:`planning.ompl_budget.WorkBudget`).
     planner : {"InformedRRTstar", "RRTstar", "BITstar"}
     deviation_weight : float
         ``w_dev`` of the objective (``w_len = 1``).
@@ -948,10 +921,13 @@ def refine_arm_trajectory(
     pad : int
         Samples added to each side of a colliding run before widening.
     seed : int
-        OMPL seed (effective once per process).
-    stall_time : float or None
-        Once a detour exists, OMPL stops when its cost has not improved by 2 % for this long
-        (``planning_time`` stays the hard limit; ``None`` always uses all of it).
+        OMPL seed (set before every search: the same input gives the same result in any process).
+    max_iterations, stall_iterations : int, int or None
+        Work budget of one joint-space search (planner iterations; stop once a detour exists and its cost has
+        not improved by 2 % for ``stall_iterations``).
+    attempts : int
+        Searches per window (seeds ``seed, seed + 1, …``; the last one with ``RRTConnect``) while the detour
+        cannot be re-timed within the joint limits or smoothed clear of the margin.
 
     Returns
     -------
@@ -994,6 +970,31 @@ def refine_arm_trajectory(
         diag["arm_status"] = "IK joint trajectory collision-free"
         return result(True, False, joints=Q, windows=[], detour_paths=[], report=report, diagnostics=diag)
 
+    # 1. null-space posture: the tool stays on its path, the links move away (7 joints, 3 tool coordinates)
+    t_ns = time.perf_counter()
+    Q_ns = nullspace_clearance_sweep(t, P, Q, checker, m, S, arm, target=buffer + checker.resolution)
+    report_ns = checker.check_trajectory(Q_ns, m, S)
+    diag["time_arm_nullspace"] = time.perf_counter() - t_ns
+    diag["arm_min_clearance_nullspace"] = report_ns.min_clearance
+    tool_err = float(np.linalg.norm(arm.tool_positions(Q_ns) - P, axis=1).max())
+    diag["arm_nullspace_tool_error"] = tool_err
+    ve, ae = joint_limit_violations(t, Q_ns, arm.velocity_limit, arm.acceleration_limit)
+    ns_ok_limits = ve <= 1e-6 and ae <= 1e-6 and arm.within_limits(Q_ns)
+    if report_ns.collision_free and ns_ok_limits and tool_err <= 1e-3:
+        diag["arm_status"] = "null-space posture: collision-free with the tool on its path"
+        joints_ns = Q_ns
+        P_fk = arm.tool_positions(Q_ns)
+        return ArmPlanResult(
+            success=True, changed=True, joints=joints_ns, joint_velocities=_joint_velocities(t, Q_ns, qd0),
+            position=P_fk, velocity=np.gradient(P_fk, t, axis=0) if tool_err > 1e-4 else V,
+            acceleration=A if tool_err <= 1e-4 else np.gradient(np.gradient(P_fk, t, axis=0), t, axis=0),
+            windows=[], detour_paths=[], report=report_ns, reasons=[], diagnostics=diag,
+        )  # fmt: skip
+    if ns_ok_limits and tool_err <= 1e-3 and report_ns.min_clearance > report.min_clearance:
+        # 2. joint-space detours start from the improved posture: fewer, shorter windows
+        Q, report = Q_ns, report_ns
+    used_ns = Q is Q_ns
+
     bad = report.clearance < 0.0
     # a window end must be clear by the window's margin plus the planner's buffer (its own validity test)
     end_margin = float(clearance) + buffer + checker.resolution
@@ -1013,7 +1014,8 @@ def refine_arm_trajectory(
     paths: list[np.ndarray] = []
     lower, upper = arm.lower.copy(), arm.upper.copy()  # IK configurations may sit exactly on a limit
     t1 = time.perf_counter()
-    statuses = []
+    statuses: list[str] = []
+    iterations_used, capped = 0, False
     for a, b in windows:
         first_bad = a + int(np.argmax(bad[a : b + 1]))
         obs_j = int(report.obstacle[first_bad])
@@ -1035,13 +1037,12 @@ def refine_arm_trajectory(
             reasons.append(f"{where}; the colliding window is too short to re-plan")
             statuses.append("window too short")
             continue
-        # OMPL is randomised: a detour that cannot be re-timed within the joint limits (or smoothed clear of the
-        # margin) is planned again while the window's share of planning_time lasts
-        budget = float(planning_time) / len(windows)
-        deadline = time.perf_counter() + budget
+        # a detour that cannot be re-timed within the joint limits (or smoothed clear of the margin) is planned
+        # again with the next seed; the last attempt is bidirectional (RRTConnect, no objective)
         spliced, failure = None, ""
-        while True:
-            path, status, _ = _solve_joint_detour(
+        for attempt in range(max(1, int(attempts))):
+            algo_name = "RRTConnect" if attempt == attempts - 1 and attempts > 1 else planner
+            path, status, outcome = _solve_joint_detour(
                 checker,
                 Q[a],
                 Q[b],
@@ -1051,28 +1052,33 @@ def refine_arm_trajectory(
                 upper,
                 mean[a : b + 1],
                 cov[a : b + 1],
-                planning_time=max(deadline - time.perf_counter(), 0.05),
-                planner=planner,
+                budget=WorkBudget(
+                    max_iterations=int(max_iterations),
+                    stall_iterations=stall_iterations,
+                    time_cap=float(planning_time),
+                ),
+                planner=algo_name,
                 deviation_weight=deviation_weight,
                 regularisation=regularisation,
-                seed=seed,
+                seed=int(seed) + 7919 * attempt + 104729 * len(statuses),
                 motion_resolution=max(checker.resolution, 2.0 * buffer),
-                stall_time=stall_time,
             )
             statuses.append(status)
+            iterations_used += outcome.iterations
+            capped = capped or outcome.time_capped
             if path is None:
                 failure = (
-                    f"{where}; OMPL found no collision-free joint-space detour within {budget:.2f} s ({status}); "
-                    "raise planning_time or move the obstacle"
+                    f"{where}; OMPL found no collision-free joint-space detour in {outcome.iterations} iterations "
+                    f"({outcome.stopped_by}, {status}); move the obstacle"
                 )
-            else:
-                target = _retime(path, Q[a : b + 1])
-                pulled = _pull_to_original(target, Q[a : b + 1], checker, float(clearance) + buffer, S[a : b + 1])
-                spliced, why = _fit_window(t, Q_new, a, b, pulled, checker, m, S, arm)
-                if spliced is None:  # the pulled path did not survive smoothing: the planner's own path
-                    spliced, why = _fit_window(t, Q_new, a, b, target, checker, m, S, arm)
-                failure = f"{where}; the joint-space detour {why}"
-            if spliced is not None or path is None or time.perf_counter() >= deadline:
+                continue
+            target = _retime(path, Q[a : b + 1])
+            pulled = _pull_to_original(target, Q[a : b + 1], checker, float(clearance) + buffer, S[a : b + 1])
+            spliced, why = _fit_window(t, Q_new, a, b, pulled, checker, m, S, arm)
+            if spliced is None:  # the pulled path did not survive smoothing: the planner's own path
+                spliced, why = _fit_window(t, Q_new, a, b, target, checker, m, S, arm)
+            failure = f"{where}; the joint-space detour {why}"
+            if spliced is not None:
                 break
         if spliced is None:
             reasons.append(failure)
@@ -1081,8 +1087,10 @@ def refine_arm_trajectory(
         paths.append(path)
     diag["time_arm_ompl"] = time.perf_counter() - t1
     diag["arm_ompl_status"] = "; ".join(statuses)
+    diag["arm_ompl_iterations"] = iterations_used
+    diag["arm_ompl_time_capped"] = capped
     diag["arm_windows"] = str([(float(t[a]), float(t[b])) for a, b in windows])
-    changed = bool(paths)
+    changed = bool(paths) or used_ns
     final = checker.check_trajectory(Q_new, m, S) if changed else report
     diag["arm_min_clearance"] = final.min_clearance
     if not final.collision_free and not reasons:
@@ -1093,6 +1101,10 @@ def refine_arm_trajectory(
         )
     P_new, V_new, A_new = P.copy(), V.copy(), A.copy()
     if changed:
+        if used_ns:  # the tool follows fk(joints) wherever the posture sweep moved it measurably
+            P_fk = arm.tool_positions(Q_new)
+            off = np.linalg.norm(P_fk - P, axis=1) > 1e-4
+            P_new[off] = P_fk[off]
         for a, b in windows:
             if np.allclose(Q_new[a : b + 1], Q[a : b + 1]):
                 continue
@@ -1191,3 +1203,166 @@ def _fit_window(t, Q, a, b, target, checker, m, S, arm) -> tuple[np.ndarray | No
             continue
         return Qc, ""
     return None, last
+
+
+# ----------------------------------------------------------------------------------------------------------
+# null-space posture: keep the tool on its path, move the rest of the arm away
+
+
+def nullspace_clearance_sweep(
+    t: np.ndarray,
+    position: np.ndarray,
+    joints: np.ndarray,
+    checker: ArmCollisionChecker,
+    margin: np.ndarray,
+    spread: np.ndarray,
+    arm,
+    *,
+    target: float = 0.01,
+    activation: float = 0.03,
+    posture_gain: float = 0.05,
+    iterations: int = 6,
+    rate_scale: float = 0.95,
+    damping: float = 1e-6,
+) -> np.ndarray:
+    """Re-solve the IK sample by sample with whole-arm clearance as a secondary task in the Jacobian's null space.
+
+    The Panda has 7 joints and the tool position 3 coordinates: a 4-D self-motion moves the links without
+    moving the tool.  Sample ``k`` starts from ``q_{k−1} + (Q_k − Q_{k−1})`` (the original increment) and
+    takes ``iterations`` steps of
+
+    ``Δq = −J⁺ e + N ∇c · α``,  ``N = I − J⁺J``,  ``J⁺ = Jᵀ(JJᵀ + λI)⁻¹``,
+
+    ``e`` the tool error, ``c(q)`` the whole-arm clearance of sample ``k`` (tightened by its own chance margin
+    ``√(nᵀS_k n)`` and ``margin_k``; gradient by forward differences, 1e-5 rad), and ``α`` chosen so that the
+    linearised clearance reaches ``target + activation`` (capped at 0.05 rad per step) whenever ``c`` is below
+    it; above it a weak pull ``posture_gain·N(Q_k − q)`` brings the arm back to the original posture.  Every
+    step stays inside the joint position limits and the velocity/acceleration bounds of the previous step
+    (``rate_scale`` of the limits, backward differences — the rule of
+    :meth:`robots.kinematics.ArmKinematics.cartesian_to_joint`).  Sample 0 is solved without rate bounds (the
+    arm is placed there).  The caller checks the result densely; nothing is assumed.
+
+    Parameters
+    ----------
+    t : ndarray, shape (T,)
+    position : ndarray, shape (T, 3)
+        Tool positions to keep.
+    joints : ndarray, shape (T, nq)
+        The original IK solution (the posture to return to).
+    checker : ArmCollisionChecker
+    margin : ndarray, shape (T,)
+        Deterministic clearance per sample (m).
+    spread : ndarray, shape (T, 3, 3)
+        ``z_k²Σ_k``.
+    arm : robots.kinematics.ArmKinematics
+    target, activation : float
+        Clearance (m, beyond the margins) to reach, and the band above it in which the arm already moves away.
+    posture_gain, iterations, rate_scale, damping : float, int, float, float
+
+    Returns
+    -------
+    ndarray, shape (T, nq)
+    """
+    t = np.asarray(t, dtype=float)
+    Q = np.asarray(joints, dtype=float)
+    T, nq = Q.shape
+    vmax = rate_scale * arm.velocity_limit
+    amax = rate_scale * arm.acceleration_limit
+    out = np.empty_like(Q)
+    eye = np.eye(nq)
+    h = 1e-5
+    want = float(target) + float(activation)
+
+    def clearance_and_gradient(q: np.ndarray, k: int) -> tuple[float, np.ndarray]:
+        batch = np.vstack([q, q + h * eye])
+        c = checker.clearance(batch, margin[k], spread[k])
+        return float(c[0]), (c[1:] - c[0]) / h
+
+    c_orig = checker.clearance(Q, margin, spread)
+    qd_prev = np.zeros(nq)
+    for k in range(T):
+        on_original = k == 0 or bool(np.all(out[k - 1] == Q[k - 1]))
+        if on_original and c_orig[k] >= want:
+            out[k] = Q[k]  # nothing near: the original IK solution, untouched
+            if k > 0:
+                qd_prev = (out[k] - out[k - 1]) / (t[k] - t[k - 1])
+            continue
+        if k == 0:
+            q = Q[0].copy()
+            lo, hi = arm.lower, arm.upper
+            n_it = 8 * iterations
+        else:
+            dt = t[k] - t[k - 1]
+            lo = np.maximum(arm.lower, out[k - 1] + np.maximum(-vmax, qd_prev - amax * dt) * dt)
+            hi = np.minimum(arm.upper, out[k - 1] + np.minimum(vmax, qd_prev + amax * dt) * dt)
+            if np.any(lo > hi):  # braking before a joint limit: keep the velocity bounds only
+                lo = np.maximum(arm.lower, out[k - 1] - vmax * dt)
+                hi = np.minimum(arm.upper, out[k - 1] + vmax * dt)
+            q = np.clip(out[k - 1] + (Q[k] - Q[k - 1]), lo, hi)
+            n_it = iterations
+        for _ in range(n_it):
+            e, J, _, _ = arm._error(q, position[k], None, 0.0)
+            JJ = J @ J.T + damping * np.eye(3)
+            Jp = J.T @ np.linalg.solve(JJ, np.eye(3))
+            N = eye - Jp @ J
+            dq = -Jp @ e
+            c, g = clearance_and_gradient(q, k)
+            if c < want:
+                ng = N @ g
+                gain = float(g @ ng)
+                if gain > 1e-12:
+                    alpha = (want - c) / gain
+                    step = alpha * ng
+                    size = float(np.abs(step).max())
+                    dq = dq + (step * (0.05 / size) if size > 0.05 else step)
+            elif c > want + 0.01:
+                dq = dq + posture_gain * (N @ (Q[k] - q))
+            q = np.clip(q + dq, lo, hi)
+        if k > 0 and c_orig[k] >= want and float(np.abs(q - Q[k]).max()) < 1e-6:
+            q = Q[k].copy()  # back on the original posture
+        out[k] = q
+        if k > 0:
+            qd_prev = (out[k] - out[k - 1]) / (t[k] - t[k - 1])
+    return out
+
+
+@functools.cache
+def hand_tip_extent(n_directions: int = 4096) -> float:
+    """How far the shapes fixed to the hand reach beyond the tool point, in the most favourable direction.
+
+    ``min_n max_{p ∈ hand shapes} (p − p_tcp)·n`` over unit directions ``n`` (a Fibonacci sphere of
+    ``n_directions``; the support function of the capsules fixed to the last joint — link 7, hand, fingers):
+    whatever the hand's orientation, some shape is at least this much closer to an obstacle than the tool
+    point is (for the Panda: the fingertips, ~1.5 cm beyond the TCP along the approach axis).
+
+    Returns
+    -------
+    float
+        Metres.
+    """
+    from robots.kinematics import ArmKinematics
+
+    arm = ArmKinematics.panda()
+    checker = ArmCollisionChecker(())
+    q = arm.home
+    a, b = checker.segments(q[None])
+    tcp = arm.tool_position(q)
+    last = checker.capsules.joint == checker.capsules.joint.max()
+    i = np.arange(n_directions) + 0.5
+    polar = np.arccos(1.0 - 2.0 * i / n_directions)
+    azim = np.pi * (1.0 + 5.0**0.5) * i
+    n = np.column_stack([np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar), np.cos(polar)])
+    ra, rb = a[0, last] - tcp, b[0, last] - tcp
+    support = np.maximum(ra @ n.T, rb @ n.T) + checker.capsules.radius[last][:, None]  # (G_hand, n_dir)
+    return float(support.max(axis=0).min())
+
+
+def tool_point_clearance(arm_clearance: float, resolution: float = 0.005) -> float:
+    """Clearance (m) the *tool point* keeps in task space so that the whole arm can keep ``arm_clearance``.
+
+    ``arm_clearance + hand_tip_extent() + resolution``: the hand's shapes reach :func:`hand_tip_extent` beyond
+    the tool point even when it points its fingertips at the obstacle, and the dense whole-arm check keeps
+    another ``resolution / 2`` (plus as much again for the null-space posture to settle).  Only a necessary
+    condition — the whole-arm check in :func:`refine_arm_trajectory` has the last word.
+    """
+    return float(arm_clearance) + hand_tip_extent() + float(resolution)

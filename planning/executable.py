@@ -103,13 +103,13 @@ class PlanOptions:
         Re-linearisations of the obstacle half-spaces at the previous solution.
     executor : concurrent.futures.Executor or None
         Process pool (:func:`planning.ompl_planner.detour_executor`) for OMPL; in-process when None.
-    seed : int
-        OMPL seed.
-    ompl_stall_time : float or None
+    ompl_max_iterations : int
+        Work budget of each task-space detour search (planner iterations; ``request.planning_time`` is only a
+        wall-clock safety cap, see :mod:`planning.ompl_budget`).
+    ompl_stall_iterations : int or None
         Early stop of the detour search: once a detour exists, OMPL stops when its cost has not improved by 2 %
-        for this long (``request.planning_time`` stays the hard limit; ``None`` always uses all of it).  The
-        optimiser re-shapes the detour anyway, so a near-optimal path is not needed; measured on the
-        benchmark's detours: BITstar stopped after 25–50 ms instead of 200 ms at a 0–30 % higher detour cost.
+        for this many iterations (``None`` always uses all of ``ompl_max_iterations``).  The optimiser
+        re-shapes the detour anyway, so a near-optimal path is not needed.
     workspace_margin : float
         How far beyond the reference envelope, start, goal and obstacles the OMPL workspace extends.
     duration_tolerance : float
@@ -148,8 +148,8 @@ class PlanOptions:
     deviation_weight: float = 1.0
     sqp_iterations: int = 1
     executor: Executor | None = None
-    seed: int = 0
-    ompl_stall_time: float | None = 0.02
+    ompl_max_iterations: int = 20000
+    ompl_stall_iterations: int | None = 300
     workspace_margin: float = 0.5
     duration_tolerance: float = 0.01
     max_solver_violation: float = 1e-3
@@ -358,6 +358,9 @@ def _sample_solution(result, t_opt: np.ndarray, t_query: np.ndarray, d: int, ord
     return position, velocity, acceleration, k
 
 
+#: deterministic clearance (m) every arm shape keeps beyond its chance margin (absorbs joint tracking error)
+ARM_CLEARANCE = 0.01
+
 #: margin (m) beyond the measured dip by which a repair round pushes the two grid points of a segment out
 REPAIR_MARGIN = 0.005
 
@@ -508,6 +511,7 @@ def plan_reference(
             robot=request.robot,
             planning_time=request.planning_time,
             duration_scale=request.duration_scale,
+            seed=request.seed,
         ),
         ref.n_dims,
     )
@@ -520,6 +524,13 @@ def plan_reference(
             "PlanOptions: optimisation_dt > 0, 0 < limit_scale <= 1, clearance >= 0 required"
         )
     timings: dict[str, Any] = {"time_reference": _t_reference}
+    clearance = opt.clearance
+    if request.robot == "panda" and request.obstacles:
+        # the tool point is inside the hand: it keeps the arm's own clearance plus the least the hand reaches
+        # beyond it towards an obstacle (see planning.arm_planning.tool_point_clearance)
+        from planning.arm_planning import tool_point_clearance
+
+        clearance = opt.clearance + tool_point_clearance(ARM_CLEARANCE)
     d, T = ref.n_dims, ref.t.size
     obstacles: list[Sphere | Box] = list(request.obstacles)
     eps = risk_per_sample(request.risk, ref.phase, T)
@@ -527,7 +538,7 @@ def plan_reference(
     reasons: list[str] = []
 
     # -- 2. rejections: start or goal blocked
-    iso = _isotropic_margin(ref.covariance, eps, opt.clearance)
+    iso = _isotropic_margin(ref.covariance, eps, clearance)
     for j, ob in enumerate(obstacles):
         for name, k in (("start", 0), ("goal", T - 1)):
             dist = float(ob.signed_distance(ref.mean[k][None])[0])
@@ -555,7 +566,7 @@ def plan_reference(
     cov_o = _interp(t_opt, ref.t, ref.covariance)
     phase_o = ref.phase[np.clip(np.searchsorted(ref.t, t_opt - 1e-9), 0, T - 1)]
     eps_o = risk_per_sample(request.risk, phase_o, N + 1)
-    iso_o = _isotropic_margin(cov_o, eps_o, opt.clearance)
+    iso_o = _isotropic_margin(cov_o, eps_o, clearance)
 
     # -- 3. detours
     lin = mean_o.copy()
@@ -581,6 +592,13 @@ def plan_reference(
             problems = []
             for a, b in windows:
                 window_margin = float(iso_o[a : b + 1][near[a : b + 1]].max())
+                # a window that ends at the start or the goal cannot widen: the (time-free) detour then keeps
+                # what that end allows — its own margin is smaller there — and the time-aware optimisation
+                # and the final check enforce every sample's own tightened margin
+                fixed = [k for k in (a, b) if k in (0, N)]
+                if fixed:
+                    end_room = float(dist_o[:, fixed].min()) - 2.0 * resolution - 1e-6
+                    window_margin = min(window_margin, max(end_room, float(iso_o[fixed].max())))
                 problems.append(
                     DetourProblem(
                         start=mean_o[a],
@@ -596,8 +614,9 @@ def plan_reference(
                         deviation_weight=opt.deviation_weight,
                         regularisation=opt.weights.regularisation,
                         check_resolution=resolution,
-                        seed=opt.seed,
-                        stall_time=opt.ompl_stall_time,
+                        seed=request.seed + 7919 * len(problems),
+                        max_iterations=opt.ompl_max_iterations,
+                        stall_iterations=opt.ompl_stall_iterations,
                     )
                 )
             if opt.executor is not None:
@@ -606,6 +625,8 @@ def plan_reference(
                 results = [solve_detour(p) for p in problems]
             timings["time_ompl"] = time.perf_counter() - t1
             timings["ompl_status"] = "; ".join(r.status for r in results)
+            timings["ompl_iterations"] = int(sum(r.iterations for r in results))
+            timings["ompl_time_capped"] = bool(any(r.time_capped for r in results))
             for (a, b), res in zip(windows, results):
                 if not res.success:
                     reasons.extend(res.reasons or [f"OMPL failed: {res.status}"])
@@ -639,6 +660,7 @@ def plan_reference(
     extra = np.zeros((len(obstacles), N + 1))  # clearance added where the sampled solution dipped in
     solves = repairs = 0
     last_good = None
+    try_qrqp = True
     while True:
         halfspaces = None
         if obstacles:
@@ -652,11 +674,11 @@ def plan_reference(
                 size = ob.radius if isinstance(ob, Sphere) else min(ob.half_extents)
                 sag = chord**2 / (8.0 * size)
                 n, off, _ = ob.halfspaces(
-                    lin, cov_o, eps_o, clearance=opt.clearance + opt.interpolation_buffer + 1.5 * sag
+                    lin, cov_o, eps_o, clearance=clearance + opt.interpolation_buffer + 1.5 * sag
                 )
                 # the buffers never make the linearisation point itself infeasible (it satisfies the chance
                 # constraint: OMPL's detour, then the previous solution); the final check has the last word
-                _, exact, _ = ob.halfspaces(lin, cov_o, eps_o, clearance=opt.clearance)
+                _, exact, _ = ob.halfspaces(lin, cov_o, eps_o, clearance=clearance)
                 off = np.maximum(exact, np.minimum(off, np.einsum("ij,ij->i", n, lin) - 1e-9))
                 off = off + extra[len(G)]
                 G.append(n)
@@ -679,7 +701,11 @@ def plan_reference(
             terminal_position=mean_o[-1],
         )
         warm = None if result is None else (result.x, result.u)
-        result = solve_trajectory(model, problem, dt_opt, solver=opt.solver, warm_start=warm)
+        duals = None if result is None else result.duals
+        result = solve_trajectory(
+            model, problem, dt_opt, solver=opt.solver, warm_start=warm, warm_duals=duals, try_qrqp=try_qrqp
+        )
+        try_qrqp = try_qrqp and result.solver != "osqp"  # qrqp failed once: OSQP for the rest of this plan
         solves += 1
         if not result.success and last_good is not None:
             # a repair round failed: keep the last solved trajectory (the final check reports its violation)
@@ -692,7 +718,7 @@ def plan_reference(
             continue
         # the half-spaces hold at the grid points only: sample the solution exactly on the output grid and,
         # where it dips into a tightened obstacle margin between two grid points, push both points out
-        need = _dip_between_knots(result, t_opt, ref, eps, obstacles, opt.clearance, order)
+        need = _dip_between_knots(result, t_opt, ref, eps, obstacles, clearance, order)
         if need is None or repairs >= opt.repair_iterations:
             break
         last_good = result
@@ -795,7 +821,7 @@ def plan_reference(
     std = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None))
     risk, check_reasons = score_trajectory(
         t_out, position, velocity, acceleration, ref_mean, cov, phase, eps_out, obstacles,
-        clearance=opt.clearance, envelope_k=opt.envelope_k, risk_level=float(np.max(eps)), limits=limits,
+        clearance=clearance, envelope_k=opt.envelope_k, risk_level=float(np.max(eps)), limits=limits,
     )  # fmt: skip
     reasons.extend(check_reasons)
 
@@ -812,10 +838,10 @@ def plan_reference(
             from planning.arm_planning import refine_arm_trajectory
 
             arm_plan = refine_arm_trajectory(
-                t_out, position, joints, obstacles, clearance=opt.clearance + 0.01, risk=eps_out,
+                t_out, position, joints, obstacles, clearance=opt.clearance + ARM_CLEARANCE, risk=eps_out,
                 reference_mean=ref_mean, covariance=cov, velocity=velocity, acceleration=acceleration,
                 planning_time=request.planning_time, planner=opt.planner, deviation_weight=opt.deviation_weight,
-                seed=opt.seed,
+                seed=request.seed,
             )  # fmt: skip
             timings.update(arm_plan.diagnostics)
             reasons.extend(arm_plan.reasons)
@@ -824,7 +850,7 @@ def plan_reference(
                 position, velocity, acceleration = arm_plan.position, arm_plan.velocity, arm_plan.acceleration
                 risk, tool_reasons = score_trajectory(
                     t_out, position, velocity, acceleration, ref_mean, cov, phase, eps_out, obstacles,
-                    clearance=opt.clearance, envelope_k=opt.envelope_k, risk_level=risk.risk, limits=limits,
+                    clearance=clearance, envelope_k=opt.envelope_k, risk_level=risk.risk, limits=limits,
                 )  # fmt: skip
                 reasons.extend(f"after the joint-space detour: {r}" for r in tool_reasons)
     timings["time_checks"] = time.perf_counter() - t4

@@ -78,11 +78,6 @@ CONTROLLER_OSQP: dict = {"eps_abs": 1e-4, "eps_rel": 1e-4}
 SLACK_QUADRATIC = 1e4
 #: iteration cap of qrqp in solve_trajectory's "auto" mode before falling back to OSQP
 QRQP_MAX_ITER = 60
-#: after qrqp failed on a problem shape, solve_trajectory's "auto" mode uses OSQP directly for this many solves
-#: of that shape (on the benchmark's obstacle problems qrqp "succeeded" with violations of 0.05–0.25 every
-#: time, ~60 ms wasted per solve)
-QRQP_SKIP = 16
-_QRQP_SKIPS: dict[tuple, int] = {}
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -328,6 +323,9 @@ class MPCResult:
     max_violation: float
     solver: str
     slack_used: float = 0.0
+    #: the solver's multipliers ``(lam_x, lam_g)`` — pass them back as ``warm_duals`` to warm-start the next
+    #: solve of the same sequence (never taken implicitly from another caller's solve: determinism)
+    duals: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False, compare=False)
 
 
 def _summarise(message: str, limit: int = 200) -> str:
@@ -337,6 +335,67 @@ def _summarise(message: str, limit: int = 200) -> str:
 
 # ----------------------------------------------------------------------------------------------------------
 # the formulation
+
+
+class _FreshOSQP:
+    """The tracking QP solved by OSQP with a fresh workspace per call — a drop-in for the CasADi solver.
+
+    CasADi's ``qpsol(..., "osqp")`` keeps one OSQP workspace for all calls: the step size ρ adapted in one
+    solve and the iterates carry into the next, so the answer to a problem depended (at the 1e-9 level) on the
+    problems solved before it in the process.  Here the QP data ``½wᵀHw + qᵀw``, ``lbg ≤ g₀ + Aw ≤ ubg``,
+    ``lbx ≤ w ≤ ubx`` are evaluated from the same CasADi expressions (``H``, ``q``, ``A`` as functions of the
+    parameters) and OSQP is set up anew each call: the result depends only on the arguments (and the explicit
+    warm start).  Called like a CasADi solver (``x0, lam_x0, lam_g0, p, lbx, ubx, lbg, ubg`` →
+    ``x, f, lam_x, lam_g``), with ``stats()``.
+    """
+
+    def __init__(self, problem: dict, settings: dict) -> None:
+        w, p, f, g = problem["x"], problem["p"], problem["f"], problem["g"]
+        zero = ca.DM.zeros(w.shape)
+        H = ca.hessian(f, w)[0]
+        q = ca.substitute(ca.gradient(f, w), w, zero)
+        A = ca.jacobian(g, w)
+        self._fn = ca.Function("qp_data", [p], [H, q, A, ca.substitute(g, w, zero), ca.substitute(f, w, zero)])
+        self.n_w, self.n_g = int(w.numel()), int(g.numel())
+        self.settings = dict(settings)
+        self._stats: dict = {}
+
+    def stats(self) -> dict:
+        return dict(self._stats)
+
+    def __call__(self, *, p, lbx, ubx, lbg, ubg, x0=None, lam_x0=None, lam_g0=None) -> dict:
+        import osqp
+        from scipy import sparse
+
+        H, q, A, g0, f0 = self._fn(np.asarray(p, dtype=float))
+        Hs = sparse.csc_matrix(H.sparse())
+        P = sparse.triu(Hs, format="csc")
+        Ag = sparse.csc_matrix(A.sparse())
+        q = np.asarray(q, dtype=float).ravel()
+        g0 = np.asarray(g0, dtype=float).ravel()
+        Aall = sparse.vstack([Ag, sparse.identity(self.n_w, format="csc")], format="csc")
+        lo = np.concatenate([np.asarray(lbg, float) - g0, np.asarray(lbx, float)])
+        hi = np.concatenate([np.asarray(ubg, float) - g0, np.asarray(ubx, float)])
+        lo = np.where(np.isfinite(lo), lo, -np.inf)
+        hi = np.where(np.isfinite(hi), hi, np.inf)
+        prob = osqp.OSQP()
+        prob.setup(P, q, Aall, lo, hi, verbose=False, **self.settings)
+        if x0 is not None:
+            y0 = None
+            if lam_g0 is not None and lam_x0 is not None:
+                y0 = np.concatenate([np.asarray(lam_g0, float).ravel(), np.asarray(lam_x0, float).ravel()])
+            if y0 is not None and y0.size == self.n_g + self.n_w:
+                prob.warm_start(x=np.asarray(x0, float).ravel(), y=y0)
+            else:
+                prob.warm_start(x=np.asarray(x0, float).ravel())
+        res = prob.solve(raise_error=False)
+        status = str(res.info.status)
+        ok = status in ("solved",)
+        self._stats = {"success": ok, "return_status": status, "iter_count": int(res.info.iter)}
+        x = np.asarray(res.x, dtype=float) if res.x is not None else np.full(self.n_w, np.nan)
+        y = np.asarray(res.y, dtype=float) if res.y is not None else np.zeros(self.n_g + self.n_w)
+        cost = float(0.5 * x @ (Hs @ x) + q @ x + float(f0))
+        return {"x": x, "f": cost, "lam_g": y[: self.n_g], "lam_x": y[self.n_g :]}
 
 
 class TrackingMPC:
@@ -433,32 +492,32 @@ class TrackingMPC:
         g = ca.vertcat(*g_dyn, *g_rate, *g_xs, *g_h)
         p = ca.vertcat(ca.vec(p_ref), ca.vec(p_w), ca.vec(p_g), p_uprev, p_r, p_rd, p_rho)
         problem = {"x": w, "p": p, "f": cost, "g": g}
+        self._problem = problem
+        self._solver = self._make_solver()
+        self._cost_fn = ca.Function("cost", [w, p], [cost])
+        self._sizes = (n_w, len(g_dyn) * nx, len(g_rate) * nu, len(g_xs) * 2 * nx, len(g_h))
+        self._off = off
+
+    def _make_solver(self):
+        """A CasADi solver instance for the problem built by :meth:`_build` (cheap next to building it)."""
         if self.solver == "osqp":
-            self._solver = ca.qpsol(
-                "tracking_mpc",
-                "osqp",
-                problem,
+            return _FreshOSQP(
+                self._problem,
                 {
-                    "error_on_fail": False,
-                    "warm_start_primal": True,
-                    "warm_start_dual": True,
-                    "osqp": {
-                        "verbose": False,
-                        "eps_abs": 1e-5,
-                        "eps_rel": 1e-5,
-                        "polishing": True,
-                        "polish_refine_iter": 5,
-                        "max_iter": 50000,
-                        "adaptive_rho_interval": 25,
-                        **self.solver_options,
-                    },
+                    "eps_abs": 1e-5,
+                    "eps_rel": 1e-5,
+                    "polishing": True,
+                    "polish_refine_iter": 5,
+                    "max_iter": 50000,
+                    "adaptive_rho_interval": 25,
+                    **self.solver_options,
                 },
             )
         elif self.solver == "qrqp":
-            self._solver = ca.qpsol(
+            return ca.qpsol(
                 "tracking_mpc",
                 "qrqp",
-                problem,
+                self._problem,
                 {
                     "error_on_fail": False,
                     "print_iter": False,
@@ -471,21 +530,21 @@ class TrackingMPC:
                 },
             )
         elif self.solver == "proxqp":
-            self._solver = ca.qpsol(
+            return ca.qpsol(
                 "tracking_mpc",
                 "proxqp",
-                problem,
+                self._problem,
                 {"error_on_fail": False, "proxqp": {"eps_abs": 1e-9, "max_iter": 10000}},
             )
         elif self.solver == "highs":
-            self._solver = ca.qpsol(
-                "tracking_mpc", "highs", problem, {"error_on_fail": False, "highs": {"output_flag": False}}
+            return ca.qpsol(
+                "tracking_mpc", "highs", self._problem, {"error_on_fail": False, "highs": {"output_flag": False}}
             )
         else:
-            self._solver = ca.nlpsol(
+            return ca.nlpsol(
                 "tracking_mpc",
                 "ipopt",
-                problem,
+                self._problem,
                 {
                     "print_time": False,
                     "error_on_fail": False,
@@ -498,10 +557,11 @@ class TrackingMPC:
                     },
                 },
             )
-        self._cost_fn = ca.Function("cost", [w, p], [cost])
-        self._sizes = (n_w, len(g_dyn) * nx, len(g_rate) * nu, len(g_xs) * 2 * nx, len(g_h))
-        self._off = off
-        self._lam = None
+
+    def reset(self) -> None:
+        """Discard the solver's internal state (OSQP keeps its adapted step size ρ between calls): the next
+        solve depends only on its arguments."""
+        self._solver = self._make_solver()
 
     def _unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         N, nx, nu = self.horizon, self.model.nx, self.model.nu
@@ -550,6 +610,7 @@ class TrackingMPC:
         *,
         warm_start: tuple[np.ndarray, np.ndarray] | None = None,
         slack_penalty: float = 1e4,
+        warm_duals: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> MPCResult:
         """Solve once.
 
@@ -558,6 +619,9 @@ class TrackingMPC:
         problem : TrackingProblem
         warm_start : (x (N + 1, nx), u (N, nu)), optional
             Initial guess (e.g. the previous solution shifted by one step).
+        warm_duals : (lam_x, lam_g), optional
+            Multipliers of a previous solve of the same sequence (:attr:`MPCResult.duals`); only used with
+            ``warm_start``.  The result depends on nothing but the arguments.
         slack_penalty : float
             ``ρ`` when the formulation is soft.
 
@@ -618,8 +682,8 @@ class TrackingMPC:
         args = {"p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
         if warm_start is not None:
             args["x0"] = self._pack(*warm_start)
-            if self._lam is not None and self.solver != "qrqp":
-                args["lam_x0"], args["lam_g0"] = self._lam
+            if warm_duals is not None and self.solver != "qrqp":
+                args["lam_x0"], args["lam_g0"] = warm_duals
         elif self.solver == "ipopt":
             args["x0"] = self._pack(problem.x_ref, np.zeros((N, nu)))
         t0 = time.perf_counter()
@@ -639,12 +703,13 @@ class TrackingMPC:
             x = np.full((N + 1, nx), np.nan)
             u = np.full((N, nu), np.nan)
             cost, slack_used = float("nan"), 0.0
+            duals = None
         else:
             wv = np.asarray(sol["x"]).ravel()
             x, u, slacks = self._unpack(wv)
             cost = float(sol["f"])
             slack_used = float(np.sum(slacks))
-            self._lam = (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
+            duals = (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
         viol = constraint_violation(self.model, self.dt, problem, x, u)
         return MPCResult(
             success=success,
@@ -657,6 +722,7 @@ class TrackingMPC:
             max_violation=viol,
             solver=self.solver,
             slack_used=slack_used,
+            duals=duals,
         )
 
 
@@ -732,6 +798,8 @@ def solve_trajectory(
     solver: str = "auto",
     warm_start: tuple[np.ndarray, np.ndarray] | None = None,
     slack_penalty: float | None = None,
+    warm_duals: tuple[np.ndarray, np.ndarray] | None = None,
+    try_qrqp: bool = True,
 ) -> MPCResult:
     """Full-horizon trajectory optimisation with the shared formulation (see the module docstring).
 
@@ -740,17 +808,16 @@ def solve_trajectory(
     took 14–31 iterations and was 1.3–4× faster than OSQP (which also stopped 1 % above the optimum) — capped
     at ``QRQP_MAX_ITER`` iterations; when qrqp reports a failure (it can fail to find a search direction on
     degenerate active sets) the same problem is solved again with OSQP, and the result carries qrqp's failure
-    in ``status``; the next :data:`QRQP_SKIP` solves of the same shape then go to OSQP directly.  Nothing is
-    substituted: if both fail, the result is a failure.
+    in ``status`` (and ``solver="osqp"``).  A caller re-solving a sequence of related problems passes
+    ``try_qrqp=False`` after such a failure (:func:`planning.executable.plan` does, within one plan); no state
+    is kept between calls, so the answer depends only on the arguments.  Nothing is substituted: if both
+    fail, the result is a failure.
     """
     soft = slack_penalty is not None
     rho = 1e4 if slack_penalty is None else slack_penalty
     if solver == "auto" and model.linear and not problem.n_halfspaces:
         solver = "osqp"
-    shape = (model.key, problem.horizon, round(float(dt), 9), problem.n_halfspaces, soft)
-    if solver == "auto" and model.linear and _QRQP_SKIPS.get(shape, 0) > 0:
-        # qrqp failed on this problem shape recently: go straight to OSQP (retried after QRQP_SKIP solves)
-        _QRQP_SKIPS[shape] -= 1
+    if solver == "auto" and model.linear and not try_qrqp:
         solver = "osqp"
     if solver == "auto" and model.linear:
         first = get_formulation(
@@ -763,12 +830,10 @@ def solve_trajectory(
             solver_options={"max_iter": QRQP_MAX_ITER},
         ).solve(problem, warm_start=warm_start, slack_penalty=rho)
         if first.success and first.max_violation <= 1e-6:
-            _QRQP_SKIPS.pop(shape, None)
             return first
-        _QRQP_SKIPS[shape] = QRQP_SKIP
         second = get_formulation(
             model, problem.horizon, dt, n_halfspaces=problem.n_halfspaces, solver="osqp", soft=soft
-        ).solve(problem, warm_start=warm_start, slack_penalty=rho)
+        ).solve(problem, warm_start=warm_start, slack_penalty=rho, warm_duals=warm_duals)
         log.info("qrqp failed (%s); OSQP: %s", first.status, second.status)
         return dataclasses.replace(
             second,
@@ -778,7 +843,7 @@ def solve_trajectory(
     form = get_formulation(
         model, problem.horizon, dt, n_halfspaces=problem.n_halfspaces, solver=solver, soft=soft
     )
-    return form.solve(problem, warm_start=warm_start, slack_penalty=rho)
+    return form.solve(problem, warm_start=warm_start, slack_penalty=rho, warm_duals=warm_duals)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -1277,7 +1342,8 @@ class RecedingHorizonController:
             warm = (np.vstack([xw[1:], xw[-1:]]), np.vstack([uw[1:], uw[-1:]]))
             warm = (np.vstack([problem.x0[None], warm[0][1:]]), warm[1])
         slack = self.weights.slack if self.weights.slack is not None else 1e4
-        result = self.formulation.solve(problem, warm_start=warm, slack_penalty=slack)
+        duals = None if warm is None or self.last_result is None else self.last_result.duals
+        result = self.formulation.solve(problem, warm_start=warm, slack_penalty=slack, warm_duals=duals)
         self.last_result = result
         self.stats.solves += 1
         self.stats.solve_times.append(result.solve_time)

@@ -26,7 +26,6 @@ directly.  Both run the same code.
 from __future__ import annotations
 
 import multiprocessing
-import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -34,6 +33,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from core.errors import ConfigurationError
+from planning.ompl_budget import WorkBudget, reseed
+from planning.ompl_budget import solve as solve_with_budget
 from planning.reference import Box, Sphere, obstacle_from_dict
 from planning.risk import regularised_precision
 
@@ -50,7 +51,6 @@ __all__ = [
 ]
 
 PLANNERS = ("InformedRRTstar", "RRTstar", "BITstar")
-_SEEDED = False
 
 
 @dataclass(frozen=True)
@@ -70,7 +70,7 @@ class DetourProblem:
     lower, upper : ndarray, shape (d,)
         Workspace bounds (the state space).
     planning_time : float
-        Seconds given to ``solve``.
+        Wall-clock safety cap (s) of the solve; the work itself is bounded by ``budget``.
     planner : str
         One of :data:`PLANNERS`.
     length_weight, deviation_weight : float
@@ -80,13 +80,13 @@ class DetourProblem:
     check_resolution : float
         Spacing (in workspace units) of the dense re-check of the returned path.
     seed : int
-        OMPL's RNG seed (``ou.RNG.setSeed``; effective once per process).
-    stall_time : float or None
-        Early stop: once an exact detour exists, stop when its cost has not improved by more than
-        ``stall_improvement`` (relative) for ``stall_time`` seconds (``planning_time`` stays the hard limit).
-        ``None`` uses the whole ``planning_time``.
+        OMPL's seed, set before this solve (:func:`planning.ompl_budget.reseed`): the same problem and seed give
+        the same detour in any process.
+    max_iterations, stall_iterations : int, int or None
+        Work budget (:class:`planning.ompl_budget.WorkBudget`): planner iterations, and the early stop once an
+        exact detour exists and its cost has not improved by ``stall_improvement`` for ``stall_iterations``.
     stall_improvement : float
-        Relative cost decrease that counts as an improvement for ``stall_time``.
+        Relative cost decrease that counts as an improvement.
     """
 
     start: np.ndarray
@@ -104,7 +104,8 @@ class DetourProblem:
     regularisation: float = 1e-4
     check_resolution: float = 0.01
     seed: int = 0
-    stall_time: float | None = None
+    max_iterations: int = 20000
+    stall_iterations: int | None = None
     stall_improvement: float = 0.02
 
 
@@ -126,7 +127,7 @@ class DetourResult:
     solve_time : float
         Wall-clock seconds of ``solve`` (plus set-up).
     iterations : int
-        Number of states in the planner's graph (OMPL's measure of work).
+        Planner iterations used (the work budget's unit).
     planner : str
     mean_deviation : float
         Mean Mahalanobis distance ``δ`` along the path.
@@ -143,6 +144,7 @@ class DetourResult:
     planner: str
     mean_deviation: float
     reasons: list[str] = field(default_factory=list)
+    time_capped: bool = False
 
 
 def _fast_deviation(reference: np.ndarray, precision: np.ndarray):
@@ -253,10 +255,7 @@ def solve_detour(problem: DetourProblem) -> DetourResult:
         )
 
     ou.setLogLevel(ou.LOG_ERROR)
-    global _SEEDED
-    if not _SEEDED:  # OMPL's seed can only be set before its first random number in a process
-        ou.RNG.setSeed(int(problem.seed) + 1)
-        _SEEDED = True
+    reseed(problem.seed)  # before any OMPL object of this solve is constructed
     space = ob.RealVectorStateSpace(d)
     bounds = ob.RealVectorBounds(d)
     for i in range(d):
@@ -326,35 +325,17 @@ def solve_detour(problem: DetourProblem) -> DetourResult:
         s_state[i] = float(start[i])
         g_state[i] = float(goal[i])
     ss.setStartAndGoalStates(s_state, g_state)
-    t0 = time.perf_counter()
-    if problem.stall_time is None:
-        status = ss.solve(float(problem.planning_time))
-    else:
-        # "good enough": the planner keeps refining only while the detour's cost still improves noticeably
-        deadline = t0 + float(problem.planning_time)
-        stall, rel = float(problem.stall_time), float(problem.stall_improvement)
-        progress = {"best": np.inf, "since": np.inf}
-
-        def stop() -> bool:
-            now = time.perf_counter()
-            if now >= deadline:
-                return True
-            # the planner's best cost is infinite until it has connected the goal (all of PLANNERS have it)
-            c = float(planner.bestCost().value())
-            if np.isfinite(c) and c < progress["best"] * (1.0 - rel):
-                progress["best"], progress["since"] = c, now
-            return now - progress["since"] >= stall
-
-        status = ss.solve(ob.PlannerTerminationCondition(stop))
-    solve_time = time.perf_counter() - t0
+    budget = WorkBudget(
+        max_iterations=int(problem.max_iterations),
+        stall_iterations=problem.stall_iterations,
+        stall_improvement=float(problem.stall_improvement),
+        time_cap=float(problem.planning_time),
+    )
+    outcome = solve_with_budget(ss, planner, budget)
+    solve_time, status = outcome.solve_time, outcome.status
     status_text = str(status)
-    n_states = -1
-    try:
-        pdata = ob.PlannerData(si)
-        planner.getPlannerData(pdata)
-        n_states = int(pdata.numVertices())
-    except (AttributeError, RuntimeError, TypeError):
-        n_states = -1
+    n_states = outcome.iterations
+    capped = outcome.time_capped
     if not ss.haveExactSolutionPath():
         return DetourResult(
             False,
@@ -367,9 +348,10 @@ def solve_detour(problem: DetourProblem) -> DetourResult:
             problem.planner,
             float("nan"),
             [
-                f"OMPL found no exact detour within {problem.planning_time:.2f} s ({status_text}); "
+                f"OMPL found no exact detour in {n_states} iterations ({outcome.stopped_by}, {status_text}); "
                 "raise planning_time, shrink the obstacles or move the goal"
             ],
+            capped,
         )
     path = ss.getSolutionPath()
     states = np.array([s[0:d] for s in path.getStates()], dtype=float)
@@ -396,9 +378,11 @@ def solve_detour(problem: DetourProblem) -> DetourResult:
             problem.planner,
             float(dev.mean()),
             [f"the interpolated detour clips an inflated obstacle at {bad} points"],
+            capped,
         )
     return DetourResult(
-        True, status_text, dense, cost, length, solve_time, n_states, problem.planner, float(dev.mean()), []
+        True, status_text, dense, cost, length, solve_time, n_states, problem.planner, float(dev.mean()), [],
+        capped,
     )
 
 

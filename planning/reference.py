@@ -181,7 +181,11 @@ class PlanRequest:
     robot : {None, "uav", "car", "panda"}
         ``"panda"`` adds joint trajectories via ``robots.kinematics``; ``"car"`` requires d = 2.
     planning_time : float
-        Time budget (s) for the OMPL detour search.
+        Wall-clock safety cap (s) of the OMPL searches; their work is bounded by iteration budgets
+        (:class:`planning.executable.PlanOptions`), so the plan does not depend on the machine's load.
+        A search stopped by this cap is reported in the diagnostics (``ompl_time_capped``).
+    seed : int
+        Seed of every random step (OMPL's samplers): the plan is a function of (skill, request, seed).
     rest_at_ends : bool
         Condition the Skill's reference on zero velocity at the start and at the goal, as :func:`plan` starts
         and ends at rest (and the demonstrations do), so the learned mean and band the plan is measured against
@@ -199,6 +203,7 @@ class PlanRequest:
     dt: float | None = None
     robot: str | None = None
     planning_time: float = 1.0
+    seed: int = 0
     rest_at_ends: bool = True
 
 
@@ -383,6 +388,8 @@ def validate_request(
     pt = request.planning_time
     if not (isinstance(pt, int | float) and np.isfinite(pt) and 0 < pt <= 60):
         problems.append(f"planning_time must be in (0, 60] seconds, got {pt!r}")
+    if isinstance(request.seed, bool) or not isinstance(request.seed, int | np.integer) or request.seed < 0:
+        problems.append(f"seed must be a non-negative integer, got {request.seed!r}")
     for i, ob in enumerate(request.obstacles):
         if not isinstance(ob, Sphere | Box):
             problems.append(f"obstacles[{i}] must be a Sphere or a Box, got {type(ob).__name__}")

@@ -148,9 +148,10 @@ def test_joint_detour_around_an_obstacle_touching_the_arm_not_the_tool(arm, swee
     ve, ae = joint_limit_violations(t, res.joints, arm.velocity_limit, arm.acceleration_limit)
     assert ve <= 1e-6 and ae <= 1e-6
     assert arm.within_limits(res.joints)
-    np.testing.assert_allclose(res.joints[[0, -1]], joints[[0, -1]])
-    # the tool returned is fk(joints)
+    np.testing.assert_allclose(res.joints[0], joints[0])  # the start posture is kept (it is clear)
+    # the tool returned is fk(joints), and it still ends at the goal (the null-space posture may differ there)
     np.testing.assert_allclose(res.position, arm.tool_positions(res.joints), atol=2e-3)
+    np.testing.assert_allclose(res.position[-1], tool[-1], atol=1e-3)
 
 
 def test_plan_around_an_arm_obstacle_is_collision_free_in_mujoco(sweep):
@@ -159,7 +160,10 @@ def test_plan_around_an_arm_obstacle_is_collision_free_in_mujoco(sweep):
     ref = reference_from_arrays(t, tool, cov)
     tr = plan_reference(ref, PlanRequest(obstacles=(WRIST_OBSTACLE,), robot="panda", planning_time=2.0))
     assert tr.feasible, tr.reasons
-    assert tr.diagnostics["arm_status"] == "joint-space detour"
+    assert tr.diagnostics["arm_status"] in (
+        "joint-space detour",
+        "null-space posture: collision-free with the tool on its path",
+    )
     report = ArmCollisionChecker((WRIST_OBSTACLE,), resolution=0.002).check_trajectory(tr.joints)
     assert report.collision_free
     sim = check(tr)

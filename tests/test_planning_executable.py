@@ -60,7 +60,7 @@ def showcase(skill):
         planning_time=0.5,
         robot="uav",
     )
-    return ref, request, plan(skill, request, options=PlanOptions(seed=SEED))
+    return ref, request, plan(skill, request, options=PlanOptions())
 
 
 def test_showcase_is_feasible_and_reaches_the_goal(showcase) -> None:
@@ -223,7 +223,7 @@ def test_car_plan_in_the_plane_with_a_box() -> None:
     tr = plan_reference(
         ref,
         PlanRequest(robot="car", limits=lim, obstacles=[box], planning_time=0.5),
-        options=PlanOptions(seed=SEED, workspace_margin=3.0),
+        options=PlanOptions(workspace_margin=3.0),
     )
     assert tr.feasible, tr.reasons
     assert np.all(box.signed_distance(tr.position) > 0)
@@ -232,9 +232,9 @@ def test_car_plan_in_the_plane_with_a_box() -> None:
 
 def test_optimiser_limit_stage_is_exact_and_smoother(skill, showcase) -> None:
     _, request, _ = showcase
-    ruck = plan(skill, request, options=PlanOptions(seed=SEED, limit_stage="ruckig"))
+    ruck = plan(skill, request, options=PlanOptions(limit_stage="ruckig"))
     assert ruck.feasible, ruck.reasons
-    tr = plan(skill, request, options=PlanOptions(seed=SEED, limit_stage="optimiser"))
+    tr = plan(skill, request, options=PlanOptions(limit_stage="optimiser"))
     assert tr.feasible, tr.reasons
     h = 0.02
     p = tr.position[:-1]
@@ -275,7 +275,7 @@ def test_default_output_is_smooth_not_bang_bang(skill, showcase) -> None:
     assert np.abs(np.diff(tr.velocity, n=2, axis=0)).max() < np.abs(np.diff(chained.velocity, n=2, axis=0)).max()
     # around obstacles too: far from bang-bang
     _, request, tr_obs = showcase
-    chained_obs = plan(skill, request, options=PlanOptions(seed=SEED, limit_stage="ruckig"))
+    chained_obs = plan(skill, request, options=PlanOptions(limit_stage="ruckig"))
     assert tr_obs.feasible, tr_obs.reasons
     assert jerk(tr_obs).mean() < 0.5 * jerk(chained_obs).mean()
     assert np.mean(jerk(tr_obs) > 0.95 * jmax.max()) < 0.01

@@ -1,0 +1,158 @@
+"""Reproducible OMPL solves: the seed is set before every solve and the work is counted, not timed.
+
+A plan must be a function of (skill, request, seed), whatever the process did before and however busy the
+machine is.  Two things in OMPL 2.0.1 (nanobind) stand in the way, and this module handles both:
+
+- **Seeding.**  Every OMPL random generator (the planners', the samplers') takes its seed, when it is
+  constructed, from one process-wide seed generator.  ``ou.RNG.setSeed(s)`` re-seeds that generator even after
+  random numbers have been drawn (it then logs "Random number generation already started ..." at error level,
+  yet still re-seeds); so calling it *before the space, the setup and the planner are constructed* makes every
+  generator of that solve start from the same state.  :func:`reseed` does that with the log silenced for the
+  one call.  Checked by ``tests/test_planning_determinism.py`` (the same request in one process, repeated and
+  shuffled, and in a second process under CPU load).
+- **Budgets.**  A wall-clock limit makes the result depend on the machine's load.  :func:`solve` terminates on
+  the number of planner iterations (calls of the termination condition, one per planner loop — deterministic
+  given the seed) and on a stall rule in iterations (once an exact solution exists, stop when the best cost has
+  not improved by ``stall_improvement`` for ``stall_iterations`` iterations).  A wall-clock cap remains only as
+  a safety net; when it is what stopped the planner, :class:`SolveOutcome` says so (``time_capped``) and the
+  result is no longer guaranteed to be reproducible.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.errors import ConfigurationError
+
+__all__ = ["WorkBudget", "SolveOutcome", "reseed", "solve", "ompl_seed"]
+
+
+@dataclass(frozen=True)
+class WorkBudget:
+    """How much work one OMPL solve may do.
+
+    Attributes
+    ----------
+    max_iterations : int
+        Planner iterations (termination-condition evaluations) before the solve stops.
+    stall_iterations : int or None
+        Once an exact solution exists, stop after this many iterations without a relative improvement of
+        ``stall_improvement`` of the best cost (``None``: use all of ``max_iterations``).
+    stall_improvement : float
+        Relative cost decrease that counts as an improvement.
+    time_cap : float
+        Wall-clock safety cap (s).  Hitting it is reported, never silent; a capped solve is not reproducible.
+    """
+
+    max_iterations: int = 20000
+    stall_iterations: int | None = 400
+    stall_improvement: float = 0.02
+    time_cap: float = 10.0
+
+    def __post_init__(self) -> None:
+        if int(self.max_iterations) < 1:
+            raise ConfigurationError(f"max_iterations must be ≥ 1, got {self.max_iterations!r}")
+        if self.stall_iterations is not None and int(self.stall_iterations) < 1:
+            raise ConfigurationError(f"stall_iterations must be ≥ 1 or None, got {self.stall_iterations!r}")
+        if not (np.isfinite(self.time_cap) and self.time_cap > 0):
+            raise ConfigurationError(f"time_cap must be a positive number of seconds, got {self.time_cap!r}")
+        if not (0.0 <= self.stall_improvement < 1.0):
+            raise ConfigurationError(f"stall_improvement must lie in [0, 1), got {self.stall_improvement!r}")
+
+
+@dataclass(frozen=True)
+class SolveOutcome:
+    """What stopped an OMPL solve and how much work it did.
+
+    Attributes
+    ----------
+    status : str
+        OMPL's planner status.
+    iterations : int
+        Termination-condition evaluations (planner iterations).
+    solve_time : float
+        Wall-clock seconds (reported, never used to decide anything but the cap).
+    time_capped : bool
+        The wall-clock cap stopped the solve (the result may then differ between runs).
+    stopped_by : str
+        ``"stall"``, ``"iterations"``, ``"time cap"`` or ``"planner"`` (the planner finished on its own).
+    """
+
+    status: str
+    iterations: int
+    solve_time: float
+    time_capped: bool
+    stopped_by: str
+
+
+def ompl_seed(seed: int) -> int:
+    """The OMPL seed for a request seed: OMPL refuses 0, so ``seed mod (2³¹ − 1) + 1``."""
+    return int(seed) % (2**31 - 1) + 1
+
+
+def reseed(seed: int) -> None:
+    """Re-seed OMPL's process-wide seed generator; call it before constructing the space and the planner."""
+    from ompl import util as ou
+
+    level = ou.getLogLevel()
+    ou.setLogLevel(ou.LOG_NONE)  # the "already started" message is expected here: the re-seed still happens
+    try:
+        ou.RNG.setSeed(ompl_seed(seed))
+    finally:
+        ou.setLogLevel(level)
+
+
+def solve(setup, planner, budget: WorkBudget) -> SolveOutcome:
+    """Run ``setup.solve`` under ``budget``.
+
+    Parameters
+    ----------
+    setup : ompl.geometric.SimpleSetup
+        Fully configured (space, validity, objective, planner, start and goal).
+    planner : ompl.base.Planner
+        The planner given to ``setup`` (its ``bestCost`` drives the stall rule when it has one).
+    budget : WorkBudget
+
+    Returns
+    -------
+    SolveOutcome
+    """
+    from ompl import base as ob
+
+    t0 = time.perf_counter()
+    cap = t0 + float(budget.time_cap)
+    state = {"n": 0, "best": np.inf, "since": 0, "why": "planner"}
+    has_cost = hasattr(planner, "bestCost")
+    stall = None if budget.stall_iterations is None else int(budget.stall_iterations)
+    rel = float(budget.stall_improvement)
+    max_it = int(budget.max_iterations)
+
+    def stop() -> bool:
+        state["n"] += 1
+        n = state["n"]
+        if n > max_it:
+            state["why"] = "iterations"
+            return True
+        if stall is not None and has_cost:
+            c = float(planner.bestCost().value())  # infinite until the goal is connected
+            if np.isfinite(c) and c < state["best"] * (1.0 - rel):
+                state["best"], state["since"] = c, n
+            if np.isfinite(state["best"]) and n - state["since"] >= stall:
+                state["why"] = "stall"
+                return True
+        if (n & 63) == 0 and time.perf_counter() >= cap:
+            state["why"] = "time cap"
+            return True
+        return False
+
+    status = setup.solve(ob.PlannerTerminationCondition(stop))
+    return SolveOutcome(
+        status=str(status),
+        iterations=int(state["n"]),
+        solve_time=time.perf_counter() - t0,
+        time_capped=state["why"] == "time cap",
+        stopped_by=str(state["why"]),
+    )
