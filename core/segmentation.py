@@ -81,8 +81,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.ndimage import uniform_filter1d
 
 from core import onsets
+from core.boundaries import refine_all
 from core.demos import Demonstration, PreparedDemonstration, prepare
 from core.errors import ConfigurationError, DemonstrationError
 from core.features import FeatureStreams, fuse, kinematic_features, validate_weights
@@ -110,10 +112,32 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-OBSERVATION_PARTS = ("positions", "velocity", "features", "speed", "saliency", "channels")
-DEFAULT_OBSERVATION: tuple[str, ...] = ("positions", "velocity", "saliency", "channels")
+OBSERVATION_PARTS = ("positions", "velocity", "motion", "features", "speed", "saliency", "channels")
+DEFAULT_OBSERVATION: tuple[str, ...] = ("motion", "velocity", "channels")
 EQUAL_WEIGHTS = np.full(4, 0.25)
-KEYFRAME_INITS = ("equal-split", "least-squares")
+KEYFRAME_INITS = ("equal-split", "least-squares", "change-points")
+MOTION_WINDOW_S = 0.25
+REFINE_WINDOW_S = 0.6
+_GRID_POINTS = 300
+
+
+def motion_columns(positions: np.ndarray, velocity: np.ndarray, dt: float, window_s: float = MOTION_WINDOW_S) -> np.ndarray:
+    """The ``"motion"`` observation part, (T, 3): log speed, path rate and net rate over a ±``window_s`` window.
+
+    log(‖v‖ + 1 mm/s) separates holding from moving on a scale where slow and fast moves look alike; the mean
+    speed over the window (path rate) is high for transport *and* in-place work; the net displacement over the
+    window divided by its duration (net rate) is high only for transport — the pair tells work from transport
+    whatever the motion's shape.  All three are translation- and rotation-invariant.
+    """
+    p = np.asarray(positions, dtype=float)
+    speed = np.linalg.norm(np.asarray(velocity, dtype=float), axis=1)
+    n = p.shape[0]
+    h = max(1, int(round(window_s / dt)))
+    idx = np.arange(n)
+    a, b = np.clip(idx - h, 0, n - 1), np.clip(idx + h, 0, n - 1)
+    net = np.linalg.norm(p[b] - p[a], axis=1) / (np.maximum(b - a, 1) * dt)
+    path = uniform_filter1d(speed, 2 * h + 1, mode="nearest")
+    return np.stack([np.log(speed + 1e-3), path, net], axis=1)
 
 
 def _standardise(columns: list[np.ndarray]) -> list[np.ndarray]:
@@ -188,6 +212,8 @@ def observation_columns(
         return np.asarray(demo.positions, dtype=float)
     if part == "velocity":
         return np.asarray(demo.velocity, dtype=float)
+    if part == "motion":
+        return motion_columns(demo.positions, demo.velocity, demo.dt)
     if part == "features":
         return np.asarray(features.normalised, dtype=float)
     if part == "speed":
@@ -412,15 +438,21 @@ def _with_defaults(inputs: SegmentationInputs, n_max: int, options: dict[str, An
 def _initial_boundaries(
     inputs: SegmentationInputs, keyframes: list[Keyframes], n_phases: int, min_length: int, rule: str
 ) -> list[np.ndarray]:
-    """Keyframe-based initial boundaries of every demonstration (module docstring): ``rule="least-squares"``
-    chooses them by the least-squares fit of the w-independent observation columns (the equal-split rule when
-    there are none), ``"equal-split"`` by closeness to the equal split."""
+    """Initial boundaries of every demonstration (module docstring): ``rule="change-points"`` is the optimal
+    N-piece least-squares segmentation of the w-independent observation columns over the keyframes and a uniform
+    grid of at most 300 candidates; ``"least-squares"`` the same over the keyframes alone (both fall back to the
+    equal-split rule when there are no w-independent columns); ``"equal-split"`` the keyframes closest to the
+    equal split."""
     if rule not in KEYFRAME_INITS:
         raise ConfigurationError(f"keyframe_init must be one of {KEYFRAME_INITS}, got {rule!r}")
     out = []
     for k, X in zip(keyframes, inputs.base_observations):
-        obs = X if (X.shape[1] and rule == "least-squares") else None
-        out.append(keyframe_boundaries(k.indices, X.shape[0], n_phases, obs, min_length))
+        candidates = np.asarray(k.indices, dtype=int)
+        if rule == "change-points":
+            step = max(1, X.shape[0] // _GRID_POINTS)
+            candidates = np.union1d(candidates, np.arange(step, X.shape[0], step))
+        obs = X if (X.shape[1] and rule != "equal-split") else None
+        out.append(keyframe_boundaries(candidates, X.shape[0], n_phases, obs, min_length))
     return out
 
 
@@ -437,7 +469,7 @@ def align(
     *,
     keyframe_options: dict[str, Any] | None = None,
     callback: Callable[..., Any] | None = None,
-    keyframe_init: str = "least-squares",
+    keyframe_init: str = "change-points",
     **hsmm_options: Any,
 ) -> Alignment:
     """Align all demonstrations for one weight vector w and one N (what an SOD objective evaluates).
@@ -454,7 +486,7 @@ def align(
         Keyword arguments of :func:`core.keyframes.extract_keyframes`.
     callback : callable, optional
         Passed to :meth:`core.hsmm.HSMM.fit` (``callback(stage, **info)``).
-    keyframe_init : {"equal-split", "least-squares"}
+    keyframe_init : {"change-points", "least-squares", "equal-split"}
         How N − 1 of the keyframes become the initial boundaries (module docstring).
     **hsmm_options
         Keyword arguments of :class:`core.hsmm.HSMM` (topology, duration, n_init, random_state, ...).
@@ -510,7 +542,10 @@ class Segmentation:
     Attributes
     ----------
     n_phases : int
-    boundaries : list of ndarray (N − 1,) int
+    boundaries : list of ndarray (N − 1,) int   the documented instants (:mod:`core.boundaries`): first
+                                                samples of phases 2..N
+    onsets : list of ndarray (N − 1,) int       the other instant of every boundary (where a transport's
+                                                motion first shows; equal to ``boundaries`` elsewhere)
     keyframes : list of Keyframes
     weights : ndarray (4,)
     durations : list of PhaseDuration         one per phase
@@ -523,6 +558,7 @@ class Segmentation:
 
     n_phases: int
     boundaries: list[np.ndarray]
+    onsets: list[np.ndarray]
     keyframes: list[Keyframes]
     weights: np.ndarray
     durations: list[PhaseDuration]
@@ -560,8 +596,9 @@ def segment(
     observation: Sequence[str] = DEFAULT_OBSERVATION,
     keyframe_options: dict[str, Any] | None = None,
     preprocess_options: dict[str, Any] | None = None,
-    keyframe_init: str = "least-squares",
+    keyframe_init: str = "change-points",
     refine_onsets: bool = False,
+    refine_boundaries: bool = True,
     **hsmm_options: Any,
 ) -> Segmentation:
     """Demonstrations → phases: prepare, saliency, keyframes, HSMM alignment, selection of N, optional w
@@ -585,12 +622,16 @@ def segment(
         ``progress(stage, **info)`` for "selection", "calibration" (from the calibrator), "init"/"em" (HSMM).
     observation, keyframe_options, preprocess_options
         See :func:`build_inputs`, :func:`core.keyframes.extract_keyframes` and :func:`core.demos.prepare`.
-    keyframe_init : {"equal-split", "least-squares"}
+    keyframe_init : {"change-points", "least-squares", "equal-split"}
         How the keyframes become initial boundaries (module docstring).
     refine_onsets : bool
         Move every dwell ↔ move boundary to the movement's onset or end (:func:`core.onsets.refine_onsets`;
         ``boundaries`` are then the refined ones, ``alignment.boundaries`` stay the Viterbi ones).  Off by default:
         it helps on dwell-and-move demonstrations and can hurt on continuous ones (evidence in core/onsets.py).
+    refine_boundaries : bool
+        Turn the Viterbi boundaries into the documented instants of :mod:`core.boundaries` (local change point,
+        then the covered-fraction rule at transports; on by default).  Off: ``boundaries`` and ``onsets`` are the
+        Viterbi boundaries.
     **hsmm_options
         Keyword arguments of :class:`core.hsmm.HSMM`.
     """
@@ -662,10 +703,20 @@ def segment(
             **hsmm_options,
         )
     model = alignment.model
-    boundaries = refined_onsets(inputs.demos, alignment.boundaries) if refine_onsets else alignment.boundaries
+    boundaries, onset_instants = alignment.boundaries, alignment.boundaries
+    if refine_boundaries:
+        window = max(2, int(round(REFINE_WINDOW_S / inputs.dt)))
+        observations = inputs.observations(w)
+        boundaries, onset_instants = refine_all(
+            observations, [d.positions for d in inputs.demos], alignment.boundaries, window
+        )
+    if refine_onsets:
+        boundaries = refined_onsets(inputs.demos, boundaries)
+        onset_instants = boundaries
     return Segmentation(
         n_phases=n_star,
         boundaries=boundaries,
+        onsets=onset_instants,
         keyframes=alignment.keyframes,
         weights=w,
         durations=_phase_durations(model, inputs.dt),
