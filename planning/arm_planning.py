@@ -1219,10 +1219,12 @@ def nullspace_clearance_sweep(
     arm,
     *,
     target: float = 0.01,
-    activation: float = 0.03,
+    activation: float = 0.06,
     posture_gain: float = 0.05,
+    max_step: float = 0.02,
     iterations: int = 6,
-    rate_scale: float = 0.95,
+    rate_scale: float = 0.9,
+    acceleration_scale: float = 0.8,
     damping: float = 1e-6,
 ) -> np.ndarray:
     """Re-solve the IK sample by sample with whole-arm clearance as a secondary task in the Jacobian's null space.
@@ -1235,10 +1237,14 @@ def nullspace_clearance_sweep(
 
     ``e`` the tool error, ``c(q)`` the whole-arm clearance of sample ``k`` (tightened by its own chance margin
     ``√(nᵀS_k n)`` and ``margin_k``; gradient by forward differences, 1e-5 rad), and ``α`` chosen so that the
-    linearised clearance reaches ``target + activation`` (capped at 0.05 rad per step) whenever ``c`` is below
-    it; above it a weak pull ``posture_gain·N(Q_k − q)`` brings the arm back to the original posture.  Every
+    linearised clearance reaches ``target + activation`` (capped at ``max_step`` rad per step) whenever ``c`` is below
+    it; above it a weak pull ``posture_gain·N(Q_k − q)`` brings the arm back to the original posture; the task
+    step is the bounded damped least-squares step of :mod:`robots.kinematics`, and a few task-only steps end
+    each sample (the tool back on its path as far as the bounds allow).  The self-motion step is also capped
+    by ``½·min(ā)·(t_end − t_k)·Δt`` so that the arm can come to rest with the tool at the goal.  Every
     step stays inside the joint position limits and the velocity/acceleration bounds of the previous step
-    (``rate_scale`` of the limits, backward differences — the rule of
+    (``rate_scale`` of the velocity and ``acceleration_scale`` of the acceleration limits — head-room for the
+    joint controller's transients in closed loop —, backward differences: the rule of
     :meth:`robots.kinematics.ArmKinematics.cartesian_to_joint`).  Sample 0 is solved without rate bounds (the
     arm is placed there).  The caller checks the result densely; nothing is assumed.
 
@@ -1257,7 +1263,7 @@ def nullspace_clearance_sweep(
     arm : robots.kinematics.ArmKinematics
     target, activation : float
         Clearance (m, beyond the margins) to reach, and the band above it in which the arm already moves away.
-    posture_gain, iterations, rate_scale, damping : float, int, float, float
+    posture_gain, max_step, iterations, rate_scale, acceleration_scale, damping : float
 
     Returns
     -------
@@ -1267,11 +1273,12 @@ def nullspace_clearance_sweep(
     Q = np.asarray(joints, dtype=float)
     T, nq = Q.shape
     vmax = rate_scale * arm.velocity_limit
-    amax = rate_scale * arm.acceleration_limit
+    amax = acceleration_scale * arm.acceleration_limit
     out = np.empty_like(Q)
     eye = np.eye(nq)
     h = 1e-5
     want = float(target) + float(activation)
+    brake = 0.5 * float(amax.min())
 
     def clearance_and_gradient(q: np.ndarray, k: int) -> tuple[float, np.ndarray]:
         batch = np.vstack([q, q + h * eye])
@@ -1300,12 +1307,15 @@ def nullspace_clearance_sweep(
                 hi = np.minimum(arm.upper, out[k - 1] + vmax * dt)
             q = np.clip(out[k - 1] + (Q[k] - Q[k - 1]), lo, hi)
             n_it = iterations
+        # the self-motion must be able to stop by the end (the tool does): its step shrinks with the time left
+        dt_k = t[k] - t[k - 1] if k > 0 else 1.0
+        cap = max_step if k == 0 else min(max_step, brake * (t[-1] - t[k]) * dt_k)
         for _ in range(n_it):
             e, J, _, _ = arm._error(q, position[k], None, 0.0)
             JJ = J @ J.T + damping * np.eye(3)
             Jp = J.T @ np.linalg.solve(JJ, np.eye(3))
             N = eye - Jp @ J
-            dq = -Jp @ e
+            dq = arm._bounded_step(q, e, J, lo, hi, damping)
             c, g = clearance_and_gradient(q, k)
             if c < want:
                 ng = N @ g
@@ -1314,10 +1324,17 @@ def nullspace_clearance_sweep(
                     alpha = (want - c) / gain
                     step = alpha * ng
                     size = float(np.abs(step).max())
-                    dq = dq + (step * (0.05 / size) if size > 0.05 else step)
+                    dq = dq + (step * (cap / size) if size > cap else step)
             elif c > want + 0.01:
-                dq = dq + posture_gain * (N @ (Q[k] - q))
+                pull = posture_gain * (N @ (Q[k] - q))
+                size = float(np.abs(pull).max())
+                dq = dq + (pull * (cap / size) if size > cap else pull)
             q = np.clip(q + dq, lo, hi)
+        for _ in range(iterations):  # the tool back on its path within the step's bounds
+            e, J, err, _ = arm._error(q, position[k], None, 0.0)
+            if err <= 1e-6:
+                break
+            q = np.clip(q + arm._bounded_step(q, e, J, lo, hi, damping), lo, hi)
         if k > 0 and c_orig[k] >= want and float(np.abs(q - Q[k]).max()) < 1e-6:
             q = Q[k].copy()  # back on the original posture
         out[k] = q
