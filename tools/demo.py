@@ -168,6 +168,21 @@ def _tight_point(skill: Any, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
     return np.asarray(gen.mean[lo + int(np.argmin(spread))], dtype=float)
 
 
+def panda_request(hammer_skill: Any) -> Any:
+    """The demo's Panda request: the hammer skill to a goal 7 cm off the learned one, a 3 cm sphere on the path
+    where the demonstrations agree most (tested in tests/test_arm_planning.py)."""
+    from planning import Limits, PlanRequest, Sphere
+
+    env = hammer_skill.envelope()
+    arm_goal = env.mean[-1] + np.array([0.05, -0.04, 0.03])
+    centre = _tight_point(hammer_skill, env.mean[0], arm_goal)
+    return PlanRequest(
+        start=env.mean[0], goal=arm_goal, obstacles=(Sphere(center=tuple(centre), radius=0.03),),
+        limits=Limits(velocity=0.5, acceleration=2.0, jerk=20.0), robot="panda", dt=0.05, planning_time=2.0,
+        seed=0,
+    )
+
+
 def _stage_execution(out: Path, hammer_skill: Any) -> dict[str, Any]:
     from core.demos import demonstrations_from_dict
     from core.skill import learn_skill
@@ -175,15 +190,7 @@ def _stage_execution(out: Path, hammer_skill: Any) -> dict[str, Any]:
     from tools.demo_client import uav_demonstrations
 
     _say("[4] planning and closed-loop checks in MuJoCo")
-    limits_arm = Limits(velocity=0.5, acceleration=2.0, jerk=20.0)
-    env = hammer_skill.envelope()
-    arm_goal = env.mean[-1] + np.array([0.05, -0.04, 0.03])
-    centre = _tight_point(hammer_skill, env.mean[0], arm_goal)
-    arm_request = PlanRequest(
-        start=env.mean[0], goal=arm_goal, obstacles=(Sphere(center=tuple(centre), radius=0.03),),
-        limits=limits_arm, robot="panda", dt=0.05, planning_time=2.0,
-    )
-    results = {"panda": _execute(out, "panda_hammer", hammer_skill, arm_request)}
+    results = {"panda": _execute(out, "panda_hammer", hammer_skill, panda_request(hammer_skill))}
 
     flights = demonstrations_from_dict({"dt": 0.02, "demonstrations": uav_demonstrations(9, dt=0.02, seed=0)})
     uav_skill = learn_skill(flights, n_phases="auto", learn_weights=False, random_state=0)
