@@ -9,6 +9,8 @@
   rollouts to a new start and goal, vectorised over parameter samples.
 - :mod:`core.primitives.stitching` — the N phases concatenated at the boundaries, C¹ for every primitive:
   :class:`StitchedProMP`, :class:`StitchedGMR`, :class:`StitchedDMP`, :class:`PiecewiseLinear` (baseline).
+- :mod:`core.primitives.orientation` — :class:`PhaseOrientationModel`: orientation per phase as a ProMP or GMR in
+  the tangent space of the phase's mean rotation, stitched C¹ on SO(3), conditioned on a goal orientation.
 
 Notation
 --------
@@ -39,6 +41,7 @@ new object and no function mutates its inputs.
 
 from core.primitives.dmp import DMP, DMPRollout
 from core.primitives.gmr import GMR, GMRPrediction
+from core.primitives.orientation import OrientationRollout, PhaseOrientationModel
 from core.primitives.promp import ProMP, condition_gaussian, gaussian_basis, predictive_inflation
 from core.primitives.stitching import (
     PRIMITIVES,
@@ -52,6 +55,8 @@ from core.primitives.stitching import (
 )
 
 __all__ = [
+    "PhaseOrientationModel",
+    "OrientationRollout",
     "ProMP",
     "GMR",
     "GMRPrediction",

@@ -1,0 +1,307 @@
+"""Fidelity of a skill's generators by leave-one-out (Sec 3.3, 3.11), for positions and for orientations.
+
+:func:`leave_one_out` is the Sec 3.11 protocol: one segmentation of all demonstrations fixes the boundaries for
+every generator (linear interpolation, DMP, GMR, ProMP); each demonstration in turn is held out, the generator is
+fitted on the others, and the held-out demonstration, read at its own semantic coordinates, is compared with the
+prediction: GRE (RMSE), normalised jerk of the generated mean, and CR (per-dimension, segment-wise,
+length-weighted 2σ coverage, Sec 3.3).  ``mode="refit"`` instead re-learns the whole skill without the held-out
+demonstration and re-aligns it with :meth:`~core.skill.Skill.align` (no information from it is used).
+
+:func:`orientation_leave_one_out` does the same for the orientation model: the held-out orientation's body-frame
+deviation δ = log(R̂ᵀ R) from the predicted mean, against the predicted angular σ per axis — angular RMSE
+(degrees) and the same CR of |δ_i| ≤ k σ_i.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from core.alignment import duration_statistics, semantic_time, time_grid
+from core.demos import Demonstration, PreparedDemonstration
+from core.errors import ConfigurationError, DemonstrationError
+from core.metrics import coverage_rate, normalised_jerk, reconstruction_error
+from core.primitives.orientation import PhaseOrientationModel
+from core.primitives.stitching import PRIMITIVES, StitchedDMP, StitchedGMR
+from core.rotations import relative_rotvec
+from core.skill.learn import fit_primitive, learn_skill
+from core.skill.serialise import jsonable
+
+__all__ = ["FoldResult", "MethodReport", "LeaveOneOutReport", "leave_one_out", "OrientationLeaveOneOut",
+           "orientation_leave_one_out"]
+
+
+@dataclass(frozen=True)
+class FoldResult:
+    """One held-out demonstration: GRE (data units), normalised jerk of the generated mean, CR (fraction)."""
+
+    index: int
+    name: str
+    gre: float
+    jerk: float
+    coverage: float
+
+
+@dataclass(frozen=True)
+class MethodReport:
+    """Leave-one-out summary of one generator: means and standard deviations over folds."""
+
+    method: str
+    folds: list[FoldResult]
+
+    def _values(self, key: str) -> np.ndarray:
+        return np.array([getattr(f, key) for f in self.folds], dtype=float)
+
+    @property
+    def gre(self) -> float:
+        return float(np.mean(self._values("gre")))
+
+    @property
+    def jerk(self) -> float:
+        return float(np.mean(self._values("jerk")))
+
+    @property
+    def coverage(self) -> float:
+        """Mean CR over folds (NaN for a generator without uncertainty)."""
+        v = self._values("coverage")
+        return float(np.mean(v)) if np.all(np.isfinite(v)) else math.nan
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"method": self.method, "gre": self.gre, "jerk": self.jerk, "coverage": jsonable(self.coverage),
+                "gre_std": float(np.std(self._values("gre"))),
+                "coverage_std": jsonable(np.std(self._values("coverage"))),
+                "folds": [jsonable(vars(f)) for f in self.folds]}
+
+
+@dataclass(frozen=True)
+class LeaveOneOutReport:
+    """Leave-one-out comparison of generators on one dataset (Sec 3.11).
+
+    Attributes
+    ----------
+    methods : dict[str, MethodReport]
+    n_phases : int
+    mode : str                 "shared" (one segmentation fixes all boundaries) or "refit".
+    k : float                  band half-width in σ for CR (2 by default).
+    boundaries : list of ndarray    the boundaries the held-out demonstrations were read with.
+    """
+
+    methods: dict[str, MethodReport]
+    n_phases: int
+    mode: str
+    k: float
+    boundaries: list[np.ndarray] = field(repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"n_phases": self.n_phases, "mode": self.mode, "k": self.k,
+                "methods": {k: v.to_dict() for k, v in self.methods.items()}}
+
+    def table(self) -> str:
+        """A plain-text table: method, GRE, jerk, CR."""
+        lines = [f"{'method':8s} {'GRE':>12s} {'jerk':>12s} {'CR':>8s}"]
+        for name, rep in self.methods.items():
+            cr = "—" if not math.isfinite(rep.coverage) else f"{100 * rep.coverage:7.2f}%"
+            lines.append(f"{name:8s} {rep.gre:12.5g} {rep.jerk:12.5g} {cr:>8s}")
+        return "\n".join(lines)
+
+
+def _evaluate_fold(
+    model: Any, durations: np.ndarray, held: np.ndarray, bnd: np.ndarray, dt: float, k: float
+) -> tuple[float, float, float]:
+    phase, s = semantic_time(held.shape[0], bnd)
+    pred = model.generate(phase, s, durations)
+    gre = reconstruction_error(held, pred.mean)
+    t, gp, gs = time_grid(durations, dt)
+    jerk = normalised_jerk(model.generate(gp, gs, durations).mean, dt)
+    std = np.sqrt(np.clip(np.diagonal(pred.covariance, axis1=1, axis2=2), 0.0, None))
+    cr = coverage_rate(held, pred.mean, std, k=k, segments=phase) if np.any(std > 0) else math.nan
+    return gre, jerk, cr
+
+
+def leave_one_out(
+    demos: Sequence[Demonstration] | Sequence[PreparedDemonstration],
+    methods: Sequence[str] = ("linear", "dmp", "gmr", "promp"),
+    *,
+    n_phases: int | str = "auto",
+    segmentation: Any = None,
+    mode: str = "shared",
+    learn_weights: bool = False,
+    random_state: int = 0,
+    k: float = 2.0,
+    primitive_options: Mapping[str, Mapping[str, Any]] | None = None,
+    executor: Any = None,
+    progress: Callable[..., Any] | None = None,
+    **options: Any,
+) -> LeaveOneOutReport:
+    """Leave-one-demonstration-out GRE, jerk and CR of several generators (Sec 3.3, 3.11).
+
+    Parameters
+    ----------
+    demos : sequence of Demonstration or PreparedDemonstration (M ≥ 3)
+    methods : sequence of str
+        Any of "linear", "dmp", "gmr", "promp".
+    n_phases : int or "auto"
+    segmentation : core.segmentation.Segmentation, optional
+        The shared segmentation (computed here when None).
+    mode : {"shared", "refit"}
+        "shared": the boundaries of one segmentation of all M demonstrations are used for every fold and method
+        (the Sec 3.4 fairness control).  "refit": per fold the whole skill is re-learned on M − 1 demonstrations
+        (same N) and the held-out one is re-aligned with :meth:`Skill.align`.
+    learn_weights : bool
+        Calibrate w in the segmentation(s).
+    k : float
+        Band half-width in σ for CR.
+    primitive_options : mapping of method → options, optional
+    **options
+        Passed to :func:`core.segmentation.segment`.
+
+    Returns
+    -------
+    LeaveOneOutReport
+    """
+    from core.segmentation import segment
+
+    if mode not in ("shared", "refit"):
+        raise ConfigurationError(f"mode must be 'shared' or 'refit', got {mode!r}")
+    unknown = [m for m in methods if m != "linear" and m not in PRIMITIVES]
+    if unknown:
+        raise ConfigurationError(f"unknown methods {unknown}; use 'linear', 'dmp', 'gmr', 'promp'")
+    seg = segmentation
+    if seg is None:
+        seg = segment(demos, n_phases, learn_weights=learn_weights, random_state=random_state, executor=executor,
+                      progress=progress, **options)
+    prepared = seg.inputs.demos
+    m = len(prepared)
+    if m < 3:
+        raise DemonstrationError(f"leave-one-out needs at least 3 demonstrations, got {m}")
+    dt = seg.inputs.dt
+    positions = [d.positions for d in prepared]
+    shared = [np.asarray(b, dtype=np.int64) for b in seg.boundaries]
+    p_opts = {name: dict((primitive_options or {}).get(name, {})) for name in methods}
+    folds: dict[str, list[FoldResult]] = {name: [] for name in methods}
+    used: list[np.ndarray] = []
+    for i in range(m):
+        train = [j for j in range(m) if j != i]
+        if mode == "shared":
+            tr_pos = [positions[j] for j in train]
+            tr_bnd = [shared[j] for j in train]
+            held_bnd = shared[i]
+        else:
+            sub = segment([prepared[j] for j in train], seg.n_phases, learn_weights=learn_weights,
+                          random_state=random_state, executor=executor, **options)
+            skill = learn_skill([prepared[j] for j in train], primitive="promp", segmentation=sub,
+                                random_state=random_state)
+            held_bnd = skill.align(prepared[i])
+            tr_pos = [d.positions for d in sub.inputs.demos]
+            tr_bnd = [np.asarray(b, dtype=np.int64) for b in sub.boundaries]
+        used.append(held_bnd)
+        durations = duration_statistics([p.shape[0] for p in tr_pos], tr_bnd, dt).mean
+        gmr_cache: StitchedGMR | None = None
+        for name in sorted(methods, key=lambda n: n == "dmp"):  # GMR before DMP: the DMP starts from its mean
+            if name == "dmp" and gmr_cache is not None and "gmr_options" not in p_opts[name]:
+                dmp_opts = dict(p_opts[name])
+                dmp_opts.setdefault("random_state", random_state)
+                model: Any = StitchedDMP(**dmp_opts).fit(tr_pos, tr_bnd, durations, gmr=gmr_cache)
+            else:
+                model = fit_primitive(name, tr_pos, tr_bnd, durations, random_state=random_state, **p_opts[name])
+            if name == "gmr" and not p_opts[name]:
+                gmr_cache = model
+            gre, jerk, cr = _evaluate_fold(model, durations, positions[i], held_bnd, dt, k)
+            folds[name].append(FoldResult(i, prepared[i].name, gre, jerk, cr))
+            if progress is not None:
+                progress("loo", fold=i, method=name, gre=gre, coverage=cr)
+    return LeaveOneOutReport(
+        methods={name: MethodReport(name, folds[name]) for name in methods},
+        n_phases=int(seg.n_phases), mode=mode, k=float(k), boundaries=used,
+    )
+
+
+# ====================================================================================================== orientation
+@dataclass(frozen=True)
+class OrientationLeaveOneOut:
+    """Leave-one-out fidelity of the orientation model.
+
+    Attributes
+    ----------
+    kind : str                  "promp" or "gmr".
+    k : float                   band half-width in σ for CR.
+    n_phases : int
+    folds : list of dict        per held-out demonstration: index, name, rmse_deg (angular RMSE of the body-frame
+                                deviation, degrees), coverage (CR of |δ_i| ≤ k σ_i, per axis, segment-weighted).
+    """
+
+    kind: str
+    k: float
+    n_phases: int
+    folds: list[dict[str, Any]]
+
+    @property
+    def coverage(self) -> float:
+        return float(np.mean([f["coverage"] for f in self.folds]))
+
+    @property
+    def rmse_deg(self) -> float:
+        return float(np.mean([f["rmse_deg"] for f in self.folds]))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "k": self.k, "n_phases": self.n_phases, "coverage": self.coverage,
+                "rmse_deg": self.rmse_deg, "folds": jsonable(self.folds)}
+
+
+def orientation_leave_one_out(
+    demos: Sequence[Demonstration] | Sequence[PreparedDemonstration],
+    *,
+    kind: str = "promp",
+    n_phases: int | str = "auto",
+    segmentation: Any = None,
+    learn_weights: bool = False,
+    random_state: int = 0,
+    k: float = 2.0,
+    orientation_options: Mapping[str, Any] | None = None,
+    **options: Any,
+) -> OrientationLeaveOneOut:
+    """Leave-one-demonstration-out angular RMSE and 2σ coverage of the orientation model (shared boundaries).
+
+    Parameters
+    ----------
+    demos : sequence of Demonstration or PreparedDemonstration with orientations (M ≥ 3)
+    kind : {"promp", "gmr"}
+    n_phases, segmentation, learn_weights, random_state, **options
+        As for :func:`leave_one_out` (one segmentation of all M fixes every fold's boundaries).
+    k : float
+        Band half-width in σ.
+    orientation_options : mapping, optional
+        Options of :class:`~core.primitives.orientation.PhaseOrientationModel`.
+    """
+    from core.segmentation import segment
+
+    seg = segmentation
+    if seg is None:
+        seg = segment(demos, n_phases, learn_weights=learn_weights, random_state=random_state, **options)
+    prepared = seg.inputs.demos
+    m = len(prepared)
+    if m < 3:
+        raise DemonstrationError(f"leave-one-out needs at least 3 demonstrations, got {m}")
+    if any(d.orientations is None for d in prepared):
+        raise DemonstrationError("orientation leave-one-out needs demonstrations with orientations")
+    quats = [np.asarray(d.orientations) for d in prepared]
+    bnd = [np.asarray(b, dtype=np.int64) for b in seg.boundaries]
+    folds = []
+    for i in range(m):
+        train = [j for j in range(m) if j != i]
+        durations = duration_statistics([prepared[j].n_samples for j in train], [bnd[j] for j in train],
+                                        seg.inputs.dt).mean
+        model = PhaseOrientationModel(kind, random_state=random_state, **dict(orientation_options or {}))
+        model.fit([quats[j] for j in train], [bnd[j] for j in train], durations)
+        phase, s = semantic_time(quats[i].shape[0], bnd[i])
+        pred = model.generate(phase, s, durations)
+        delta = relative_rotvec(pred.quaternions, quats[i])  # body-frame deviation of the held-out orientation
+        std = np.sqrt(np.clip(np.diagonal(pred.covariance, axis1=1, axis2=2), 0.0, None))
+        folds.append({"index": i, "name": prepared[i].name,
+                      "rmse_deg": float(np.degrees(np.sqrt(np.mean(np.sum(delta**2, axis=1))))),
+                      "coverage": coverage_rate(delta, np.zeros_like(delta), std, k=k, segments=phase)})
+    return OrientationLeaveOneOut(kind=kind, k=float(k), n_phases=int(seg.n_phases), folds=folds)
