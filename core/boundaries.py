@@ -1,94 +1,39 @@
-"""Boundary instants after the joint alignment: a local change-point refinement and the covered-fraction rule.
+"""Boundary instants after the joint alignment: the covered-fraction rule (the documented instant) and onsets.
 
-Not in the paper; the HSMM's Viterbi boundaries (Sec 2.3.3) are where one phase's Gaussian stops explaining the
-samples better than the next one's, which is neither a precise nor a documented instant.  Two steps make it one:
+Not in the paper.  The HSMM's Viterbi boundaries (Sec 2.3.3) are where one phase's Gaussian stops explaining the
+samples better than the next one's — not a documented instant of the motion.  :func:`transport_instants` makes the
+boundary between a stationary phase (still or working in place) and a transport one:
 
-1. :func:`refine_change_points` — each boundary moves to the single change point of the observations that
-   minimises the two-piece within-segment squared deviation (the L2 change-point cost of Truong et al. 2020) inside
-   a window around it, bounded by the midpoints to its neighbours.  It assumes nothing about motion shapes; it
-   places the boundary where the *distribution* of o_t changes most, at the resolution of the raw samples (the
-   HSMM may have run decimated).
-2. :func:`transport_instants` — the documented instant of a boundary between a stationary phase (still or
-   working in place) and a transport.  Phase k is a *transport* when the median positions c_{k−1}, c_{k+1} of its
-   neighbours are far apart compared with how much each neighbour moves about its own median (‖c_{k+1} − c_{k−1}‖
-   > 4 max(r_{k−1}, r_{k+1}), r = median distance to the median) and phase k itself spreads more than twice as
-   much as either neighbour.  Its covered fraction is λ(t) = (p(t) − c_{k−1})·(c_{k+1} − c_{k−1}) / ‖c_{k+1} −
-   c_{k−1}‖², and
+- phase k is a *transport* when the median positions c_{k−1}, c_{k+1} of its neighbours are far apart compared
+  with how much each neighbour moves about its own median (‖c_{k+1} − c_{k−1}‖ > 4 max(r_{k−1}, r_{k+1}),
+  r = median distance to the median) and phase k itself spreads more than twice as much as either neighbour;
+- its covered fraction is λ(t) = (p(t) − c_{k−1})·(c_{k+1} − c_{k−1}) / ‖c_{k+1} − c_{k−1}‖²;
+- the **boundary** into the transport is the first sample at which λ ≥ ``settle`` (2 %) for good (after the
+  last crossing before the transport's half-way sample), the boundary out of it the first sample at which
+  λ > 1 − ``settle``;
+- the **onset** (the other instant) is where λ leaves the stationary neighbour's own fluctuation (3 standard
+  deviations of λ over the neighbour's quarter next to the boundary, at most ``settle``): the earliest sample at
+  which the motion shows above the noise; symmetrically the arrival.
 
-   - the **boundary** into the transport is the first sample at which λ ≥ ``settle`` (2 %) for good (the last
-     crossing before the transport's half-way sample), the boundary out of it the first sample at which
-     λ > 1 − ``settle``;
-   - the **onset** (the other instant) is where λ leaves the stationary neighbour's own fluctuation
-     (3 standard deviations of λ over the neighbour's quarter next to the boundary, at most ``settle``): the
-     earliest sample at which the motion is visible above the noise.
+Every other boundary (between two stationary phases, a channel-only change, two transports) keeps its Viterbi
+instant for both.  The rule reads positions only, so it holds for any velocity profile.
 
-   Every other boundary (between two stationary phases, a channel-only change, two transports) keeps its refined
-   change point as both instants.
-
-Why 2 % (``SETTLE``): a boundary must be a definite instant of the motion for every velocity profile.  The
+Why 2 % (``SETTLE``): a boundary must be a definite instant of the motion whatever the velocity profile.  The
 mathematical onset (0 %) of a smooth move is invisible (a minimum-jerk move has covered 0.1 % of its way 5 % of
-its duration after it started), the instant of peak speed depends on the profile; "has covered 2 % of its way"
-is measurable from positions for any profile and sits 0–0.3 s after the onset.  ``benchmarks.domains.phased``
-records both instants as ground truth, and every report scores both.
+its duration after it started) and the instant of peak speed depends on the profile; "has covered 2 % of its way"
+is measurable from positions for every profile and sits 0–0.3 s after the onset.  ``benchmarks.domains.phased``
+records both instants as ground truth, and the reports score both.  A local L2 change-point search around each
+Viterbi boundary (±0.6 s) was tried before this rule and dropped: on the dev seeds it moved boundaries away from
+both instants (mean F1@2 % 0.997 with it, 0.999 without).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
 
-__all__ = ["SETTLE", "refine_change_points", "transport_instants"]
+__all__ = ["SETTLE", "transport_instants", "boundary_instants"]
 
 SETTLE = 0.02
-
-
-def _cumulative(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    c1 = np.concatenate([np.zeros((1, X.shape[1])), np.cumsum(X, axis=0)])
-    c2 = np.concatenate([[0.0], np.cumsum(np.sum(X * X, axis=1))])
-    return c1, c2
-
-
-def _piece_cost(c1: np.ndarray, c2: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Σ ‖x_t − mean‖² over t ∈ [a, b) for arrays of piece ends (vectorised)."""
-    s = c1[b] - c1[a]
-    return (c2[b] - c2[a]) - np.sum(s * s, axis=-1) / np.maximum(b - a, 1)
-
-
-def refine_change_points(observations: np.ndarray, boundaries: np.ndarray, window: int) -> np.ndarray:
-    """Move every boundary to the best single L2 change point within ±``window`` samples (module docstring).
-
-    Parameters
-    ----------
-    observations : ndarray (T, k)
-        The demonstration's observations o_t (standardised).
-    boundaries : ndarray (K,) int
-        Increasing boundaries (first samples of phases 2..K+1).
-    window : int
-        Half-width of the search window in samples; each boundary also stays between the midpoints to its
-        neighbours (so the order is kept).
-
-    Returns
-    -------
-    ndarray (K,) int, non-decreasing.
-    """
-    X = np.asarray(observations, dtype=float)
-    b = np.asarray(boundaries, dtype=np.int64)
-    n = X.shape[0]
-    if b.size == 0 or X.shape[1] == 0:
-        return b.copy()
-    c1, c2 = _cumulative(X)
-    edges = np.concatenate([[0], b, [n]])
-    out = b.copy()
-    for k in range(b.size):
-        lo = max((edges[k] + edges[k + 1]) // 2, int(b[k]) - window)
-        hi = min((edges[k + 1] + edges[k + 2]) // 2, int(b[k]) + window)
-        cand = np.arange(lo + 1, hi)
-        if cand.size == 0:
-            continue
-        cost = _piece_cost(c1, c2, np.full(cand.size, lo), cand) + _piece_cost(c1, c2, cand, np.full(cand.size, hi))
-        out[k] = cand[int(np.argmin(cost))]
-    return np.maximum.accumulate(out)
 
 
 def transport_instants(
@@ -153,18 +98,9 @@ def transport_instants(
     return np.maximum.accumulate(out), np.maximum.accumulate(ons)
 
 
-def refine_all(
-    observations: Sequence[np.ndarray],
-    positions: Sequence[np.ndarray],
-    boundaries: Sequence[np.ndarray],
-    window: int,
-    *,
-    settle: float = SETTLE,
-) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """:func:`refine_change_points` then :func:`transport_instants` for every demonstration."""
-    settled, onsets = [], []
-    for X, P, b in zip(observations, positions, boundaries):
-        s, o = transport_instants(P, refine_change_points(X, b, window), settle=settle)
-        settled.append(s)
-        onsets.append(o)
-    return settled, onsets
+def boundary_instants(
+    positions: np.ndarray, boundaries: np.ndarray, *, settle: float = SETTLE
+) -> tuple[np.ndarray, np.ndarray]:
+    """Viterbi boundaries → (boundaries, onsets) of one demonstration (alias of :func:`transport_instants`, the
+    one entry point :mod:`core.segmentation` and :meth:`core.skill.Skill.align` call)."""
+    return transport_instants(positions, boundaries, settle=settle)

@@ -84,7 +84,7 @@ import numpy as np
 from scipy.ndimage import uniform_filter1d
 
 from core import onsets
-from core.boundaries import refine_all
+from core.boundaries import boundary_instants
 from core.demos import Demonstration, PreparedDemonstration, prepare
 from core.errors import ConfigurationError, DemonstrationError
 from core.features import FeatureStreams, fuse, kinematic_features, validate_weights
@@ -112,16 +112,17 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-OBSERVATION_PARTS = ("positions", "velocity", "motion", "features", "speed", "saliency", "channels")
+OBSERVATION_PARTS = ("positions", "motion", "velocity", "features", "speed", "saliency", "channels")
 DEFAULT_OBSERVATION: tuple[str, ...] = ("motion", "velocity", "channels")
 EQUAL_WEIGHTS = np.full(4, 0.25)
 KEYFRAME_INITS = ("equal-split", "least-squares", "change-points")
 MOTION_WINDOW_S = 0.25
-REFINE_WINDOW_S = 0.6
 _GRID_POINTS = 300
 
 
-def motion_columns(positions: np.ndarray, velocity: np.ndarray, dt: float, window_s: float = MOTION_WINDOW_S) -> np.ndarray:
+def motion_columns(
+    positions: np.ndarray, velocity: np.ndarray, dt: float, window_s: float = MOTION_WINDOW_S
+) -> np.ndarray:
     """The ``"motion"`` observation part, (T, 3): log speed, path rate and net rate over a ±``window_s`` window.
 
     log(‖v‖ + 1 mm/s) separates holding from moving on a scale where slow and fast moves look alike; the mean
@@ -629,8 +630,8 @@ def segment(
         ``boundaries`` are then the refined ones, ``alignment.boundaries`` stay the Viterbi ones).  Off by default:
         it helps on dwell-and-move demonstrations and can hurt on continuous ones (evidence in core/onsets.py).
     refine_boundaries : bool
-        Turn the Viterbi boundaries into the documented instants of :mod:`core.boundaries` (local change point,
-        then the covered-fraction rule at transports; on by default).  Off: ``boundaries`` and ``onsets`` are the
+        Turn the Viterbi boundaries into the documented instants of :mod:`core.boundaries` (the covered-fraction
+        rule at transports; on by default).  Off: ``boundaries`` and ``onsets`` are the
         Viterbi boundaries.
     **hsmm_options
         Keyword arguments of :class:`core.hsmm.HSMM`.
@@ -705,13 +706,10 @@ def segment(
     model = alignment.model
     boundaries, onset_instants = alignment.boundaries, alignment.boundaries
     if refine_boundaries:
-        window = max(2, int(round(REFINE_WINDOW_S / inputs.dt)))
-        observations = inputs.observations(w)
-        boundaries, onset_instants = refine_all(
-            observations, [d.positions for d in inputs.demos], alignment.boundaries, window
-        )
-    if refine_onsets:
-        boundaries = refined_onsets(inputs.demos, boundaries)
+        pairs = [boundary_instants(d.positions, b) for d, b in zip(inputs.demos, alignment.boundaries)]
+        boundaries, onset_instants = [p[0] for p in pairs], [p[1] for p in pairs]
+    if refine_onsets:  # the older, opt-in rule: replaces the covered-fraction instants
+        boundaries = refined_onsets(inputs.demos, alignment.boundaries)
         onset_instants = boundaries
     return Segmentation(
         n_phases=n_star,

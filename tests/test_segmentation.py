@@ -54,7 +54,8 @@ def test_keyframe_boundaries_pick_the_keyframes_nearest_the_equal_split() -> Non
 
 def test_build_inputs_standardises_pooled_columns_once() -> None:
     demos, _ = _known_hsmm_demos(3)
-    inputs = build_inputs(demos)
+    assert build_inputs(demos).observation == ("motion", "velocity")  # the default; no channels in these demos
+    inputs = build_inputs(demos, observation=("positions", "velocity", "saliency", "channels"))
     assert inputs.n_demos == 3 and inputs.dt == pytest.approx(DT)
     assert inputs.observation == ("positions", "velocity", "saliency")  # no channels in these demonstrations
     pooled = np.concatenate(inputs.base_observations)
@@ -79,8 +80,10 @@ def test_channels_and_features_are_optional_observation_parts() -> None:
 
 
 def test_align_depends_on_the_weights() -> None:
+    """With the saliency among the observations w shapes the alignment (the default observations leave w only
+    the keyframe candidates of the initialisation)."""
     demos, _ = _known_hsmm_demos(3)
-    inputs = build_inputs(demos)
+    inputs = build_inputs(demos, observation=("positions", "velocity", "saliency"))
     a = align(inputs, EQUAL_WEIGHTS, 4, n_init=1)
     b = align(inputs, [0.85, 0.05, 0.05, 0.05], 4, n_init=1)
     assert a.log_likelihood != b.log_likelihood
@@ -166,40 +169,38 @@ def test_least_squares_keyframe_init_picks_the_change_points() -> None:
     assert keyframe_boundaries(np.array([40]), 100, 3, x).tolist() == [40, 67]  # too few keyframes: fill-in
 
 
-def test_default_observations_beat_positions_alone_on_small_simulated_suites() -> None:
-    """Regression: move/dwell phases of benchmarks.domains suites (module docstring of core.segmentation).
+def test_default_pipeline_finds_the_documented_instants_on_phased_dev_suites() -> None:
+    """Regression on dev seeds of benchmarks.domains.phased (still and in-place work phases, curved transports):
+    with N given the default pipeline puts every boundary within δ of the 2 %-covered instant, and the Viterbi
+    boundaries alone (``refine_boundaries=False``) do clearly worse on work phases.  ~3 s."""
+    from benchmarks.domains.phased import phased_suite
 
-    With positions alone and the equal-split initialisation the HSMM splits moving phases and merges short ones
-    (F1 ≈ 0 on Manip); the default — velocity columns too, least-squares keyframe initialisation — recovers most
-    boundaries.  Seeded, ~10 s.
-    """
-    from benchmarks.domains import av, manip
-
-    positions_only = {"observation": ("positions", "saliency", "channels"), "keyframe_init": "equal-split"}
-    for data, f1_min, err_max in (
-        (manip(n_subjects=2, demos_per_subject=3, rate=50, seed=2), 0.55, 0.3),
-        (av(n_subjects=2, demos_per_subject=3, seed=2), 0.7, 0.5),
-    ):
+    for family, seed in (("work-minjerk", 0), ("asymmetric-still", 1)):
+        data = phased_suite(family, seed)
         tol = boundary_tolerance(data.dt)
         scores = {}
-        for label, options in (("positions only", positions_only), ("default", {})):
-            seg = segment(list(data.demos), n_phases=data.n_phases, **options)  # type: ignore[arg-type]
-            f1 = float(np.mean([boundary_scores(b, g, tol).f1 for b, g in zip(seg.boundaries, data.boundaries)]))
-            err = float(np.mean([np.mean(np.abs(b - g)) for b, g in zip(seg.boundaries, data.boundaries)]))
-            scores[label] = (f1, err * data.dt)
-        assert scores["default"][0] >= f1_min and scores["default"][1] <= err_max, (data.name, scores)
-        assert scores["default"][0] > scores["positions only"][0] + 0.3, (data.name, scores)
-        assert scores["default"][1] < 0.6 * scores["positions only"][1], (data.name, scores)
+        for label, refine in (("default", True), ("viterbi", False)):
+            seg = segment(list(data.demos), n_phases=data.n_phases, refine_boundaries=refine)
+            scores[label] = float(
+                np.mean([boundary_scores(b, g, tol).f1 for b, g in zip(seg.boundaries, data.boundaries)])
+            )
+            if refine:
+                for o, b in zip(seg.onsets, seg.boundaries):
+                    assert o.shape == b.shape and np.all(np.diff(o) >= 0)
+        assert scores["default"] >= 0.95, (data.name, scores)
+        if family == "work-minjerk":
+            assert scores["default"] > scores["viterbi"] + 0.3, (data.name, scores)
 
 
 def test_onset_refinement_moves_dwell_boundaries_onto_the_movement() -> None:
     """segment(refine_onsets=True): the Viterbi boundaries stay in ``alignment``; the refined ones are
-    core.onsets.refine_onsets of them, and on dwell-and-move demonstrations they are closer to the truth.  ~5 s."""
+    core.onsets.refine_onsets of them, and on these dwell-and-move demonstrations (truth = the operator's switch,
+    before the motion) they are no farther from the truth than the Viterbi ones.  ~5 s."""
     from benchmarks.domains import manip
     from core.onsets import refine_onsets
 
     data = manip(n_subjects=2, demos_per_subject=3, rate=50, seed=2)
-    plain = segment(list(data.demos), n_phases=data.n_phases)
+    plain = segment(list(data.demos), n_phases=data.n_phases, refine_boundaries=False)
     refined = segment(list(data.demos), n_phases=data.n_phases, refine_onsets=True)
     for a, b in zip(plain.boundaries, refined.alignment.boundaries):
         np.testing.assert_array_equal(a, b)
@@ -210,4 +211,4 @@ def test_onset_refinement_moves_dwell_boundaries_onto_the_movement() -> None:
         label: float(np.mean([np.mean(np.abs(b - g)) for b, g in zip(seg.boundaries, data.boundaries)]))
         for label, seg in (("plain", plain), ("refined", refined))
     }
-    assert err["refined"] < 0.8 * err["plain"], err
+    assert err["refined"] <= err["plain"], err

@@ -39,7 +39,9 @@ def synthetic_demos(m: int = 8, n_samples: int = 240, n_phases: int = 3, seed: i
 def segmentation():  # type: ignore[no-untyped-def]
     from core.segmentation import segment
 
-    return segment(synthetic_demos(), 3, random_state=SEED, n_init=1)
+    # continuous moves through waypoints, no dwells: the phases differ by place, so positions + velocity (the
+    # default observations read motion regimes and would split the moves at their speed ramps)
+    return segment(synthetic_demos(), 3, random_state=SEED, n_init=1, observation=("positions", "velocity"))
 
 
 @pytest.fixture(scope="module", params=["promp", "gmr", "dmp"])
