@@ -105,11 +105,11 @@ def _ros2_with(tmp_path: Path, build) -> Path:  # type: ignore[no-untyped-def]
     return path
 
 
-def _pose(ts, stamp_ns: int, q=(0.0, 0.0, 0.0, 1.0)):  # type: ignore[no-untyped-def]
+def _pose(ts, stamp_ns: int, q=(0.0, 0.0, 0.0, 1.0), frame: str = "w", x: float = 1.0):  # type: ignore[no-untyped-def]
     t = ts.types
     header = t["std_msgs/msg/Header"](
-        stamp=t["builtin_interfaces/msg/Time"](sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9), frame_id="w")
-    pose = t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=1.0, y=2.0, z=3.0),
+        stamp=t["builtin_interfaces/msg/Time"](sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9), frame_id=frame)
+    pose = t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=x, y=2.0, z=3.0),
                                        orientation=t["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]))
     return ts.serialize_cdr(t["geometry_msgs/msg/PoseStamped"](header=header, pose=pose),
                             "geometry_msgs/msg/PoseStamped")
@@ -153,6 +153,31 @@ def test_bag_stamps_going_back_and_zero_quaternion(tmp_path: Path) -> None:
     (tmp_path / "bad").rename(tmp_path / "bad0")
     with pytest.raises(DemonstrationError, match="bad:/pose: orientations: the quaternion at sample 2 has norm 0"):
         load_demonstrations(_ros2_with(tmp_path, zero))
+
+
+def test_vectorised_decoding_matches_rosbags_and_falls_back_when_the_layout_changes(tmp_path: Path) -> None:
+    from rosbags.highlevel import AnyReader
+
+    from core.io.rosbag import _decode_fixed, _Series
+
+    def write(frames):  # type: ignore[no-untyped-def]
+        def build(w, ts):  # type: ignore[no-untyped-def]
+            c = w.add_connection("/pose", "geometry_msgs/msg/PoseStamped", typestore=ts)
+            for k, f in enumerate(frames):
+                w.write(c, T0_NS + k, _pose(ts, T0_NS + k * 10**7, frame=f, x=0.1 * k))
+        return build
+
+    same = _ros2_with(tmp_path, write(["base_link"] * 20)).rename(tmp_path / "same")
+    varying = _ros2_with(tmp_path, write(["a" * (1 + k % 5) for k in range(20)]))  # frame id length changes
+    for bag, fast in ((same, True), (varying, False)):
+        with AnyReader([bag]) as reader:
+            conn = reader.connections[0]
+            series = _Series("/pose", conn.msgtype)
+            series.raws = [bytes(raw) for _, _, raw in reader.messages()]
+            assert _decode_fixed(series, lambda raw, c=conn: reader.deserialize(raw, c.msgtype)) is fast
+        got = load_demonstrations(bag)[0]
+        np.testing.assert_array_equal(got.positions[:, 0], 0.1 * np.arange(20))
+        np.testing.assert_allclose(got.timestamps, np.arange(20) * 0.01, rtol=0, atol=1e-15)
 
 
 def test_tf_needs_frame_and_several_pose_topics_need_topic(tmp_path: Path, demos: list[Demo]) -> None:

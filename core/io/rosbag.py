@@ -21,6 +21,11 @@ Extra channels (``channels={"wrench": "/ft_sensor"}``) come from ``geometry_msgs
 torque x y z), ``sensor_msgs/JointState`` (joint positions) or ``geometry_msgs/Vector3Stamped`` topics and are
 interpolated linearly onto the pose stamps (:func:`core.io.base.align_channel`).
 
+ROS 2 topics of the fixed-layout types PoseStamped, WrenchStamped and Vector3Stamped are decoded in one vectorised
+pass over their raw CDR bytes (:func:`_decode_fixed`, checked against ``rosbags`` on three messages, falling back to
+``rosbags`` message by message when a frame id changes length or a check fails); everything else goes through
+``rosbags``' deserialiser.
+
 Times are the messages' header stamps (integer nanoseconds, made relative to the first pose stamp before the
 conversion to seconds, so no precision is lost), which must be strictly increasing per topic.  One bag gives one
 recording, or ``len(cuts) + 1`` recordings when it is cut at ``cuts`` (seconds after the first pose stamp).
@@ -72,7 +77,7 @@ def _bag_path(path: Path) -> Path:
 
 
 class _Series:
-    """Stamps (ns) and rows collected from one topic."""
+    """Stamps (ns) and rows collected from one topic (message by message, or raw for :func:`_decode_fixed`)."""
 
     def __init__(self, topic: str, msgtype: str) -> None:
         self.topic, self.msgtype = topic, msgtype
@@ -80,9 +85,76 @@ class _Series:
         self.rows: list[Sequence[float] | np.ndarray] = []
         self.quats: list[Sequence[float]] = []
         self.names: list[str] | None = None
+        self.raws: list[bytes] = []
+        self.stamp_arr = np.zeros(0, dtype=np.int64)
+        self.row_arr = np.zeros((0, 0))
+        self.quat_arr: np.ndarray | None = None
+
+    def finish(self) -> None:
+        """Arrays from the collected lists (unless :func:`_decode_fixed` already set them)."""
+        if self.raws:
+            return
+        self.stamp_arr = np.asarray(self.stamps, dtype=np.int64)
+        self.row_arr = np.asarray(self.rows, dtype=float)
+        self.quat_arr = np.asarray(self.quats, dtype=float) if self.quats else None
 
     def times(self, t0: int) -> np.ndarray:
-        return (np.asarray(self.stamps, dtype=np.int64) - t0).astype(float) * 1e-9
+        return (self.stamp_arr - t0).astype(float) * 1e-9
+
+
+#: ROS 2 message types of fixed layout after the header — number of float64 fields — for :func:`_decode_fixed`.
+_FIXED_CDR = {"geometry_msgs/PoseStamped": 7, "geometry_msgs/WrenchStamped": 6, "geometry_msgs/Vector3Stamped": 3}
+
+
+def _decode_fixed(series: _Series, decode_one: Any) -> bool:
+    """Vectorised decoding of a topic of a :data:`_FIXED_CDR` type from its raw little-endian CDR messages.
+
+    Layout after the 4-byte encapsulation header: ``stamp.sec`` int32, ``stamp.nanosec`` uint32, ``frame_id``
+    (uint32 length L incl. NUL, L bytes), padding to 8 bytes, then the float64 fields in message order.  Used only
+    when every message has the same length, encapsulation and L; the first, middle and last messages are decoded by
+    ``rosbags`` too and must agree exactly.  Returns False (nothing set) when any check fails, so the caller falls
+    back to decoding message by message.
+    """
+    n_float = _FIXED_CDR[_plain(series.msgtype)]
+    raws = series.raws
+    size = len(raws[0])
+    if any(len(r) != size for r in raws) or size < 16:
+        return False
+    buf = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(len(raws), size)
+    if not (np.all(buf[:, 0] == 0) and np.all(buf[:, 1] == 1)):  # CDR little endian
+        return False
+    lengths = buf[:, 12:16].copy().view("<u4").ravel()
+    if not np.all(lengths == lengths[0]):
+        return False
+    start = 4 + 8 * ((12 + int(lengths[0]) + 7) // 8)
+    if start + 8 * n_float > size or size - (start + 8 * n_float) > 3:
+        return False
+    sec = buf[:, 4:8].copy().view("<i4").ravel().astype(np.int64)
+    nsec = buf[:, 8:12].copy().view("<u4").ravel().astype(np.int64)
+    values = buf[:, start : start + 8 * n_float].copy().view("<f8").reshape(len(raws), n_float)
+    stamps = sec * 1_000_000_000 + nsec
+    kind = _plain(series.msgtype)
+    for i in sorted({0, len(raws) // 2, len(raws) - 1}):
+        msg = decode_one(raws[i])
+        if _stamp_ns(msg.header) != int(stamps[i]) or not np.array_equal(_fixed_values(kind, msg), values[i]):
+            return False
+    series.stamp_arr = stamps
+    if kind == "geometry_msgs/PoseStamped":
+        series.row_arr, series.quat_arr = values[:, :3].copy(), values[:, 3:].copy()
+    else:
+        series.row_arr, series.quat_arr = values, None
+    return True
+
+
+def _fixed_values(kind: str, msg: Any) -> np.ndarray:
+    if kind == "geometry_msgs/PoseStamped":
+        p, q = msg.pose.position, msg.pose.orientation
+        return np.array([p.x, p.y, p.z, q.x, q.y, q.z, q.w])
+    if kind == "geometry_msgs/WrenchStamped":
+        f, t = msg.wrench.force, msg.wrench.torque
+        return np.array([f.x, f.y, f.z, t.x, t.y, t.z])
+    v = msg.vector
+    return np.array([v.x, v.y, v.z])
 
 
 def _pose_rows(series: _Series, msg: Any, frame: str | None) -> None:
@@ -238,35 +310,58 @@ def read_rosbag(
         for s in chans.values():
             by_topic.setdefault(s.topic, []).append(s)
         conns = [c for c in reader_ctx.connections if c.topic in by_topic]
-        for conn, _, raw in reader_ctx.messages(connections=conns):
+        # ROS 2 topics of a fixed layout are collected raw and decoded in one go (checked against rosbags).
+        raw_topics = {t for t, group in by_topic.items()
+                      if reader_ctx.is2 and len(group) == 1 and _plain(available[t]) in _FIXED_CDR}
+
+        def decode(raw: bytes, conn: Any) -> Any:
             try:
-                msg = reader_ctx.deserialize(raw, conn.msgtype)
+                return reader_ctx.deserialize(raw, conn.msgtype)
             except AnyReaderError as exc:
                 raise DemonstrationError(f"{label}: topic {conn.topic}: cannot decode a message ({exc})") from None
+
+        for conn, _, raw in reader_ctx.messages(connections=conns):
+            if conn.topic in raw_topics:
+                by_topic[conn.topic][0].raws.append(bytes(raw))
+                continue
+            msg = decode(raw, conn)
             for series in by_topic[conn.topic]:
                 if series is pose:
                     _pose_rows(series, msg, frame)
                 else:
                     _channel_row(series, msg)
+        by_conn = {c.topic: c for c in conns}
+        for t in raw_topics:
+            series = by_topic[t][0]
+            if series.raws and not _decode_fixed(series, lambda raw, c=by_conn[t]: decode(raw, c)):
+                for raw in series.raws:  # fall back: message by message
+                    msg = decode(raw, by_conn[t])
+                    if series is pose:
+                        _pose_rows(series, msg, frame)
+                    else:
+                        _channel_row(series, msg)
+                series.raws = []
     finally:
         reader_ctx.close()
+    for series in [pose, *chans.values()]:
+        series.finish()
 
-    if not pose.stamps:
+    if pose.stamp_arr.size == 0:
         tf_kinds = ("tf2_msgs/TFMessage", "geometry_msgs/TransformStamped")
         extra = f" with child frame {frame!r}" if kind in tf_kinds and frame else ""
         raise DemonstrationError(f"{label}: topic {topic} has no messages{extra}")
-    t0 = pose.stamps[0]
+    t0 = int(pose.stamp_arr[0])
     times = pose.times(t0)
     check_increasing(times, f"{label}: topic {topic} (header stamps)")
-    positions = np.asarray(pose.rows, dtype=float)
-    quats = np.asarray(pose.quats, dtype=float) if (orientation == "pose" and pose.quats) else None
+    positions = pose.row_arr
+    quats = pose.quat_arr if orientation == "pose" else None
     chan_values: dict[str, np.ndarray] = {}
     for name, series in chans.items():
-        if not series.stamps:
+        if series.stamp_arr.size == 0:
             raise DemonstrationError(f"{label}: topic {series.topic} (channel {name!r}) has no messages")
         ct = series.times(t0)
         check_increasing(ct, f"{label}: topic {series.topic} (channel {name!r}, header stamps)")
-        chan_values[name] = align_channel(times, ct, np.asarray(series.rows, dtype=float))
+        chan_values[name] = align_channel(times, ct, series.row_arr)
     return _cut(label, topic, times, positions, quats, chan_values, cuts)
 
 
