@@ -23,7 +23,7 @@ from starlette.concurrency import run_in_threadpool
 from service.api.deps import KeyCache, ServiceState, get_owner, settings_for_app
 from service.api.errors import install_error_handlers
 from service.api.middleware import BodySizeLimit
-from service.api.routes import health, jobs, risk, simulations, skills, trajectories
+from service.api.routes import health, jobs, risk, simulations, skills, trajectories, view
 from service.compute import ComputePool
 from service.settings import Settings, get_settings
 from service.store import Store
@@ -103,8 +103,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(app)
     app.add_middleware(BodySizeLimit, limit=_body_limit)
     v1 = APIRouter(prefix=f"/{API_VERSION}", dependencies=[Depends(get_owner)])
-    for module in (skills, jobs, trajectories, risk, simulations):
+    for module in (skills, jobs, trajectories, risk, simulations, view):
         v1.include_router(module.router)
     app.include_router(v1)
     app.include_router(health.router)
+    view.mount_assets(app)
     return app

@@ -226,6 +226,16 @@ def test_payload_cap_is_413(client):
     try:
         r = client.post("/v1/skills", json=synthetic_skill_body("big", n_demos=4))
         assert r.status_code == 413 and "CADENCE_MAX_BODY_BYTES" in r.json()["detail"]
+        # the same body without a Content-Length (chunked): 413 naming the limit, not a 400 from the body parser
+        data = json.dumps(synthetic_skill_body("big", n_demos=4)).encode()
+        chunks = (data[i : i + 500] for i in range(0, len(data), 500))
+        r = client.post("/v1/skills", content=chunks, headers={"content-type": "application/json"})
+        assert r.status_code == 413 and "2048 bytes" in r.json()["detail"], r.text
+        # a chunked body within the limit is handed on whole
+        small_body = json.dumps({"name": "x", "demonstrations": []}).encode()
+        r = client.post("/v1/skills", content=iter([small_body[:10], small_body[10:]]),
+                        headers={"content-type": "application/json"})
+        assert r.status_code == 422 and "demonstrations" in r.text
         assert client.get("/healthz").status_code == 200
     finally:
         app.dependency_overrides[get_settings] = lambda: client.app_settings
@@ -330,13 +340,15 @@ def test_risk_score_of_a_submitted_trajectory(client, skill2d):
     shifted = (np.asarray(env["mean"]) + [0.0, 0.5]).tolist()
     obstacle = {"type": "sphere", "center": env["mean"][len(env["t"]) // 2], "radius": 0.05}
     off = client.post(f"/v1/skills/{sid}/risk", json={"position": shifted, "t": env["t"]}).json()
-    assert off["max_mahalanobis"] > 3 and off["fraction_outside_envelope"] > 0.5 and not off["acceptable"]
+    # far from the learned mean is reported, not a violated check: plan() would call it feasible too
+    assert off["max_mahalanobis"] > 3 and off["fraction_outside_envelope"] > 0.5 and off["acceptable"]
     hit = client.post(
         f"/v1/skills/{sid}/risk",
         json={"position": env["mean"], "t": env["t"], "obstacles": [obstacle], "limits": {"velocity": 0.01}},
     ).json()
     names = [v["constraint"] for v in hit["violations"]]
-    assert any("collision" in n for n in names) and any("velocity" in n for n in names)
+    assert any("obstacles[0]" in n for n in names) and any("velocity" in n for n in names)
+    assert not hit["acceptable"]
     bad = client.post(f"/v1/skills/{sid}/risk", json={"position": [[0.0, 0.0, 0.0]] * 3})
     assert bad.status_code == 422 and "body.position" in bad.json()["detail"]
 

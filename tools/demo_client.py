@@ -26,16 +26,19 @@ __all__ = ["run_demo_client", "uav_demonstrations", "hammer_body", "uav_body"]
 log = logging.getLogger(__name__)
 
 
-def uav_demonstrations(n_demos: int = 5, *, dt: float = 0.05, seed: int = 7) -> list[dict[str, Any]]:
+def uav_demonstrations(
+    n_demos: int = 5, *, dt: float = 0.05, seed: int = 7, time_scale: float = 1.0
+) -> list[dict[str, Any]]:
     """Synthetic UAV flights in three phases: climb to ~1.5 m, cruise ~3 m forward, descend and land.
 
     Each demonstration varies the phase durations (±15 %), the cruise altitude and lateral offset, and carries
-    small sensor noise; positions in metres, ``dt`` seconds apart.
+    small sensor noise; positions in metres, ``dt`` seconds apart.  The phases last 1.5, 3 and 1.5 s times
+    ``time_scale`` (5 and ``dt=0.01`` give UAV-Sim-sized flights of about 3000 samples).
     """
     rng = np.random.default_rng(seed)
     demos = []
     for i in range(n_demos):
-        t_up, t_cruise, t_down = rng.uniform(0.85, 1.15, 3) * np.array([1.5, 3.0, 1.5])
+        t_up, t_cruise, t_down = rng.uniform(0.85, 1.15, 3) * np.array([1.5, 3.0, 1.5]) * time_scale
         alt = 1.5 + rng.normal(0.0, 0.05)
         dx = 3.0 + rng.normal(0.0, 0.05)
         lateral = rng.normal(0.0, 0.05)

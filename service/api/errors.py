@@ -11,7 +11,7 @@ from fastapi.responses import JSONResponse
 from core.errors import CadenceError, InfeasibleRequestError, NotFittedError
 from service.compute import ComputeUnavailable
 from service.schemas import ErrorPublic, FieldError
-from service.store import UnknownSkillError
+from service.store import IdempotencyConflict, UnknownSkillError
 
 __all__ = ["install_error_handlers", "field_error", "FieldProblem", "Infeasible"]
 
@@ -90,6 +90,10 @@ async def _unknown_skill(_request: Request, exc: UnknownSkillError) -> JSONRespo
     return JSONResponse({"detail": str(exc)}, status_code=status.HTTP_404_NOT_FOUND)
 
 
+async def _idempotency(_request: Request, exc: IdempotencyConflict) -> JSONResponse:
+    return field_error("header.Idempotency-Key", str(exc))
+
+
 async def _internal(request: Request, exc: Exception) -> JSONResponse:
     log.exception("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
     return JSONResponse({"detail": "internal error; this is a bug in Cadence"}, status_code=500)
@@ -102,4 +106,5 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(Infeasible, _infeasible)  # type: ignore[arg-type]
     app.add_exception_handler(ComputeUnavailable, _unavailable)  # type: ignore[arg-type]
     app.add_exception_handler(UnknownSkillError, _unknown_skill)  # type: ignore[arg-type]
+    app.add_exception_handler(IdempotencyConflict, _idempotency)  # type: ignore[arg-type]
     app.add_exception_handler(Exception, _internal)

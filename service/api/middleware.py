@@ -18,7 +18,11 @@ class _TooLarge(Exception):
 class BodySizeLimit:
     """Refuse request bodies larger than ``limit()`` bytes with 413, by header or while streaming.
 
-    ``limit`` is called per request so the value comes from the settings the app was started with.
+    A body with a ``Content-Length`` is refused from the header alone.  A body without one (``Transfer-Encoding:
+    chunked``) is read here first, up to the limit: one byte more and the answer is 413 naming the limit, before the
+    application sees anything (inside the application's body parsing the error would surface as a 400 "error parsing
+    the body"); a body within the limit is handed on as one message.  ``limit`` is called per request so the value
+    comes from the settings the app was started with.
     """
 
     def __init__(self, app: Any, limit: Callable[[Scope], int]) -> None:
@@ -30,6 +34,7 @@ class BodySizeLimit:
             await self.app(scope, receive, send)
             return
         limit = self.limit(scope)
+        has_length = False
         for name, value in scope.get("headers", ()):
             if name == b"content-length":
                 try:
@@ -42,6 +47,34 @@ class BodySizeLimit:
                 if declared > limit:
                     await _reply(send, 413, _too_large(limit))
                     return
+                has_length = True
+        if not has_length and scope.get("method") in ("POST", "PUT", "PATCH"):
+            chunks: list[bytes] = []
+            size = 0
+            more = True
+            while more:
+                message = await receive()
+                if message["type"] == "http.disconnect":
+                    return
+                chunk = message.get("body", b"")
+                size += len(chunk)
+                if size > limit:
+                    await _reply(send, 413, _too_large(limit))
+                    return
+                chunks.append(chunk)
+                more = bool(message.get("more_body", False))
+            buffered = {"type": "http.request", "body": b"".join(chunks), "more_body": False}
+            replayed = False
+
+            async def replay() -> dict[str, Any]:
+                nonlocal replayed
+                if not replayed:
+                    replayed = True
+                    return buffered
+                return await receive()
+
+            await self.app(scope, replay, send)
+            return
         received = 0
         started = False
 

@@ -11,7 +11,6 @@ from typing import Annotated
 
 from fastapi import APIRouter, Header, Query, Request, Response, status
 from fastapi.responses import JSONResponse
-from starlette.routing import NoMatchFound
 
 from core.demos import demonstrations_from_dict, prepare
 from service.api.deps import OwnerDep, SettingsDep, SkillDep, StateDep, StoreDep
@@ -40,11 +39,8 @@ def _decode_cursor(text: str) -> Cursor:
         raise FieldProblem("query.cursor", "is not a cursor of this API; give a page's next_cursor") from None
 
 
-def _view_url(request: Request, skill_id: str) -> str | None:
-    try:
-        return str(request.url_for("view_skill", skill_id=skill_id))
-    except NoMatchFound:
-        return None
+def _view_url(request: Request, skill_id: str) -> str:
+    return str(request.url_for("view_skill", skill_id=skill_id))
 
 
 @router.post(
