@@ -91,6 +91,71 @@ def test_lerobot_dataset(tmp_path: Path, demos: list[Demo]) -> None:
     assert [g.name for g in load_demonstrations(root, episodes=[2])] == ["ds:episode 2"]
 
 
+def test_joint_state_and_transform_stamped_topics(tmp_path: Path) -> None:
+    def build(w, ts):  # type: ignore[no-untyped-def]
+        t = ts.types
+        cj = w.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=ts)
+        ct = w.add_connection("/tool_tf", "geometry_msgs/msg/TransformStamped", typestore=ts)
+        cv = w.add_connection("/accel", "geometry_msgs/msg/Vector3Stamped", typestore=ts)
+        v3 = t["geometry_msgs/msg/Vector3"]
+        for k in range(10):
+            ns = T0_NS + k * 10**7
+            header = t["std_msgs/msg/Header"](
+                stamp=t["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9), frame_id="base")
+            js = t["sensor_msgs/msg/JointState"](header=header, name=["j1", "j2"],
+                                                 position=np.array([0.1 * k, -0.2 * k]), velocity=np.zeros(2),
+                                                 effort=np.zeros(2))
+            w.write(cj, ns, ts.serialize_cdr(js, "sensor_msgs/msg/JointState"))
+            for child in ("camera", "tool"):
+                tf = t["geometry_msgs/msg/TransformStamped"](
+                    header=header, child_frame_id=child,
+                    transform=t["geometry_msgs/msg/Transform"](
+                        translation=v3(x=float(k) if child == "tool" else -1.0, y=0.0, z=0.0),
+                        rotation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)))
+                w.write(ct, ns, ts.serialize_cdr(tf, "geometry_msgs/msg/TransformStamped"))
+            acc = t["geometry_msgs/msg/Vector3Stamped"](header=header, vector=v3(x=float(k), y=1.0, z=2.0))
+            w.write(cv, ns, ts.serialize_cdr(acc, "geometry_msgs/msg/Vector3Stamped"))
+
+    bag = _ros2_with(tmp_path, build)
+    joints = load_demonstrations(bag, topic="/joint_states", channels={"accel": "/accel"})[0]
+    np.testing.assert_array_equal(joints.positions, np.stack([0.1 * np.arange(10), -0.2 * np.arange(10)], axis=1))
+    assert joints.orientations is None
+    np.testing.assert_array_equal(joints.channels["accel"][:, 0], np.arange(10.0))
+    tool = load_demonstrations(bag, topic="/tool_tf", frame="tool", channels={"q": "/joint_states"})[0]
+    np.testing.assert_array_equal(tool.positions[:, 0], np.arange(10.0))
+    assert tool.channels["q"].shape == (10, 2)
+
+
+def test_lerobot_file_with_several_episodes_and_robomimic_without_rate(tmp_path: Path, demos: list[Demo]) -> None:
+    import h5py
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    root = tmp_path / "v3"
+    (root / "meta").mkdir(parents=True)
+    (root / "meta" / "info.json").write_text(json.dumps({"fps": 10, "codebase_version": "v3.0"}))
+    (root / "data" / "chunk-000").mkdir(parents=True)
+    state = np.arange(24, dtype=np.float64).reshape(12, 2)
+    order = np.array([5, 4, 3, 2, 1, 0, 11, 10, 9, 8, 7, 6])  # rows out of order: frame_index sorts them
+    pq.write_table(pa.table({
+        "observation.state": pa.array(list(state[order]), type=pa.list_(pa.float64(), 2)),
+        "frame_index": pa.array(np.tile(np.arange(6), 2)[order]),
+        "episode_index": pa.array(np.repeat([3, 7], 6)[order]),
+    }), root / "data" / "chunk-000" / "file-000.parquet")
+    got = load_demonstrations(root)
+    assert [g.name for g in got] == ["v3:episode 3", "v3:episode 7"]
+    np.testing.assert_array_equal(got[1].positions, state[6:])
+    assert got[0].timestamps is not None
+    np.testing.assert_allclose(got[0].timestamps, np.arange(6) / 10)  # frame_index / fps without a timestamp
+
+    path = write_robomimic(tmp_path / "norate.hdf5", demos)
+    with h5py.File(path, "a") as f:
+        del f["data"].attrs["env_args"]
+    with pytest.raises(DemonstrationError, match=r"no control_freq .*pass the sample period dt"):
+        load_demonstrations(path)
+    assert load_demonstrations(path, dt=0.1)[0].dt == 0.1
+
+
 # ------------------------------------------------------------------------------------------- bad inputs
 
 
