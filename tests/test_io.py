@@ -327,6 +327,7 @@ def test_cadence_learn_from_each_format_equals_learning_from_json(tmp_path: Path
     a, b = json.loads(from_file), json.loads(from_json)
     assert a == b  # every array bit-identical (floats round-trip exactly through JSON)
     assert a["n_phases"] == 2
+    assert a["orientation"] is not None and len(a["orientation"]["means"]) == 2  # the pose's orientation is learned
 
 
 def test_cadence_learn_bad_bag_exits_2_naming_the_topic(tmp_path: Path, demos: list[Demo],
