@@ -53,7 +53,7 @@ space from ``q_a`` to ``q_b``:
   sample's own directional margin **and** the joint velocity and acceleration limits (backward and second
   finite differences, the convention of :meth:`robots.kinematics.ArmKinematics.cartesian_to_joint`).
 
-In the windows the tool then follows ``fk(joints)``; :func:`planning.executable.score_trajectory` re-scores the
+In the windows the tool then follows ``fk(joints)``; :func:`planning.scoring.score` re-scores the
 plan (risk summary, tool chance constraints, Cartesian limits) on it.  A window that cannot be solved is reported
 (``success=False``, naming the obstacle, the arm shape and the time); the colliding joints are returned
 unchanged, never replaced by a guess.

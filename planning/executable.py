@@ -34,15 +34,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy import special
 
 from core.errors import ConfigurationError
 from planning.limits import (
     Limits,
     certify_piecewise_cubic,
     enforce_limits,
-    limit_violations,
-    position_limit_violations,
 )
 from planning.mpc import (
     DoubleIntegrator,
@@ -60,16 +57,18 @@ from planning.ompl_planner import (
     submit_detour,
 )
 from planning.reference import Box, PlanRequest, Reference, Sphere, build_reference, validate_request
-from planning.risk import (
-    deviation_summary,
-    envelope,
-    halfspace_violation_probability,
-    probability_outside_ellipsoid,
-    risk_per_sample,
-    z_quantile,
-)
+from planning.risk import envelope, risk_per_sample, z_quantile
+from planning.scoring import ARM_CLEARANCE, RiskSummary, _finite, score, score_trajectory, tool_clearance
 
-__all__ = ["PlanOptions", "RiskSummary", "ExecutableTrajectory", "plan", "plan_reference", "plot_plan"]
+__all__ = [
+    "PlanOptions",
+    "RiskSummary",
+    "ExecutableTrajectory",
+    "plan",
+    "plan_reference",
+    "plot_plan",
+    "score_trajectory",
+]
 
 log = logging.getLogger(__name__)
 
@@ -155,66 +154,6 @@ class PlanOptions:
     max_solver_violation: float = 1e-3
     repair_iterations: int = 2
     limit_stage: str = "certified"
-
-
-@dataclass(frozen=True)
-class RiskSummary:
-    """Risk of an executable trajectory with respect to the learned distribution and the obstacles.
-
-    Attributes
-    ----------
-    max_mahalanobis, mean_mahalanobis : float
-        Deviation of the planned positions from the learned mean.
-    per_phase_max_mahalanobis : dict[int, float]
-    fraction_inside_envelope : float
-        Share of samples inside the per-dimension ``envelope_k``-σ envelope.
-    envelope_k : float
-    max_probability_outside_envelope : float
-        Largest per-sample probability that a realisation ``N(x_k, Σ_k)`` leaves the ellipsoid of the same
-        confidence as the envelope (non-central χ²).
-    max_violation_probability : float
-        Largest per-sample probability of crossing any obstacle (linearised, union over obstacles).
-    total_violation_probability : float
-        Union bound over samples and obstacles (conservative; capped at 1).
-    min_clearance : float
-        Smallest (signed distance − required tightened margin) over obstacles and samples; ≥ 0 means every
-        chance constraint holds (``inf`` without obstacles).
-    risk : float
-        The largest requested ``ε``.
-    """
-
-    max_mahalanobis: float
-    mean_mahalanobis: float
-    per_phase_max_mahalanobis: dict[int, float]
-    fraction_inside_envelope: float
-    envelope_k: float
-    max_probability_outside_envelope: float
-    max_violation_probability: float
-    total_violation_probability: float
-    min_clearance: float
-    risk: float
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "max_mahalanobis": _finite(self.max_mahalanobis),
-            "mean_mahalanobis": _finite(self.mean_mahalanobis),
-            "per_phase_max_mahalanobis": {
-                str(k): _finite(v) for k, v in self.per_phase_max_mahalanobis.items()
-            },
-            "fraction_inside_envelope": _finite(self.fraction_inside_envelope),
-            "envelope_k": _finite(self.envelope_k),
-            "max_probability_outside_envelope": _finite(self.max_probability_outside_envelope),
-            "max_violation_probability": _finite(self.max_violation_probability),
-            "total_violation_probability": _finite(self.total_violation_probability),
-            "min_clearance": _finite(self.min_clearance),
-            "risk": _finite(self.risk),
-        }
-
-
-def _finite(value: float) -> float | None:
-    """JSON-safe float: ``None`` for NaN/inf."""
-    value = float(value)
-    return value if np.isfinite(value) else None
 
 
 def _array(a: np.ndarray | None) -> list | None:
@@ -358,9 +297,6 @@ def _sample_solution(result, t_opt: np.ndarray, t_query: np.ndarray, d: int, ord
     return position, velocity, acceleration, k
 
 
-#: deterministic clearance (m) every arm shape keeps beyond its chance margin (absorbs joint tracking error)
-ARM_CLEARANCE = 0.01
-
 #: margin (m) beyond the measured dip by which a repair round pushes the two grid points of a segment out
 REPAIR_MARGIN = 0.005
 
@@ -389,84 +325,6 @@ def _isotropic_margin(covariance: np.ndarray, eps: np.ndarray, clearance: float)
     """``clearance + z_{1−ε}·√λ_max(Σ_k)`` per sample — the direction-free (largest) tightening."""
     lam = np.linalg.eigvalsh(covariance)[:, -1]
     return clearance + np.asarray(z_quantile(eps)) * np.sqrt(np.clip(lam, 0.0, None))
-
-
-def score_trajectory(
-    t: np.ndarray,
-    position: np.ndarray,
-    velocity: np.ndarray,
-    acceleration: np.ndarray,
-    reference_mean: np.ndarray,
-    covariance: np.ndarray,
-    phase: np.ndarray,
-    eps: np.ndarray,
-    obstacles: Sequence[Sphere | Box],
-    *,
-    clearance: float,
-    envelope_k: float,
-    risk_level: float,
-    limits: Limits | None = None,
-) -> tuple[RiskSummary, list[str]]:
-    """Risk summary and checks of a trajectory against the learned distribution, its obstacles and its limits.
-
-    Deviation from the learned mean (Mahalanobis, per sample and per phase), the k-σ envelope, the obstacle chance
-    constraints tightened at the per-sample risk ``eps``, and the velocity/acceleration/jerk (finite differences)
-    and position limits.  :func:`plan` scores its output with it, and scores it again after a joint-space arm
-    detour has changed the tool path.
-
-    Parameters
-    ----------
-    t : ndarray (T,)
-    position, velocity, acceleration, reference_mean : ndarray (T, d)
-    covariance : ndarray (T, d, d)
-    phase : ndarray (T,) int
-    eps : ndarray (T,)                  admitted violation probability per sample
-    obstacles : sequence of Sphere or Box
-    clearance, envelope_k, risk_level : float
-    limits : Limits, optional
-
-    Returns
-    -------
-    risk : RiskSummary
-    reasons : list of str               every violated check, in words (empty when all hold)
-    """
-    d = position.shape[1]
-    reasons: list[str] = []
-    if limits is not None:
-        jerk = np.diff(acceleration, axis=0) / np.diff(t)[:, None] if t.size > 1 else None
-        reasons.extend(limit_violations(velocity, acceleration, limits, jerk=jerk, tol=1e-3))
-        lo_b, hi_b = limits.position_bounds(d)
-        reasons.extend(position_limit_violations(position, lo_b, hi_b))
-    min_clear = np.inf
-    p_viol = np.zeros(t.size)
-    for j, ob in enumerate(obstacles):
-        n, off, margin = ob.halfspaces(position, covariance, eps, clearance=clearance)
-        slack = np.einsum("ij,ij->i", n, position) - off
-        min_clear = min(min_clear, float(slack.min()))
-        if slack.min() < -1e-6:
-            k = int(np.argmin(slack))
-            reasons.append(
-                f"obstacle {j}: the tightened clearance is violated by {-slack.min():.3g} at t = {t[k]:.2f} s"
-            )
-        p_viol += halfspace_violation_probability(position, covariance, n, off - margin - clearance)
-    std = np.sqrt(np.clip(np.diagonal(covariance, axis1=1, axis2=2), 0.0, None))
-    dev = deviation_summary(position, reference_mean, covariance, phase, regularisation=1e-9)
-    inside = np.all(np.abs(position - reference_mean) <= envelope_k * std + 1e-9, axis=1)
-    conf_ell = float(special.chdtr(1, envelope_k**2))
-    p_out = probability_outside_ellipsoid(position, reference_mean, covariance + 1e-9 * np.eye(d), conf_ell)
-    risk = RiskSummary(
-        max_mahalanobis=dev.max,
-        mean_mahalanobis=dev.mean,
-        per_phase_max_mahalanobis=dev.per_phase_max,
-        fraction_inside_envelope=float(inside.mean()),
-        envelope_k=float(envelope_k),
-        max_probability_outside_envelope=float(p_out.max()),
-        max_violation_probability=float(np.minimum(1.0, p_viol).max()) if len(obstacles) else 0.0,
-        total_violation_probability=float(min(1.0, p_viol.sum())) if len(obstacles) else 0.0,
-        min_clearance=float(min_clear),
-        risk=float(risk_level),
-    )
-    return risk, reasons
 
 
 def plan(skill, request: PlanRequest, *, options: PlanOptions | None = None) -> ExecutableTrajectory:
@@ -524,13 +382,7 @@ def plan_reference(
             "PlanOptions: optimisation_dt > 0, 0 < limit_scale <= 1, clearance >= 0 required"
         )
     timings: dict[str, Any] = {"time_reference": _t_reference}
-    clearance = opt.clearance
-    if request.robot == "panda" and request.obstacles:
-        # the tool point is inside the hand: it keeps the arm's own clearance plus the least the hand reaches
-        # beyond it towards an obstacle (see planning.arm_planning.tool_point_clearance)
-        from planning.arm_planning import tool_point_clearance
-
-        clearance = opt.clearance + tool_point_clearance(ARM_CLEARANCE)
+    clearance = tool_clearance(request, opt.clearance)  # the Panda's tool point keeps the hand's reach too
     d, T = ref.n_dims, ref.t.size
     obstacles: list[Sphere | Box] = list(request.obstacles)
     eps = risk_per_sample(request.risk, ref.phase, T)
@@ -593,12 +445,12 @@ def plan_reference(
             for a, b in windows:
                 window_margin = float(iso_o[a : b + 1][near[a : b + 1]].max())
                 # a window that ends at the start or the goal cannot widen: the (time-free) detour then keeps
-                # what that end allows — its own margin is smaller there — and the time-aware optimisation
-                # and the final check enforce every sample's own tightened margin
+                # what that end allows with the planner's own 2·resolution buffer — the end's own margin is
+                # smaller there — and the time-aware optimisation and the final check enforce every sample's
+                # own tightened margin (the detour is only where the optimisation is linearised)
                 fixed = [k for k in (a, b) if k in (0, N)]
                 if fixed:
-                    end_room = float(dist_o[:, fixed].min()) - 2.0 * resolution - 1e-6
-                    window_margin = min(window_margin, max(end_room, float(iso_o[fixed].max())))
+                    window_margin = min(window_margin, float(dist_o[:, fixed].min()) - 2.0 * resolution - 1e-6)
                 problems.append(
                     DetourProblem(
                         start=mean_o[a],
@@ -811,19 +663,12 @@ def plan_reference(
 
     # -- 6. checks and risk
     t4 = time.perf_counter()
-    nominal, total = duration, float(t_out[-1] - t_out[0])
-    t_ref_q = ref.t[0] + (t_out - t_out[0]) * (nominal / total if total > 0 else 1.0)
-    cov = _interp(t_ref_q, ref.t, ref.covariance)
-    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
-    ref_mean = _interp(t_ref_q, ref.t, ref.mean)
-    phase = ref.phase[np.clip(np.searchsorted(ref.t, t_ref_q - 1e-9), 0, T - 1)]
-    eps_out = risk_per_sample(request.risk, phase, t_out.size)
+    scored = score(ref, request, t_out, position, velocity, acceleration, clearance=opt.clearance,
+                   envelope_k=opt.envelope_k)  # fmt: skip
+    risk, cov, ref_mean = scored.risk, scored.covariance, scored.reference_mean
+    phase, eps_out = scored.phase, scored.eps
     std = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None))
-    risk, check_reasons = score_trajectory(
-        t_out, position, velocity, acceleration, ref_mean, cov, phase, eps_out, obstacles,
-        clearance=clearance, envelope_k=opt.envelope_k, risk_level=float(np.max(eps)), limits=limits,
-    )  # fmt: skip
-    reasons.extend(check_reasons)
+    reasons.extend(scored.reasons)
 
     joints = joint_velocities = None
     if request.robot == "panda":
@@ -848,11 +693,10 @@ def plan_reference(
             joints, joint_velocities = arm_plan.joints, arm_plan.joint_velocities
             if arm_plan.changed:  # the tool follows fk(joints) in the detour windows: re-score it
                 position, velocity, acceleration = arm_plan.position, arm_plan.velocity, arm_plan.acceleration
-                risk, tool_reasons = score_trajectory(
-                    t_out, position, velocity, acceleration, ref_mean, cov, phase, eps_out, obstacles,
-                    clearance=clearance, envelope_k=opt.envelope_k, risk_level=risk.risk, limits=limits,
-                )  # fmt: skip
-                reasons.extend(f"after the joint-space detour: {r}" for r in tool_reasons)
+                rescored = score(ref, request, t_out, position, velocity, acceleration, clearance=opt.clearance,
+                                 envelope_k=opt.envelope_k)  # fmt: skip
+                risk = rescored.risk
+                reasons.extend(f"after the joint-space change: {r}" for r in rescored.reasons)
     timings["time_checks"] = time.perf_counter() - t4
     timings["time_total"] = sum(v for k, v in timings.items() if k.startswith("time_") and k != "time_total")
     timings["stage"] = "done"

@@ -192,6 +192,7 @@ def _plan_request(args: argparse.Namespace) -> dict[str, Any]:
         "dt": args.dt,
         "robot": args.robot,
         "planning_time": args.planning_time,
+        "seed": args.seed,
     }
     limits = {
         k: v
@@ -374,9 +375,13 @@ def _cmd_risk(args: argparse.Namespace) -> int:
                 "position": traj["position"],
                 "t": traj["t"],
                 "confidence": args.confidence,
-                "risk": args.risk,
-                "obstacles": (traj.get("request") or {}).get("obstacles", []),
-                "limits": (traj.get("request") or {}).get("limits"),
+                "velocity": traj.get("velocity"),
+                "acceleration": traj.get("acceleration"),
+                **(
+                    {"trajectory_request": traj["request"]}
+                    if traj.get("request")
+                    else {"risk": args.risk, "obstacles": [], "limits": None}
+                ),
             },
         )
         text = (
@@ -394,6 +399,14 @@ def _cmd_risk(args: argparse.Namespace) -> int:
         lines.append(f"  phase {p['phase']}: {p['t_start']:.2f}-{p['t_end']:.2f} s, mean std [{std}]")
     _emit(env, args.json, "\n".join(lines))
     return EXIT_OK
+
+
+def _mm(metres: Any) -> str:
+    """A distance in metres as millimetres with sensible precision (``n/a`` when missing)."""
+    if metres is None:
+        return "n/a"
+    value = 1000.0 * float(metres)
+    return f"{value:.2f} mm" if abs(value) < 10 else f"{value:.1f} mm"
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -418,7 +431,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     report = check(trajectory, args.robot, options=options).to_dict(include_states=False)
     text = (
         f"{'SUCCESS' if report.get('success') else 'FAILURE'} on {args.robot}: collisions {report.get('collisions')}, "
-        f"tracking RMSE {report.get('tracking_rmse')}, max deviation {report.get('max_deviation')}, "
+        f"tracking RMSE {_mm(report.get('tracking_rmse'))}, max deviation {_mm(report.get('max_deviation'))}, "
         f"goal reached {report.get('goal_reached')}"
     )
     _emit(report, args.json, text)
@@ -589,6 +602,7 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("skill")
     _add_plan_options(gen, goal_required=True)
     gen.add_argument("--robot", choices=["uav", "car", "panda"])
+    gen.add_argument("--seed", type=int, default=0, help="planner seed: the same request and seed give the same plan")
     gen.add_argument("--out", help="write the trajectory JSON here")
     gen.add_argument("--json", action="store_true")
 
@@ -606,7 +620,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plan_options(sim, goal_required=False)
     sim.add_argument("--position-noise", type=float, default=0.0, help="std of position sensor noise (m)")
     sim.add_argument("--mass-scale", type=float, default=1.0, help="plant mass / nominal mass")
-    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--seed", type=int, default=0, help="seed of the planner (when planning) and of the noise")
     sim.add_argument("--json", action="store_true")
 
     serve = sub.add_parser("serve", help="run the HTTP API with uvicorn (settings from CADENCE_* variables)")

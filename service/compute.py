@@ -14,6 +14,7 @@ below are module-level (importable by spawned workers) and take and return plain
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import logging
 import multiprocessing
@@ -141,6 +142,7 @@ def build_plan_request(request: Mapping[str, Any], default_robot: str | None) ->
         dt=request.get("dt"),
         robot=robot,
         planning_time=float(request.get("planning_time", 1.0)),
+        seed=int(request.get("seed", 0)),
     )
 
 
@@ -251,96 +253,47 @@ def envelope_task(ref: Mapping[str, Any], query: Mapping[str, Any]) -> dict[str,
     return _guard(_envelope, ref, query)
 
 
-def _interp_rows(t_new: np.ndarray, t: np.ndarray, values: np.ndarray) -> np.ndarray:
-    flat = values.reshape(values.shape[0], -1)
-    out = np.empty((t_new.shape[0], flat.shape[1]))
-    for j in range(flat.shape[1]):
-        out[:, j] = np.interp(t_new, t, flat[:, j])
-    return out.reshape((t_new.shape[0],) + values.shape[1:])
-
-
-def _axis_limit(value: Any, d: int) -> np.ndarray | None:
-    if value is None:
-        return None
-    arr = np.asarray(value, float).reshape(-1)
-    if arr.size == 1:
-        return np.full(d, float(arr[0]))
-    if arr.size != d:
-        raise ConfigurationError(f"a per-axis limit needs {d} values, got {arr.size}")
-    return arr
-
-
 def score_for(skill: Any, body: Mapping[str, Any]) -> dict[str, Any]:
-    """Score a trajectory (``body``: position, t?, confidence, risk, limits?, obstacles) against ``skill``."""
-    from planning import risk
+    """Score a trajectory (``body``: a ``RiskScoreRequest``) against ``skill`` with planning's one scoring function.
+
+    :func:`planning.scoring.score` is what ``plan()`` checks its own answer with: given the same trajectory and
+    the request it answers (``trajectory_request``), ``acceptable`` here equals ``feasible`` there.  Without a
+    ``trajectory_request`` the trajectory is scored against the learned (unconditioned) reference with the
+    top-level ``risk``, ``limits`` and ``obstacles``.
+    """
+    from scipy.special import ndtri
+
+    from planning.reference import build_reference
+    from planning.scoring import score
 
     position = np.asarray(body["position"], float)
     T, d = position.shape
     if d != int(skill.n_dims):
         raise ConfigurationError(f"position has {d} columns but the skill has {skill.n_dims} dimensions")
-    generated = skill.generate()
-    gt = np.asarray(generated.t, float)
-    if body.get("t") is not None:
-        t = np.asarray(body["t"], float)
-    else:
-        t = np.linspace(gt[0], gt[-1], T)
-    # Compare on the skill's time base: a trajectory longer than the skill is compared with the final state.
-    mean = _interp_rows(np.clip(t, gt[0], gt[-1]), gt, np.asarray(generated.mean, float))
-    cov = _interp_rows(np.clip(t, gt[0], gt[-1]), gt, np.asarray(generated.covariance, float))
-    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    request_json = body.get("trajectory_request") or {
+        "risk": body.get("risk", 0.05),
+        "limits": body.get("limits"),
+        "obstacles": body.get("obstacles") or [],
+    }
+    request = build_plan_request(request_json, None)
+    if not body.get("trajectory_request"):  # the learned reference itself, as GET /risk's envelope shows it
+        request = dataclasses.replace(request, rest_at_ends=False)
+    ref = build_reference(skill, request)
+    t = np.asarray(body["t"], float) if body.get("t") is not None else np.linspace(ref.t[0], ref.t[-1], T)
     confidence = float(body.get("confidence", 0.95))
-    env = risk.envelope(mean, cov, confidence, t=t)
-    dist = risk.mahalanobis(position, mean, cov, regularisation=1e-9)
-    p_out = risk.probability_outside_ellipsoid(position, mean, cov, confidence, regularisation=1e-9)
-    inside = env.contains(position)
-    violations: list[dict[str, Any]] = []
-
-    def add(name: str, mask: np.ndarray, probability: np.ndarray | None = None) -> None:
-        if mask.any():
-            entry: dict[str, Any] = {"constraint": name, "count": int(mask.sum()), "first_t": float(t[mask][0])}
-            if probability is not None:
-                entry["max_probability"] = float(probability.max())
-            violations.append(entry)
-
-    limits = body.get("limits") or {}
-    if T >= 3:
-        vel = np.gradient(position, t, axis=0)
-        acc = np.gradient(vel, t, axis=0)
-        jerk = np.gradient(acc, t, axis=0)
-        for name, series in (("velocity", vel), ("acceleration", acc), ("jerk", jerk)):
-            bound = _axis_limit(limits.get(name), d)
-            if bound is not None:
-                add(f"{name} limit", np.any(np.abs(series) > bound * (1 + 1e-9), axis=1))
-    eps = float(body.get("risk", 0.05))
-    for i, ob in enumerate(body.get("obstacles") or ()):
-        center = np.asarray(ob["center"], float)
-        if center.shape[0] != d:
-            raise ConfigurationError(f"obstacles[{i}].center has {center.shape[0]} values; the skill has d = {d}")
-        if ob.get("type") == "box":
-            half = np.asarray(ob["half_extents"], float)
-            hit = np.all(np.abs(position - center) <= half, axis=1)
-            normals, offsets, margins = risk.box_halfspaces(position, cov, center, half, eps)
-            label = f"obstacles[{i}] (box)"
-        else:
-            radius = float(ob["radius"])
-            hit = np.linalg.norm(position - center, axis=1) <= radius
-            normals, offsets, margins = risk.sphere_halfspaces(position, cov, center, radius, eps)
-            label = f"obstacles[{i}] (sphere)"
-        p_hit = risk.halfspace_violation_probability(position, cov, normals, offsets - margins)
-        add(f"{label} collision", hit)
-        add(f"{label} chance constraint (risk {eps})", (p_hit > eps) & ~hit, p_hit)
-    fraction_outside = float(1.0 - inside.mean())
+    rates = [None if body.get(k) is None else np.asarray(body[k], float) for k in ("velocity", "acceleration")]
+    scored = score(ref, request, t, position, rates[0], rates[1], envelope_k=float(ndtri(0.5 + 0.5 * confidence)))
     return to_jsonable(
         {
             "confidence": confidence,
-            "mahalanobis": dist,
-            "max_mahalanobis": float(dist.max()),
-            "mean_mahalanobis": float(dist.mean()),
-            "probability_outside": p_out,
-            "max_probability_outside": float(p_out.max()),
-            "fraction_outside_envelope": fraction_outside,
-            "violations": violations,
-            "acceptable": not violations and fraction_outside == 0.0,
+            "mahalanobis": scored.mahalanobis,
+            "max_mahalanobis": scored.risk.max_mahalanobis,
+            "mean_mahalanobis": scored.risk.mean_mahalanobis,
+            "probability_outside": scored.probability_outside,
+            "max_probability_outside": float(scored.probability_outside.max()),
+            "fraction_outside_envelope": float(1.0 - scored.inside_envelope.mean()),
+            "violations": scored.violations,
+            "acceptable": scored.acceptable,
         }
     )
 

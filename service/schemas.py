@@ -379,7 +379,12 @@ class TrajectoryRequest(_Strict):
     )
     dt: Annotated[float, Field(ge=0.001, le=1.0, allow_inf_nan=False)] | None = None
     robot: Robot | None = Field(default=None, description="defaults to the skill's configured robot")
-    planning_time: Annotated[float, Field(gt=0.0, le=5.0, allow_inf_nan=False)] = 1.0
+    planning_time: Annotated[float, Field(gt=0.0, le=5.0, allow_inf_nan=False)] = Field(
+        default=1.0, description="wall-clock safety cap (s) of the planner's searches (their work is budgeted)"
+    )
+    seed: int = Field(
+        default=0, ge=0, le=2**31 - 1, description="seed of the planner's random steps: same request, same plan"
+    )
 
     model_config = ConfigDict(
         extra="forbid",
@@ -476,6 +481,18 @@ class RiskScoreRequest(_Strict):
     risk: Annotated[float, Field(gt=0.0, lt=0.5, allow_inf_nan=False)] = 0.05
     limits: LimitsIn | None = None
     obstacles: Annotated[list[Obstacle], Field(max_length=MAX_OBSTACLES)] = Field(default_factory=list)
+    velocity: Annotated[list[Vector], Field(min_length=2, max_length=MAX_TRAJECTORY_SAMPLES)] | None = Field(
+        default=None, description="per sample (default: finite differences of the positions)"
+    )
+    acceleration: Annotated[list[Vector], Field(min_length=2, max_length=MAX_TRAJECTORY_SAMPLES)] | None = Field(
+        default=None, description="per sample (default: finite differences of the velocities)"
+    )
+    trajectory_request: TrajectoryRequest | None = Field(
+        default=None,
+        description="the request the trajectory answers (start, goal, via-points, duration, robot, risk, limits, "
+        "obstacles): it is then scored exactly as POST /trajectories checks its answer; leave risk, limits and "
+        "obstacles above at their defaults",
+    )
 
     model_config = ConfigDict(
         extra="forbid",
@@ -504,6 +521,12 @@ class RiskScoreRequest(_Strict):
                 raise ValueError(f"{len(self.t)} times for {len(self.position)} positions; give one per row")
             if any(b <= a for a, b in zip(self.t, self.t[1:])):
                 raise ValueError("t must be strictly increasing")
+        for name in ("velocity", "acceleration"):
+            rows = getattr(self, name)
+            if rows is not None and (len(rows) != len(self.position) or any(len(r) != d for r in rows)):
+                raise ValueError(f"{name} must have one row of {d} values per position")
+        if self.trajectory_request is not None and (self.limits is not None or self.obstacles or self.risk != 0.05):
+            raise ValueError("give risk, limits and obstacles either at the top level or in trajectory_request")
         return self
 
 
@@ -526,7 +549,10 @@ class RiskScorePublic(BaseModel):
     max_probability_outside: float | None
     fraction_outside_envelope: float
     violations: list[ConstraintViolationPublic]
-    acceptable: bool = Field(description="no constraint violated and every sample inside the envelope")
+    acceptable: bool = Field(
+        description="no check violated — the same checks, and so the same verdict, as POST /trajectories' "
+        "feasible for that trajectory (leaving the envelope is reported, not a violation)"
+    )
 
 
 # ================================================================================================= simulations

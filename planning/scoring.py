@@ -1,0 +1,314 @@
+"""One scoring function: a trajectory against the learned distribution, its obstacles and its limits.
+
+:func:`score` is what :func:`planning.plan` checks its output with (and re-checks after a joint-space arm
+change), what the service's ``/risk`` scoring calls, and therefore what makes ``/risk`` and ``/trajectories``
+give the same verdict on the same trajectory.  It maps the trajectory's time onto the reference (the plan may be
+stretched by the limits: time is scaled to the reference's duration), takes the per-sample risk ``ε_k`` of the
+request, the tool clearance of the robot, and runs :func:`score_trajectory`:
+
+- deviation from the learned mean (Mahalanobis, per sample and per phase) and the ``k``-σ envelope;
+- the obstacle chance constraints, tightened at ``ε_k`` (``z_{1−ε}√(nᵀΣn)`` plus the clearance);
+- the velocity/acceleration/jerk limits (jerk by finite differences) and the position bounds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy import special
+
+from planning.limits import Limits, limit_violations, position_limit_violations
+from planning.reference import Box, PlanRequest, Reference, Sphere
+from planning.risk import (
+    deviation_summary,
+    halfspace_violation_probability,
+    mahalanobis,
+    probability_outside_ellipsoid,
+    risk_per_sample,
+)
+
+__all__ = ["RiskSummary", "Score", "score", "score_trajectory", "tool_clearance", "ARM_CLEARANCE"]
+
+#: deterministic clearance (m) every arm shape keeps beyond its chance margin (absorbs joint tracking error)
+ARM_CLEARANCE = 0.01
+
+
+def tool_clearance(request: PlanRequest, clearance: float = 0.0) -> float:
+    """Deterministic clearance (m) of the planned point: for the Panda with obstacles the tool point keeps the
+    arm's own clearance plus the least the hand reaches beyond it (:func:`planning.arm_planning.tool_point_clearance`).
+    """
+    if request.robot == "panda" and request.obstacles:
+        from planning.arm_planning import tool_point_clearance
+
+        return float(clearance) + tool_point_clearance(ARM_CLEARANCE)
+    return float(clearance)
+
+
+@dataclass(frozen=True)
+class RiskSummary:
+    """Risk of an executable trajectory with respect to the learned distribution and the obstacles.
+
+    Attributes
+    ----------
+    max_mahalanobis, mean_mahalanobis : float
+        Deviation of the planned positions from the learned mean.
+    per_phase_max_mahalanobis : dict[int, float]
+    fraction_inside_envelope : float
+        Share of samples inside the per-dimension ``envelope_k``-σ envelope.
+    envelope_k : float
+    max_probability_outside_envelope : float
+        Largest per-sample probability that a realisation ``N(x_k, Σ_k)`` leaves the ellipsoid of the same
+        confidence as the envelope (non-central χ²).
+    max_violation_probability : float
+        Largest per-sample probability of crossing any obstacle (linearised, union over obstacles).
+    total_violation_probability : float
+        Union bound over samples and obstacles (conservative; capped at 1).
+    min_clearance : float
+        Smallest (signed distance − required tightened margin) over obstacles and samples; ≥ 0 means every
+        chance constraint holds (``inf`` without obstacles).
+    risk : float
+        The largest requested ``ε``.
+    """
+
+    max_mahalanobis: float
+    mean_mahalanobis: float
+    per_phase_max_mahalanobis: dict[int, float]
+    fraction_inside_envelope: float
+    envelope_k: float
+    max_probability_outside_envelope: float
+    max_violation_probability: float
+    total_violation_probability: float
+    min_clearance: float
+    risk: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "max_mahalanobis": _finite(self.max_mahalanobis),
+            "mean_mahalanobis": _finite(self.mean_mahalanobis),
+            "per_phase_max_mahalanobis": {
+                str(k): _finite(v) for k, v in self.per_phase_max_mahalanobis.items()
+            },
+            "fraction_inside_envelope": _finite(self.fraction_inside_envelope),
+            "envelope_k": _finite(self.envelope_k),
+            "max_probability_outside_envelope": _finite(self.max_probability_outside_envelope),
+            "max_violation_probability": _finite(self.max_violation_probability),
+            "total_violation_probability": _finite(self.total_violation_probability),
+            "min_clearance": _finite(self.min_clearance),
+            "risk": _finite(self.risk),
+        }
+
+
+def _finite(value: float) -> float | None:
+    """JSON-safe float: ``None`` for NaN/inf."""
+    value = float(value)
+    return value if np.isfinite(value) else None
+
+
+
+def score_trajectory(
+    t: np.ndarray,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    acceleration: np.ndarray,
+    reference_mean: np.ndarray,
+    covariance: np.ndarray,
+    phase: np.ndarray,
+    eps: np.ndarray,
+    obstacles: Sequence[Sphere | Box],
+    *,
+    clearance: float,
+    envelope_k: float,
+    risk_level: float,
+    limits: Limits | None = None,
+    violations: list[dict[str, Any]] | None = None,
+) -> tuple[RiskSummary, list[str]]:
+    """Risk summary and checks of a trajectory against the learned distribution, its obstacles and its limits.
+
+    Deviation from the learned mean (Mahalanobis, per sample and per phase), the k-σ envelope, the obstacle chance
+    constraints tightened at the per-sample risk ``eps``, and the velocity/acceleration/jerk (finite differences)
+    and position limits.  :func:`plan` scores its output with it, and scores it again after a joint-space arm
+    detour has changed the tool path.
+
+    Parameters
+    ----------
+    t : ndarray (T,)
+    position, velocity, acceleration, reference_mean : ndarray (T, d)
+    covariance : ndarray (T, d, d)
+    phase : ndarray (T,) int
+    eps : ndarray (T,)                  admitted violation probability per sample
+    obstacles : sequence of Sphere or Box
+    clearance, envelope_k, risk_level : float
+    limits : Limits, optional
+    violations : list, optional
+        When given, one dict per violated check is appended (``constraint``, ``count`` of samples or axes,
+        ``first_t``, ``max_probability`` for obstacles) — the same checks as ``reasons``, for ``/risk``.
+
+    Returns
+    -------
+    risk : RiskSummary
+    reasons : list of str               every violated check, in words (empty when all hold)
+    """
+    d = position.shape[1]
+    reasons: list[str] = []
+    if limits is not None:
+        jerk = np.diff(acceleration, axis=0) / np.diff(t)[:, None] if t.size > 1 else None
+        lo_b, hi_b = limits.position_bounds(d)
+        for text in limit_violations(velocity, acceleration, limits, jerk=jerk, tol=1e-3) + (
+            position_limit_violations(position, lo_b, hi_b)
+        ):
+            reasons.append(text)
+            if violations is not None:
+                violations.append({"constraint": text, "count": 1})
+    min_clear = np.inf
+    p_viol = np.zeros(t.size)
+    for j, ob in enumerate(obstacles):
+        n, off, margin = ob.halfspaces(position, covariance, eps, clearance=clearance)
+        slack = np.einsum("ij,ij->i", n, position) - off
+        min_clear = min(min_clear, float(slack.min()))
+        p_j = halfspace_violation_probability(position, covariance, n, off - margin - clearance)
+        if slack.min() < -1e-6:
+            k = int(np.argmin(slack))
+            reasons.append(
+                f"obstacle {j}: the tightened clearance is violated by {-slack.min():.3g} at t = {t[k]:.2f} s"
+            )
+            if violations is not None:
+                bad = slack < -1e-6
+                violations.append({
+                    "constraint": f"obstacles[{j}] chance constraint (risk {float(np.max(eps)):g})",
+                    "count": int(bad.sum()), "first_t": float(t[bad][0]), "max_probability": float(p_j.max()),
+                })  # fmt: skip
+        p_viol += p_j
+    std = np.sqrt(np.clip(np.diagonal(covariance, axis1=1, axis2=2), 0.0, None))
+    dev = deviation_summary(position, reference_mean, covariance, phase, regularisation=1e-9)
+    inside = np.all(np.abs(position - reference_mean) <= envelope_k * std + 1e-9, axis=1)
+    conf_ell = float(special.chdtr(1, envelope_k**2))
+    p_out = probability_outside_ellipsoid(position, reference_mean, covariance + 1e-9 * np.eye(d), conf_ell)
+    risk = RiskSummary(
+        max_mahalanobis=dev.max,
+        mean_mahalanobis=dev.mean,
+        per_phase_max_mahalanobis=dev.per_phase_max,
+        fraction_inside_envelope=float(inside.mean()),
+        envelope_k=float(envelope_k),
+        max_probability_outside_envelope=float(p_out.max()),
+        max_violation_probability=float(np.minimum(1.0, p_viol).max()) if len(obstacles) else 0.0,
+        total_violation_probability=float(min(1.0, p_viol.sum())) if len(obstacles) else 0.0,
+        min_clearance=float(min_clear),
+        risk=float(risk_level),
+    )
+    return risk, reasons
+
+
+@dataclass(frozen=True)
+class Score:
+    """:func:`score`'s answer.
+
+    Attributes
+    ----------
+    risk : RiskSummary
+    reasons : list of str
+        Every violated check, in words (empty: the trajectory is acceptable).
+    violations : list of dict
+        The same checks, structured (``constraint``, ``count``, ``first_t``, ``max_probability``).
+    reference_mean : ndarray, shape (T, d)
+    covariance : ndarray, shape (T, d, d)
+    phase : ndarray of int, shape (T,)
+    eps : ndarray, shape (T,)
+    mahalanobis : ndarray, shape (T,)
+    probability_outside : ndarray, shape (T,)
+        Probability that a realisation ``N(x_k, Σ_k)`` leaves the ellipsoid of the envelope's confidence.
+    inside_envelope : ndarray of bool, shape (T,)
+    """
+
+    risk: RiskSummary
+    reasons: list[str]
+    violations: list[dict[str, Any]]
+    reference_mean: np.ndarray
+    covariance: np.ndarray
+    phase: np.ndarray
+    eps: np.ndarray
+    mahalanobis: np.ndarray
+    probability_outside: np.ndarray
+    inside_envelope: np.ndarray
+
+    @property
+    def acceptable(self) -> bool:
+        return not self.reasons
+
+
+def _interp(tq: np.ndarray, t: np.ndarray, values: np.ndarray) -> np.ndarray:
+    flat = values.reshape(values.shape[0], -1)
+    out = np.column_stack([np.interp(tq, t, flat[:, j]) for j in range(flat.shape[1])])
+    return out.reshape((tq.size,) + values.shape[1:])
+
+
+def score(
+    ref: Reference,
+    request: PlanRequest,
+    t: np.ndarray,
+    position: np.ndarray,
+    velocity: np.ndarray | None = None,
+    acceleration: np.ndarray | None = None,
+    *,
+    clearance: float = 0.0,
+    envelope_k: float = 2.0,
+) -> Score:
+    """Score a trajectory as an answer to ``request`` on the reference ``ref`` (see the module docstring).
+
+    Parameters
+    ----------
+    ref : Reference
+        The request's reference (:func:`planning.reference.build_reference`).
+    request : PlanRequest
+        Limits, obstacles, risk and robot of the check.
+    t : ndarray, shape (T,)
+        Strictly increasing; mapped onto the reference's duration.
+    position : ndarray, shape (T, d)
+    velocity, acceleration : ndarray, shape (T, d), optional
+        Default: finite differences (``np.gradient``) of the positions.
+    clearance : float
+        Deterministic clearance beyond the chance margin (the robot's tool clearance is added).
+    envelope_k : float
+
+    Returns
+    -------
+    Score
+    """
+    t = np.asarray(t, dtype=float)
+    position = np.asarray(position, dtype=float)
+    velocity = np.gradient(position, t, axis=0) if velocity is None else np.asarray(velocity, dtype=float)
+    if acceleration is None:
+        acceleration = np.gradient(velocity, t, axis=0)
+    acceleration = np.asarray(acceleration, dtype=float)
+    T_ref = ref.t.size
+    nominal, total = float(ref.t[-1] - ref.t[0]), float(t[-1] - t[0])
+    t_ref_q = ref.t[0] + (t - t[0]) * (nominal / total if total > 0 else 1.0)
+    cov = _interp(t_ref_q, ref.t, ref.covariance)
+    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    mean = _interp(t_ref_q, ref.t, ref.mean)
+    phase = ref.phase[np.clip(np.searchsorted(ref.t, t_ref_q - 1e-9), 0, T_ref - 1)]
+    eps = risk_per_sample(request.risk, phase, t.size)
+    eps_ref = risk_per_sample(request.risk, ref.phase, T_ref)
+    violations: list[dict[str, Any]] = []
+    summary, reasons = score_trajectory(
+        t, position, velocity, acceleration, mean, cov, phase, eps, list(request.obstacles),
+        clearance=tool_clearance(request, clearance), envelope_k=envelope_k, risk_level=float(np.max(eps_ref)),
+        limits=request.limits, violations=violations,
+    )  # fmt: skip
+    d = position.shape[1]
+    std = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None))
+    conf_ell = float(special.chdtr(1, envelope_k**2))
+    return Score(
+        risk=summary,
+        reasons=reasons,
+        violations=violations,
+        reference_mean=mean,
+        covariance=cov,
+        phase=phase,
+        eps=eps,
+        mahalanobis=mahalanobis(position, mean, cov, regularisation=1e-9),
+        probability_outside=probability_outside_ellipsoid(position, mean, cov + 1e-9 * np.eye(d), conf_ell),
+        inside_envelope=np.all(np.abs(position - mean) <= envelope_k * std + 1e-9, axis=1),
+    )
