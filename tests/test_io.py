@@ -279,6 +279,16 @@ def test_hdf5_and_lerobot_errors_name_key_and_episode(tmp_path: Path, demos: lis
         load_demonstrations(root, position="observation.pose")
     with pytest.raises(DemonstrationError, match=r"ds:episode 7: not in the dataset; episodes: \[0, 1, 2\]"):
         load_demonstrations(root, episodes=[7])
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    one = root / "data" / "chunk-000" / "episode_000001.parquet"
+    table = pq.read_table(one)
+    stamps = table.column("timestamp").to_numpy().copy()
+    stamps[10] = stamps[8]  # a timestamp going back
+    pq.write_table(table.set_column(table.column_names.index("timestamp"), "timestamp", pa.array(stamps)), one)
+    with pytest.raises(DemonstrationError, match=r"ds:episode 1 \(timestamp\): .*sample 10 .*does not come after"):
+        load_demonstrations(root)
 
 
 def test_failure_in_any_file_returns_nothing(tmp_path: Path, demos: list[Demo]) -> None:
