@@ -5,7 +5,10 @@ trajectory at 50 Hz
 
 - without obstacles (target p95 ≤ 50 ms),
 - with two spherical obstacles on the learned path (OMPL + optimisation + Ruckig; target p95 ≤ 300 ms),
-- and one receding-horizon MPC step (horizon 25, target median ≤ 10 ms).
+- and one receding-horizon MPC step (horizon 25, target median ≤ 10 ms);
+- the flagship arm case: the hammer skill (``make demo``'s, ProMP, learned weights) to the demo's goal, with one
+  3 cm sphere placed on the conditioned mean at ``n`` positions evenly spread over the middle 80 % of the motion
+  (100 by default, 20 with ``--quick``): share of feasible plans (target ≥ 95 %), median and p95 planning time.
 
 Cold calls (first use of a CasADi formulation, OMPL import) are reported separately from the warm medians/p95.
 Smoothness: mean |jerk| (third differences at 50 Hz) of the default output (Ruckig-certified optimiser solution)
@@ -172,16 +175,67 @@ def profile_planning(quick: bool = True, skill_json: str | None = None) -> dict[
     return out
 
 
+def profile_panda_sphere(n_positions: int = 100, radius: float = 0.03) -> dict[str, Any]:
+    """The demo's Panda request with one sphere moved along the learned path; feasibility and planning time."""
+    from core.datasets import load_hammer
+    from tools.demo import panda_request
+
+    skill = learn_skill(load_hammer(), n_phases="auto", primitive="promp", learn_weights=True, random_state=0)
+    base = panda_request(skill)
+    gen = skill.generate(start=base.start, goal=base.goal)
+    n = len(gen.t)
+    fractions = np.linspace(0.1, 0.9, int(n_positions))
+    times, feasible, routes, reasons = [], [], {}, []
+    for f in fractions:
+        centre = np.asarray(gen.mean[int(round(f * (n - 1)))], dtype=float)
+        request = dataclasses.replace(base, obstacles=(Sphere(center=tuple(centre), radius=radius),))
+        s = time.perf_counter()
+        tr = plan(skill, request)
+        times.append(time.perf_counter() - s)
+        feasible.append(bool(tr.feasible))
+        route = str(tr.diagnostics.get("arm_status", tr.diagnostics.get("stage")))
+        routes[route] = routes.get(route, 0) + 1
+        if not tr.feasible:
+            reasons.append(f"sphere at {f:.0%} of the path: {tr.reasons[0] if tr.reasons else '?'}")
+    return {
+        "n_positions": int(n_positions),
+        "radius_m": radius,
+        "success_rate": float(np.mean(feasible)),
+        **_stats(times),
+        "routes": routes,
+        "failures": reasons,
+    }
+
+
+def cpu_model() -> str:
+    """The CPU model (``lscpu``'s "Model name"), for the printed figures."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
+    except (OSError, subprocess.SubprocessError):
+        return "unknown CPU"
+    for line in out.splitlines():
+        if line.startswith("Model name"):
+            return line.split(":", 1)[1].strip()
+    return "unknown CPU"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats")
     parser.add_argument("--json", action="store_true", help="print the raw dict as JSON")
     parser.add_argument("--skill", default=None, help="a saved Skill JSON instead of learning one")
+    parser.add_argument("--panda-positions", type=int, default=None, help="sphere positions of the Panda case")
     args = parser.parse_args(argv)
     res = profile_planning(quick=args.quick, skill_json=args.skill)
+    n_pos = args.panda_positions if args.panda_positions is not None else (20 if args.quick else 100)
+    res["panda_sphere"] = profile_panda_sphere(n_pos)
+    res["cpu"] = cpu_model()
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
+    print(f"CPU: {res['cpu']}")
     print(
         f"skill: {res['skill']} (learned in {res['learn_time_s']:.1f} s); "
         f"{res['duration_s']:.2f} s at 50 Hz, "
@@ -206,6 +260,14 @@ def main(argv: list[str] | None = None) -> int:
         "(target median ≤ 10)"
         f"  solver {m['solver_median_ms']:.2f} ms  failures {m['failures']}"
     )
+    pa = res["panda_sphere"]
+    print(
+        f"{'panda_sphere':20s} median {pa['median_ms']:7.1f} ms  p95 {pa['p95_ms']:7.1f} ms  "
+        f"feasible {pa['success_rate']:.0%} of {pa['n_positions']} sphere positions (target ≥ 95 %)"
+    )
+    print("    routes: " + ", ".join(f"{k}: {v}" for k, v in pa["routes"].items()))
+    for line in pa["failures"]:
+        print(f"    infeasible: {line}")
     return 0
 
 

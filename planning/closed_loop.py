@@ -253,6 +253,9 @@ def check(
         # The MPC is re-solved once per prediction step (zero-order hold in between).
         options = dataclasses.replace(options, control_rate=1.0 / controller.mpc.dt)
     report = simulate(model, ref, controller, options)
+    mpc = getattr(controller, "mpc", controller)
+    if isinstance(mpc, RecedingHorizonController):
+        report = dataclasses.replace(report, controller_fallbacks=int(mpc.stats.failures))
     if feasible is False:
         report = dataclasses.replace(
             report,

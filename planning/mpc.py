@@ -1181,7 +1181,8 @@ class RecedingHorizonController:
         ``"ipopt"``.
     on_failure : {"raise", "hold"}
         What ``control`` does when the solver fails: raise :class:`core.errors.InfeasibleRequestError`, or
-        return the previous solution's next input (counted in ``stats.failures`` and logged).
+        return the previous solution's next input (counted in ``stats.failures``, reported by
+        :func:`planning.closed_loop.check` as ``SimulationReport.controller_fallbacks``; logged at DEBUG only).
     solver_options : dict, optional
         Settings of the QP solver; default for OSQP :data:`CONTROLLER_OSQP` (tolerance 1e-4; the returned
         command is clipped to the input bounds, which OSQP may overshoot by ~1e-5).
@@ -1355,7 +1356,8 @@ class RecedingHorizonController:
                     f"MPC solve failed at t={t:.3f} s: {result.status}",
                     [f"receding-horizon solve failed at t={t:.3f} s ({result.status})"],
                 )
-            log.warning("MPC solve failed at t=%.3f s (%s); holding the previous plan", t, result.status)
+            # counted (stats.failures → SimulationReport.controller_fallbacks), not logged at every step
+            log.debug("MPC solve failed at t=%.3f s (%s); holding the previous plan", t, result.status)
             xw, uw = self._warm
             self._warm = (np.vstack([xw[1:], xw[-1:]]), np.vstack([uw[1:], uw[-1:]]))
             command = self._warm[1][0].copy()

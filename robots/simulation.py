@@ -256,9 +256,13 @@ class SimulationReport:
         Final distance to the goal (m).
     push_deviation, recovery_time : float or None
     controller_failures : int
+        Controller calls that raised (the run stopped there).
     wall_time, simulated_time, real_time_factor : float
     control_rate : float
     mass_scale : float
+    controller_fallbacks : int
+        Steps at which the controller's solve failed (e.g. the MPC hit its iteration limit) and it held its
+        previous plan instead — counted here, not logged per step.
     t : ndarray, shape (N,)
         Control-sample times.
     position, reference_position, reference_std : ndarray, shape (N, d)
@@ -297,6 +301,7 @@ class SimulationReport:
     commands: np.ndarray = field(repr=False)
     joints: np.ndarray | None = field(default=None, repr=False)
     envelope_sigma: float = 2.0
+    controller_fallbacks: int = 0
 
     @classmethod
     def not_executed(cls, robot: str, reasons: list[str]) -> SimulationReport:
@@ -352,6 +357,7 @@ class SimulationReport:
             "push_deviation": _json_float(self.push_deviation),
             "recovery_time": _json_float(self.recovery_time),
             "controller_failures": int(self.controller_failures),
+            "controller_fallbacks": int(self.controller_fallbacks),
             "wall_time": _json_float(self.wall_time),
             "simulated_time": _json_float(self.simulated_time),
             "real_time_factor": _json_float(self.real_time_factor),

@@ -29,6 +29,10 @@ UAV_MASS = 1.0
 GRAVITY = 9.81
 
 
+#: radius (m) of the default quadrotor's collision sphere (the planner keeps it as extra clearance)
+BODY_RADIUS = 0.1
+
+
 class UAVModel(RobotModel):
     """Thrust-limited point-mass UAV.
 
@@ -61,7 +65,7 @@ class UAVModel(RobotModel):
         mass_scale: float = 1.0,
         actuator_limits: bool = True,
         *,
-        body_radius: float = 0.1,
+        body_radius: float = BODY_RADIUS,
         drag: float = 0.05,
         timestep: float = 0.002,
     ) -> None:

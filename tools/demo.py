@@ -133,6 +133,8 @@ def _execute(out: Path, name: str, skill: Any, request: Any, push: tuple[float, 
     took = time.perf_counter() - started
     fig_plan = out / f"fig_plan_{name}.png"
     plot_plan(trajectory, limits=request.limits, path=str(fig_plan))
+    # the plan itself, so that runs can be compared (a plan is a function of skill, request and seed)
+    (out / f"plan_{name}.json").write_text(json.dumps(trajectory.to_dict()))
     result: dict[str, Any] = {"feasible": trajectory.feasible, "reasons": list(trajectory.reasons),
                               "plan_time_s": round(took, 3), "figure_plan": str(fig_plan)}
     if not trajectory.feasible:
@@ -151,7 +153,8 @@ def _execute(out: Path, name: str, skill: Any, request: Any, push: tuple[float, 
     _say(
         f"    {name}: closed loop{pushed} {verdict}; tracking RMSE {report.tracking_rmse * 1000:.1f} mm, "
         f"max deviation {report.max_deviation * 1000:.1f} mm, inside 2σ {100 * report.inside_envelope:.0f} %, "
-        f"collisions {report.collisions}, goal reached {report.goal_reached}, {report.real_time_factor:.1f}× real time"
+        f"collisions {report.collisions}, goal reached {report.goal_reached}, "
+        f"controller fallbacks {report.controller_fallbacks}, {report.real_time_factor:.1f}× real time"
     )
     result.update({"closed_loop": report.to_dict(), "figure_closed_loop": str(fig_sim)})
     return result
