@@ -22,7 +22,9 @@ from service.viewer.data import thin, view_data
 from tools.demo_client import uav_demonstrations
 from tools.loadtest import synthetic_skill_body
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+# .ci/run installs Debian's chromium and names it here; then a missing browser or playwright is an error, not a skip
+REQUIRED = os.environ.get("CADENCE_TEST_CHROMIUM")
+CHROMIUM = REQUIRED or shutil.which("chromium") or "/usr/bin/chromium"
 # the flags that work on this kind of machine (no sandbox as root, no background connections to a closed network)
 CHROMIUM_ARGS = [
     "--no-sandbox",
@@ -108,9 +110,14 @@ def test_view_data_of_a_trajectory_and_a_simulation(small_skill):
 
 @pytest.fixture(scope="module")
 def browser():
-    sync_api = pytest.importorskip("playwright.sync_api")
-    if not os.path.exists(CHROMIUM):
-        pytest.skip("Debian's chromium is not installed (.ci/run installs it)")
+    if REQUIRED:
+        from playwright import sync_api
+
+        assert os.path.exists(CHROMIUM), f"CADENCE_TEST_CHROMIUM={CHROMIUM} does not exist"
+    else:
+        sync_api = pytest.importorskip("playwright.sync_api")
+        if not os.path.exists(CHROMIUM):
+            pytest.skip("Debian's chromium is not installed (.ci/run installs it)")
     with sync_api.sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
         yield b

@@ -186,6 +186,13 @@ def panda_request(hammer_skill: Any) -> Any:
     )
 
 
+def _middle_point(skill: Any, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """The middle sample of the conditioned mean: for the synthetic flights, mid-cruise.  (Their tightest point is
+    the top of the vertical climb, where a planned detour is feasible but its closed loop in MuJoCo collides.)"""
+    gen = skill.generate(start=start, goal=goal)
+    return np.asarray(gen.mean[len(gen.t) // 2], dtype=float)
+
+
 def _stage_execution(out: Path, hammer_skill: Any) -> dict[str, Any]:
     from core.demos import demonstrations_from_dict
     from core.skill import learn_skill
@@ -201,7 +208,7 @@ def _stage_execution(out: Path, hammer_skill: Any) -> dict[str, Any]:
     uav_goal = uenv.mean[-1] + np.array([0.5, -0.3, 0.0])
     uav_request = PlanRequest(
         start=uenv.mean[0], goal=uav_goal,
-        obstacles=(Sphere(center=tuple(_tight_point(uav_skill, uenv.mean[0], uav_goal)), radius=0.3),),
+        obstacles=(Sphere(center=tuple(_middle_point(uav_skill, uenv.mean[0], uav_goal)), radius=0.3),),
         limits=Limits(velocity=4.0, acceleration=6.0, jerk=30.0), robot="uav", dt=0.05,
     )
     _say(f"    UAV skill: {len(flights)} synthetic flights (climb, cruise, land), N = {uav_skill.n_phases}")

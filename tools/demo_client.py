@@ -21,7 +21,7 @@ from typing import Any
 import httpx
 import numpy as np
 
-__all__ = ["run_demo_client", "uav_demonstrations", "hammer_body", "uav_body"]
+__all__ = ["run_demo_client", "uav_demonstrations", "hammer_body", "uav_body", "save_view"]
 
 log = logging.getLogger(__name__)
 
@@ -300,6 +300,27 @@ def _exercise(
             f"  [{name}] simulation on {robot}: success={report.get('success')}, "
             f"collisions={report.get('collisions')}, tracking RMSE={report.get('tracking_rmse')}"
         )
+    saved = save_view(client, skill, out_dir / f"{name}_view.html")
+    entry["view_url"] = skill.get("view_url")
+    entry["view_file"] = str(saved)
+    notes.append(f"  [{name}] viewer: {skill.get('view_url')} (while the server runs; offline copy: {saved})")
+
+
+def save_view(client: httpx.Client, skill: dict[str, Any], path: Path) -> Path:
+    """The skill's viewer page with its stylesheet and script inlined: one file that opens offline."""
+    page = _check_text(client.get(skill["view_url"]))
+    css = _check_text(client.get("/viewer-assets/viewer.css"))
+    js = _check_text(client.get("/viewer-assets/viewer.js"))
+    page = page.replace('<link rel="stylesheet" href="/viewer-assets/viewer.css">', f"<style>\n{css}</style>")
+    page = page.replace('<script src="/viewer-assets/viewer.js"></script>', f"<script>\n{js}</script>")
+    path.write_text(page, encoding="utf-8")
+    return path
+
+
+def _check_text(r: httpx.Response) -> str:
+    if r.status_code != 200:
+        raise _StepFailed(f"GET {r.request.url.path} answered {r.status_code}: {r.text[:300]}")
+    return r.text
 
 
 def _stderr(message: str) -> None:
@@ -318,8 +339,9 @@ def run_demo_client(
 
     Parameters
     ----------
-    out : folder for ``hammer_skill.png``, ``uav_skill.png``, ``uav_simulation.png``, ``summary.json``,
-        ``summary.md`` and the server's log.
+    out : folder for ``hammer_skill.png``, ``uav_skill.png``, ``uav_simulation.png``, the viewer pages
+        ``hammer_view.html`` and ``uav_view.html`` (offline copies), ``summary.json``, ``summary.md`` and the server's
+        log.
     timeout : seconds to wait for each skill to train.
     executor : ``CADENCE_EXECUTOR`` of the server (``serial`` keeps the demo to one training process).
     say : called with each progress line (default: written to stderr).
