@@ -2,9 +2,10 @@
 
     python -m tools.loadtest [--clients 32] [--duration 30] [--url http://127.0.0.1:8000 --skill-id ID]
 
-Without ``--url`` it starts its own server (uvicorn subprocess, temporary SQLite database), trains a small
-synthetic skill, and then runs ``--clients`` concurrent clients, each posting trajectory requests with a
-randomised goal for ``--duration`` seconds.  It prints the request count, errors, throughput and latency
+Without ``--url`` it starts its own server (uvicorn subprocess, temporary SQLite database; API only, with the
+training in a separate ``cadence worker`` process unless ``--worker in-process``), trains a small synthetic skill,
+and then runs ``--clients`` concurrent clients, each posting trajectory requests with a randomised goal for
+``--duration`` seconds.  It prints the request count, errors, throughput and latency
 percentiles (goal: p95 ≤ 200 ms), and stops by itself: the loop is bounded in time, only loopback is targeted.
 
 The clients run on the same machine as the server, so the figures depend on what else the machine is doing: the
@@ -267,14 +268,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--skill-id", help="a ready skill on --url")
     parser.add_argument("--api-key")
     parser.add_argument("--compute-workers", type=int, default=2)
+    parser.add_argument(
+        "--worker",
+        choices=["separate", "in-process"],
+        default="separate",
+        help="train the skill in a `cadence worker` process beside an API-only server (default), or in the server",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     if not 1 <= args.clients <= 256 or not 0 < args.duration <= 600:
         parser.error("--clients must be in 1..256 and --duration in (0, 600]")
 
-    from service.server import ServerProcess
+    from service.server import ServerProcess, WorkerProcess
 
     server = None
+    worker = None
     tmp = tempfile.TemporaryDirectory(prefix="cadence-load-")
     try:
         if args.url:
@@ -282,11 +290,12 @@ def main(argv: list[str] | None = None) -> int:
             if not args.skill_id:
                 parser.error("--url needs --skill-id")
         else:
-            server = ServerProcess(
-                f"sqlite:///{Path(tmp.name) / 'load.sqlite'}",
-                env={"CADENCE_EXECUTOR": "serial", "CADENCE_COMPUTE_WORKERS": str(args.compute_workers)},
-                log_path=Path(tmp.name) / "server.log",
-            ).start()
+            database = f"sqlite:///{Path(tmp.name) / 'load.sqlite'}"
+            env = {"CADENCE_EXECUTOR": "serial", "CADENCE_COMPUTE_WORKERS": str(args.compute_workers)}
+            if args.worker == "separate":
+                env["CADENCE_SERVE_WORKER"] = "false"
+                worker = WorkerProcess(database, env=env, log_path=Path(tmp.name) / "worker.log").start()
+            server = ServerProcess(database, env=env, log_path=Path(tmp.name) / "server.log").start()
             base = server.url
         headers = {"X-API-Key": args.api_key} if args.api_key else {}
         with httpx.Client(base_url=base, timeout=120.0, headers=headers) as client:
@@ -308,6 +317,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if server is not None:
             server.stop()
+        if worker is not None:
+            worker.stop()
         tmp.cleanup()
     summary = result.summary()
     if args.json:
