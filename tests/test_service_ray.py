@@ -141,7 +141,7 @@ def test_ray_scheme_is_registered(ray_address):
     assert ex.map(str, [1, 2]) == ["1", "2"]
 
 
-def _train(tmp_path, name: str, spec: str):
+def _train(tmp_path, name: str, spec: str, config: dict | None = None):
     from core.demos import demonstrations_from_dict
     from service.jobs import run_training_job
     from service.store import Store
@@ -150,7 +150,8 @@ def _train(tmp_path, name: str, spec: str):
     store = Store(f"sqlite:///{tmp_path / (name + '.sqlite')}")
     store.init_schema()
     demos = demonstrations_from_dict(synthetic_skill_body(name, n_demos=3))
-    skill_id, job_id = store.create_skill(name, {"n_phases": 2, "learn_weights": True, "seed": 1}, demos)
+    config = config or {"n_phases": 2, "learn_weights": True, "seed": 1}
+    skill_id, job_id = store.create_skill(name, config, demos)
     try:
         attempt = store.claim_next_job("test", lease_s=600.0).attempt
         status = run_training_job(store.url, job_id, attempt, spec)
@@ -188,3 +189,23 @@ def _without_timings(value):
     if isinstance(value, list):
         return [_without_timings(v) for v in value]
     return value
+
+
+def test_the_n_sweep_of_a_training_job_runs_on_the_ray_cluster(ray_address, tmp_path, monkeypatch):
+    """n_phases="auto": the candidate HSMMs (one per N) are fitted by the cluster, with the serial run's result."""
+    calls: list[tuple[str, int]] = []
+    original = RayExecutor.map
+
+    def recording_map(self, fn, items):
+        batch = list(items)
+        calls.append((getattr(fn, "__name__", repr(fn)), len(batch)))
+        return original(self, fn, batch)
+
+    monkeypatch.setattr(RayExecutor, "map", recording_map)
+    config = {"n_phases": "auto", "learn_weights": False, "seed": 1}
+    on_ray = _train(tmp_path, "ray-auto", ray_address, config)
+    serial = _train(tmp_path, "serial-auto", "serial", config)
+    n_values = serial.summary["selection"]["n_values"]
+    assert ("fit_candidate", len(n_values)) in calls  # one map over all candidate N, sent to the cluster
+    assert on_ray.summary["selection"] == serial.summary["selection"]
+    assert on_ray.summary["n_phases"] == serial.summary["n_phases"] == serial.summary["selection"]["best"]
