@@ -507,3 +507,23 @@ def test_a_skill_deleted_while_its_result_was_stored_is_answered_404():
 
     r = TestClient(app).post("/store")
     assert r.status_code == 404 and "deleted" in r.json()["detail"]
+
+
+def test_delete_during_training_stops_the_job_within_one_heartbeat(client):
+    body = synthetic_skill_body("deleted-while-training", n_demos=4, seed=5)
+    body["config"].update({"n_phases": "auto", "learn_weights": True})  # several seconds of training
+    worker = client.app.state.cadence.worker
+    sid = client.post("/v1/skills", json=body).json()["skill_id"]
+    job_id = client.get(f"/v1/skills/{sid}").json()["job_id"]
+    deadline = time.monotonic() + 120
+    while job_id not in worker.running() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert job_id in worker.running()
+    deleted = time.monotonic()
+    assert client.delete(f"/v1/skills/{sid}").status_code == 204
+    while job_id in worker.running() and time.monotonic() < deleted + 10:
+        time.sleep(0.02)
+    stopped_after = time.monotonic() - deleted
+    assert job_id not in worker.running()
+    assert stopped_after <= client.app_settings.job_heartbeat_s + 1.0, stopped_after
+    assert client.get(f"/v1/jobs/{job_id}").status_code == 404

@@ -11,7 +11,6 @@ from core.datasets import load_hammer
 from service.server import ServerProcess
 from service.store import Store
 
-
 _ENV = {"CADENCE_EXECUTOR": "serial", "CADENCE_COMPUTE_WORKERS": "1"}
 
 

@@ -196,6 +196,29 @@ def test_a_stopped_worker_releases_its_job_and_another_finishes_it(store):
     assert store.get_skill(skill_id).status == "ready"
 
 
+def test_cadence_worker_process_trains_and_releases_its_job_on_sigterm(store, tmp_path):
+    """The `cadence worker` command: claims from the database, renews, and on SIGTERM puts its job back at once."""
+    from service.server import WorkerProcess
+
+    env = {"CADENCE_EXECUTOR": "serial", "CADENCE_JOB_LEASE_S": "30", "CADENCE_JOB_HEARTBEAT_S": "0.5"}
+    demos, config = _slow_body()
+    quick_skill, quick_job = store.create_skill("quick", {"n_phases": 2, "learn_weights": False}, _demos())
+    slow_skill, slow_job = store.create_skill("slow", config, demos)
+    proc = WorkerProcess(store.url, env=env, log_path=tmp_path / "worker.log").start()
+    try:
+        _wait(lambda: store.get_job(quick_job).status == "done", 120, "the quick job")
+        running = _wait(lambda: store.get_job(slow_job).status == "running" and store.get_job(slow_job), 60, "slow")
+        assert running.lease_owner == proc.name and store.attempts(quick_job)[0].worker == proc.name
+        first_expiry = running.lease_expires_at
+        _wait(lambda: store.get_job(slow_job).lease_expires_at > first_expiry, 10, "a heartbeat")
+    finally:
+        code = proc.stop()
+    assert code == 0
+    job = store.get_job(slow_job)
+    assert job.status == "queued" and job.requeued == 1 and store.attempts(slow_job)[0].outcome == "released"
+    assert "stopped" in (tmp_path / "worker.log").read_text()
+
+
 def test_a_training_child_that_dies_fails_only_its_job_and_the_slot_recovers(store):
     import signal
 

@@ -40,3 +40,13 @@ def test_get_settings_is_cached():
         assert get_settings() is get_settings()
     finally:
         get_settings.cache_clear()
+
+
+def test_job_lease_settings(monkeypatch):
+    monkeypatch.setenv("CADENCE_JOB_LEASE_S", "6")
+    monkeypatch.setenv("CADENCE_JOB_HEARTBEAT_S", "0.5")
+    monkeypatch.setenv("CADENCE_SERVE_WORKER", "false")
+    s = Settings()
+    assert (s.job_lease_s, s.job_heartbeat_s, s.job_poll_s, s.serve_worker) == (6.0, 0.5, None, False)
+    with pytest.raises(ValidationError, match="CADENCE_JOB_HEARTBEAT_S"):
+        Settings(job_lease_s=2.0, job_heartbeat_s=2.0)  # a heartbeat must fit in the lease
