@@ -12,7 +12,7 @@ boundary between a stationary phase (still or working in place) and a transport 
   last crossing before the transport's half-way sample), the boundary out of it the first sample at which
   λ > 1 − ``settle``;
 - the **onset** (the other instant) is where λ leaves the stationary neighbour's own fluctuation (3 standard
-  deviations of λ over the neighbour's quarter next to the boundary, at most ``settle``): the earliest sample at
+  deviations of λ over the middle half of the neighbour, between 0.1 % and ``settle``): the earliest sample at
   which the motion shows above the noise; symmetrically the arrival.
 
 Every other boundary (between two stationary phases, a channel-only change, two transports) keeps its Viterbi
@@ -34,6 +34,17 @@ import numpy as np
 __all__ = ["SETTLE", "transport_instants", "boundary_instants"]
 
 SETTLE = 0.02
+
+
+def _fluctuation(
+    P: np.ndarray, begin: int, end: int, origin: np.ndarray, chord: np.ndarray, dist: float, settle: float
+) -> float:
+    """3 standard deviations of λ over the middle half of a stationary phase [begin, end), in [1e-3, settle]."""
+    q = (end - begin) // 4
+    lam = (P[begin + q : end - q] - origin) @ chord / dist**2
+    if lam.size < 3:
+        return settle
+    return min(settle, max(3.0 * float(np.std(lam)), 1e-3))
 
 
 def transport_instants(
@@ -82,15 +93,11 @@ def transport_instants(
         start = int(below[-1]) + 1 if below.size else 0
         above = np.flatnonzero(lam[t50:] > 1.0 - settle)
         end = t50 + int(above[0]) if above.size else hi - lo - 1
-        # onsets: where λ leaves the neighbour's own fluctuation (at most settle)
-        q_in = max(1, int(edges[k] - edges[k - 1]) // 4)
-        before = lam[max(0, start - q_in) : start]
-        level_in = min(settle, max(3.0 * float(np.std(before)) if before.size > 2 else settle, 1e-3))
+        # onsets: where λ leaves the neighbour's own fluctuation (its middle half), at most settle
+        level_in = _fluctuation(P, edges[k - 1], edges[k], a, chord, dist, settle)
         quiet = np.flatnonzero(lam[:t50] <= level_in)
         onset = int(quiet[-1]) + 1 if quiet.size else start
-        q_out = max(1, int(edges[k + 2] - edges[k + 1]) // 4)
-        after = lam[end : end + q_out]
-        level_out = min(settle, max(3.0 * float(np.std(after)) if after.size > 2 else settle, 1e-3))
+        level_out = _fluctuation(P, edges[k + 1], edges[k + 2], a, chord, dist, settle)
         arrived = np.flatnonzero(lam[t50:] >= 1.0 - level_out)
         arrival = t50 + int(arrived[0]) if arrived.size else end
         out[k - 1], out[k] = lo + start, lo + end

@@ -12,50 +12,38 @@ The pipeline is split so that the weight calibration of Sec 2.2.4 can re-run onl
    learning (:func:`core.calibration.calibrate_weights`).
 
 Observations o_t (Sec 2.3.1: "kinematic descriptors … and any available modalities (pose, …)"; our choice,
-configurable with ``observation=``).  Available parts: ``"positions"`` (smoothed P̃, d columns), ``"velocity"``
-(its central-difference velocity, d columns), ``"features"`` (the four min–max-normalised descriptors speed,
-acceleration, curvature, DCR), ``"speed"`` (only the first of them), ``"saliency"`` (the fused Score(t; w)) and
-``"channels"`` (the demonstrations' extra channels, e.g. orientation or force).  Every column is standardised with
-the mean and standard deviation pooled over all demonstrations (so demonstrations stay comparable; a constant
+configurable with ``observation=``).  Available parts: ``"positions"`` (smoothed P̃, d columns), ``"motion"``
+(:func:`motion_columns`: log speed, path rate and net rate over ±0.25 s — what tells holding, working in place and
+transporting apart, whatever the velocity profile), ``"velocity"`` (the central-difference velocity of P̃, d
+columns: the heading that tells one transport from another), ``"features"`` (the four min–max-normalised
+descriptors speed, acceleration, curvature, DCR), ``"speed"`` (only the first of them), ``"saliency"`` (the fused
+Score(t; w)) and ``"channels"`` (the demonstrations' extra channels, e.g. force).  Every column is standardised
+with the mean and standard deviation pooled over all demonstrations (so demonstrations stay comparable; a constant
 column gets std 1); :func:`observation_columns` is the one place the raw columns are made.  The default is
-``("positions", "velocity", "saliency", "channels")``:
+``("motion", "velocity", "channels")``: translation-invariant (a demonstration done 15 cm further left is the same
+task), and a phase that only a channel shows (a press) is visible.  Positions are not in the default because
+demonstrations of one task rarely happen at the same place; add them (``("positions", "velocity")``) when phases
+differ by place rather than by motion — continuous moves through waypoints with no dwell, where the motion
+columns split every move at its speed ramps.  All four descriptors *and* the saliency would make the saliency an
+exact linear combination of other columns (a singular full covariance held up only by the δI floor), so if you
+add "features", leave out "saliency" or use ``covariance="diag"``.  Without "saliency" among the observations the
+weights w act only through the keyframe candidates of the initialisation.
 
-- positions carry *where* a phase happens, velocity *how* the demonstrator moves there: a dwell has v ≈ 0 and a
-  move a roughly constant heading, which a Gaussian per phase separates, while a moving phase spans a range of
-  positions that one Gaussian fits badly (with positions alone EM gains likelihood by splitting a move and
-  merging the short phases next to it);
-- the saliency column makes the alignment itself depend on w (besides the keyframe initialisation), which the
-  weight calibration of Sec 2.2.4 needs — with only keyframe-initialised EM, w would matter only through a
-  local optimum;
-- all four descriptors *and* the saliency would make the saliency an exact linear combination of other columns
-  — a singular full covariance held up only by the δI floor — so if you add "features", drop "saliency" or
-  use ``covariance="diag"``.
+Initial boundaries (:func:`keyframe_boundaries`).  ``keyframe_init="change-points"`` (the default): for each
+demonstration the N − 1 boundaries of the optimal N-piece least-squares segmentation of its w-independent
+observation columns (no piece shorter than D_min), over the candidates keyframes ∪ a uniform grid of at most 300
+points — an exact dynamic programme, the hard-assignment, isotropic version of the Gaussian emission fit that EM
+then refines.  ``"least-squares"``: the same over the keyframes alone.  ``"equal-split"`` (and whenever there are
+no w-independent columns): the keyframes closest (in total absolute distance) to the equal-split positions
+k·T/N, k = 1..N − 1.  With fewer than N − 1 keyframes the missing boundaries are the equal-split positions farthest
+from every keyframe.  :class:`core.hsmm.HSMM` also restarts once from the equal split (``equal_split_restart``)
+and keeps the restart with the best likelihood.  EM then refines all boundaries jointly.
 
-What the default was chosen on (N given; boundary F1@δ, δ = max(5 frames, 0.2 s)).  Small simulated suites
-(``benchmarks.domains``, 2 subjects × 3 demonstrations, UAV and Manip at 50 Hz, AV at 10 Hz, seeds 0–2), mean F1
-UAV / AV / Manip: positions alone with the equal-split initialisation 0.01 / 0.39 / 0.00; positions + velocity with
-the least-squares initialisation (the default) 0.29 / 0.63 / 0.39; velocity without positions 0.33 / 0.69 / 0.51.
-Against the ICSC-HMM hand labels (wiping / grating / peeling, :mod:`benchmarks.realdata`): 0.25 / 0.17 / 0.28,
-0.63 / 0.50 / 0.24 and 0.50 / 0.83 / 0.24.  Velocity without positions is not the default because it fails
-where phases differ by place more than by motion: on the min-jerk waypoint demonstrations of ``tests/test_skill``
-it merges two moves into one phase (boundaries [69, 97] against the true [73, 153]; with positions [69, 136]).
-Known weakness: automatic N (``n_phases="auto"``) with velocity columns under-selects on the small simulated
-suites (N* = 4, 5, 3 with 6 true phases) and over-selects on data whose samples jump between phase means (N* = 7
-of 4 on the known-HSMM samples of ``tests/test_segmentation``, whose velocity is a spike train — those tests use
-``observation=("positions", "saliency")``, the model that generated them).
-
-Initial boundaries from keyframes (:func:`keyframe_boundaries`).  Each demonstration's keyframes K = {t_1 < …
-< t_K} are candidate phase boundaries; we choose N − 1 of them, in order, by dynamic programming.  With
-``keyframe_init="least-squares"`` (the default) they minimise the total within-phase squared deviation of the
-w-independent observation columns (everything but the saliency; no piece shorter than D_min) — the
-hard-assignment, isotropic version of the Gaussian emission fit that EM then refines; w still acts through which
-keyframes exist.  With ``keyframe_init="equal-split"`` (and whenever there are no w-independent columns) they are
-the keyframes closest (in total absolute distance) to the equal-split positions k·T/N, k = 1..N − 1: the prior
-"phase k of every demonstration occupies the same fraction of it", with the keyframes moving each boundary onto a
-nearby salient event.  With fewer than N − 1
-keyframes the missing boundaries are the equal-split positions farthest from every keyframe.
-:class:`core.hsmm.HSMM` also restarts once from the equal split (``equal_split_restart``) and keeps the restart
-with the best likelihood.  EM then refines all boundaries jointly.
+Boundary instants.  The Viterbi boundaries are turned into the documented instants of :mod:`core.boundaries`
+(``refine_boundaries=True``, the default): a boundary into / out of a transport is the first sample at which it
+has covered 2 % / 98 % of its way; ``Segmentation.onsets`` holds the other instant (where the motion first shows
+above the noise).  ``benchmarks.segmentation_report`` measures all of it against per-demonstration change-point
+peers on dev and test seeds.
 
 Shortest phase.  Unless ``min_duration`` is given, the HSMM gets D_min = δ = max(5 frames, 0.2 s)
 (:func:`core.metrics.boundary_tolerance`, the resolution at which boundaries are scored), capped at
@@ -64,9 +52,9 @@ T_min / (2 N_max) so that every candidate N stays feasible.  A phase is a macro-
 construction) become phases of their own, BIC keeps falling and the selected N over-segments; on data
 sampled from a known 4-phase HSMM, N* is 7 without D_min and 4 with it.
 
-Onset refinement (``segment(refine_onsets=True)``, off by default): a Gaussian emission puts a dwell → move
-boundary where the speed has already grown, after the onset; :mod:`core.onsets` moves such boundaries onto the
-movement's onset or end by a local least-squares fit (evidence for and against it there).
+Onset refinement (``segment(refine_onsets=True)``, off by default, the older rule): :mod:`core.onsets` moves
+dwell ↔ move boundaries onto the movement's onset by a local polynomial fit of the Viterbi boundaries; it replaces
+the covered-fraction instants when on.
 
 Learning w with automatic N (``segment(n_phases="auto", learn_weights=True)``): N* is selected with equal
 weights w = (¼, ¼, ¼, ¼) first (the weights change the saliency, not the number of macro-actions), then w is

@@ -1,0 +1,200 @@
+"""Segmentation report: Cadence against per-demonstration change-point peers on dev and test seeds, N given.
+
+``python -m benchmarks.segmentation_report [--out docs/segmentation_report.json] [--test-seeds 2] [--entropy E]``
+
+For every family of :mod:`benchmarks.domains.phased` it scores, at the true N, boundary F1@δ (δ = max(5 samples,
+0.2 s), one-to-one matching, pooled over demonstrations) of
+
+- ``cadence`` — :func:`core.segment` with its defaults (``boundaries``; at the other instant its ``onsets``);
+- ``kernelcpd`` — ``ruptures.KernelCPD(kernel="rbf")`` on each demonstration alone, ``n_bkps = N − 1``, on the
+  standardised [speed, velocity, channels] of the prepared demonstration;
+- ``dynp`` — ``ruptures.Dynp(model="l2", jump=2)``, same inputs and ``n_bkps``;
+
+against the documented instant (a transport has covered 2 % / 98 % of its way) and the other one (0 % / 100 %).
+Dev seeds are ``DEV_SEEDS``; test seeds are drawn when the report runs (their entropy is written so the run can be
+repeated) and nothing in the pipeline was chosen on them.  The hand-labelled ICSC-HMM recordings
+(:mod:`benchmarks.realdata`: wiping, grating) are scored at δ = 0.2 s, never tuned on.  Peeling (M = 1,
+13 820 samples, 45 segments) is not run: KernelCPD's T × T Gram matrix would take 1.5 GB.
+
+Writes a JSON file with every figure; ``--markdown`` prints the README table generated from it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.domains.phased import DEV_SEEDS, FAMILIES, draw_test_seeds, phased_suite
+from core.demos import PreparedDemonstration, prepare
+from core.metrics import boundary_scores, boundary_tolerance
+
+__all__ = ["pooled_f1", "peer_boundaries", "run", "markdown", "main"]
+
+METHODS = ("cadence", "kernelcpd", "dynp")
+
+
+def pooled_f1(detected: Sequence[np.ndarray], truth: Sequence[np.ndarray], tolerance: float) -> float:
+    """F1 of all demonstrations' matches pooled (true positives, detections and references summed)."""
+    tp = nd = nr = 0
+    for d, t in zip(detected, truth):
+        s = boundary_scores(d, t, tolerance)
+        tp, nd, nr = tp + s.true_positives, nd + s.n_detected, nr + s.n_reference
+    p = tp / nd if nd else 1.0
+    r = tp / nr if nr else 1.0
+    return 2 * p * r / (p + r) if p + r > 0 else 0.0
+
+
+def _peer_inputs(demo: PreparedDemonstration) -> np.ndarray:
+    v = np.asarray(demo.velocity, dtype=float)
+    cols = [np.linalg.norm(v, axis=1)[:, None], v] + [np.asarray(demo.channels[k]) for k in sorted(demo.channels)]
+    X = np.concatenate(cols, axis=1)
+    return (X - X.mean(axis=0)) / np.where(X.std(axis=0) > 1e-12, X.std(axis=0), 1.0)
+
+
+def peer_boundaries(method: str, prepared: Sequence[PreparedDemonstration], n_phases: int) -> list[np.ndarray]:
+    """N − 1 boundaries per demonstration from a ruptures peer run on each demonstration alone."""
+    import ruptures as rpt
+
+    out = []
+    for demo in prepared:
+        X = _peer_inputs(demo)
+        algo = rpt.KernelCPD(kernel="rbf", min_size=2) if method == "kernelcpd" else rpt.Dynp(model="l2", jump=2)
+        out.append(np.asarray(algo.fit(X).predict(n_bkps=n_phases - 1)[:-1], dtype=np.int64))
+    return out
+
+
+def _score_suite(demos: Sequence[Any], n_phases: int, dt: float, truths: dict[str, Sequence[np.ndarray]],
+                 tolerance: int) -> dict[str, Any]:
+    from core import segment
+
+    prepared = prepare(list(demos))
+    row: dict[str, Any] = {}
+    t0 = time.perf_counter()
+    seg = segment(list(demos), n_phases=n_phases)
+    detections: dict[str, tuple[Sequence[np.ndarray], Sequence[np.ndarray]]] = {
+        "cadence": (seg.boundaries, seg.onsets)
+    }
+    row["cadence_seconds"] = time.perf_counter() - t0
+    for peer in ("kernelcpd", "dynp"):
+        t0 = time.perf_counter()
+        b = peer_boundaries(peer, prepared, n_phases)
+        row[f"{peer}_seconds"] = time.perf_counter() - t0
+        detections[peer] = (b, b)
+    for method, (settled, onsets) in detections.items():
+        for instant, truth in truths.items():
+            det = settled if instant == "settled" else onsets
+            row[f"{method}_{instant}"] = pooled_f1(det, truth, tolerance)
+    return row
+
+
+def _suite_rows(seeds: Sequence[int], split: str, log: Callable[[str], None]) -> list[dict[str, Any]]:
+    rows = []
+    for family in FAMILIES:
+        for seed in seeds:
+            s = phased_suite(family, seed)
+            row = dict(family=family, seed=int(seed), split=split, n_phases=s.n_phases, n_demos=len(s.demos),
+                       rate_hz=1.0 / s.dt)
+            row.update(_score_suite(s.demos, s.n_phases, s.dt, {"settled": s.boundaries, "onset": s.onsets},
+                                    boundary_tolerance(s.dt)))
+            rows.append(row)
+            log(f"{split:4s} {family:18s} seed {seed:>10d}  N={s.n_phases}  " + "  ".join(
+                f"{m} {row[f'{m}_settled']:.3f}/{row[f'{m}_onset']:.3f}" for m in METHODS))
+    return rows
+
+
+def _real_rows(log: Callable[[str], None]) -> list[dict[str, Any]]:
+    from benchmarks.realdata import load
+
+    rows = []
+    for name in ("wiping_fender", "grating_robotframe"):
+        for group in load(name):
+            data = group.as_domain()
+            tol = int(np.ceil(0.2 / data.dt - 1e-9))
+            row = dict(family=group.name, seed=-1, split="real", n_phases=group.n_phases, n_demos=len(data.demos),
+                       rate_hz=1.0 / data.dt)
+            row.update(_score_suite(data.demos, group.n_phases, data.dt,
+                                    {"settled": data.boundaries, "onset": data.boundaries}, tol))
+            rows.append(row)
+            log(f"real {group.name:18s}  N={group.n_phases}  " + "  ".join(
+                f"{m} {row[f'{m}_settled']:.3f}" for m in METHODS))
+    return rows
+
+
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def run(n_test_seeds: int = 2, entropy: int | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Every figure of the report as a JSON-able dict."""
+    warnings.filterwarnings("ignore", category=RuntimeWarning)
+    test_seeds, used_entropy = draw_test_seeds(n_test_seeds, entropy=entropy)
+    rows = _suite_rows(DEV_SEEDS, "dev", log) + _suite_rows(test_seeds, "test", log) + _real_rows(log)
+    summary: dict[str, Any] = {}
+    for split in ("dev", "test"):
+        sub = [r for r in rows if r["split"] == split]
+        summary[split] = {
+            f"{m}_{i}": {"mean": float(np.mean([r[f"{m}_{i}"] for r in sub])),
+                         "min": float(np.min([r[f"{m}_{i}"] for r in sub]))}
+            for m in METHODS for i in ("settled", "onset")
+        }
+        summary[split]["cadence_beats_best_peer"] = int(sum(
+            r["cadence_settled"] >= max(r["kernelcpd_settled"], r["dynp_settled"]) for r in sub))
+        summary[split]["n_suites"] = len(sub)
+    return dict(cpu=_cpu(), python=platform.python_version(), test_entropy=used_entropy, test_seeds=test_seeds,
+                dev_seeds=list(DEV_SEEDS), rows=rows, summary=summary)
+
+
+def markdown(report: dict[str, Any]) -> str:
+    """The README's results table, generated from a report."""
+    fams = list(dict.fromkeys(r["family"] for r in report["rows"] if r["split"] != "real"))
+    lines = ["| family | Cadence test (dev) | KernelCPD test (dev) | Dynp test (dev) | Cadence onsets test |",
+             "|---|---|---|---|---|"]
+    for fam in fams:
+        cells = []
+        for m in METHODS:
+            t = np.mean([r[f"{m}_settled"] for r in report["rows"] if r["family"] == fam and r["split"] == "test"])
+            d = np.mean([r[f"{m}_settled"] for r in report["rows"] if r["family"] == fam and r["split"] == "dev"])
+            cells.append(f"{t:.2f} ({d:.2f})")
+        o = np.mean([r["cadence_onset"] for r in report["rows"] if r["family"] == fam and r["split"] == "test"])
+        lines.append(f"| {fam} | " + " | ".join(cells) + f" | {o:.2f} |")
+    for r in report["rows"]:
+        if r["split"] == "real":
+            lines.append(f"| real: {r['family']} (δ = 0.2 s) | {r['cadence_settled']:.2f} | "
+                         f"{r['kernelcpd_settled']:.2f} | {r['dynp_settled']:.2f} | – |")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("docs/segmentation_report.json"))
+    parser.add_argument("--test-seeds", type=int, default=2)
+    parser.add_argument("--entropy", type=int, default=None, help="repeat an earlier run's test seeds")
+    parser.add_argument("--markdown", action="store_true", help="print the README table of --out and exit")
+    args = parser.parse_args(argv)
+    if args.markdown:
+        print(markdown(json.loads(args.out.read_text())))
+        return 0
+    report = run(args.test_seeds, args.entropy)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=1))
+    print(json.dumps(report["summary"], indent=1))
+    print(markdown(report))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

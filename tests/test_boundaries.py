@@ -1,0 +1,75 @@
+"""core.boundaries: the covered-fraction instants on hand-built trajectories whose answers are known exactly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.boundaries import SETTLE, boundary_instants, transport_instants
+
+SEED = 11
+
+
+def _still_move_still(progress: np.ndarray, n_still: int = 80, noise: float = 0.0) -> tuple[np.ndarray, int, int]:
+    """Hold at A, move to B along ``progress`` (0 → 1), hold at B; returns positions and the true move span."""
+    rng = np.random.default_rng(SEED)
+    a, b = np.array([0.1, -0.2, 0.3]), np.array([0.5, 0.1, 0.2])
+    lam = np.concatenate([np.zeros(n_still), progress, np.ones(n_still)])
+    pos = a + lam[:, None] * (b - a) + rng.normal(scale=noise, size=(lam.size, 3))
+    return pos, n_still, n_still + progress.size
+
+
+@pytest.mark.parametrize("profile", ["linear", "minjerk", "abrupt"])
+def test_boundaries_are_the_first_samples_past_two_and_ninety_eight_percent(profile: str) -> None:
+    s = np.linspace(0.0, 1.0, 60)
+    progress = {"linear": s, "minjerk": s**3 * (10 - 15 * s + 6 * s**2), "abrupt": np.minimum(1.0, 3 * s)}[profile]
+    pos, start, end = _still_move_still(progress)
+    lam = np.concatenate([np.zeros(start), progress, np.ones(pos.shape[0] - end)])
+    expected_in = int(np.flatnonzero(lam >= SETTLE)[0])
+    expected_out = int(np.flatnonzero(lam > 1 - SETTLE)[0])
+    moving = np.flatnonzero((lam > 0) & (lam < 1))
+    first, last = int(moving[0]), int(moving[-1]) + 1
+    for viterbi in ([first + 3, last - 4], [first - 5, last + 4]):  # wherever the HSMM put them nearby
+        settled, onsets = transport_instants(pos, np.array(viterbi))
+        assert settled.tolist() == [expected_in, expected_out]
+        # noise-free: the onset is the first sample whose λ exceeds 1e-3, the arrival the first beyond 1 − 1e-3
+        assert onsets[0] == int(np.flatnonzero(lam > 1e-3)[0])
+        assert onsets[1] == int(np.flatnonzero(lam >= 1 - 1e-3)[0])
+        assert onsets[0] <= settled[0] and onsets[1] >= settled[1]
+
+
+def test_noise_moves_the_onset_but_not_the_settled_instant_by_more_than_a_sample_or_two() -> None:
+    s = np.linspace(0.0, 1.0, 100)
+    progress = s**3 * (10 - 15 * s + 6 * s**2)
+    clean, start, end = _still_move_still(progress)
+    noisy, _, _ = _still_move_still(progress, noise=5e-4)
+    b_clean, _ = transport_instants(clean, np.array([start, end]))
+    b_noisy, o_noisy = transport_instants(noisy, np.array([start, end]))
+    assert np.all(np.abs(b_noisy - b_clean) <= 2)
+    assert o_noisy[0] <= b_noisy[0] and o_noisy[1] >= b_noisy[1]
+
+
+def test_boundaries_that_are_not_at_a_transport_are_kept() -> None:
+    # two still phases at one place (say a press only a force shows) then a move: the first boundary has no
+    # transport next to it on both sides... phase 1 is still, so boundary 0 (still → still) stays where it was
+    s = np.linspace(0.0, 1.0, 50)
+    pos, start, end = _still_move_still(s, n_still=120)
+    viterbi = np.array([60, start + 3, end - 2])
+    settled, onsets = transport_instants(pos, viterbi)
+    assert settled[0] == 60 and onsets[0] == 60
+    lam = np.concatenate([np.zeros(start), s, np.ones(pos.shape[0] - end)])
+    assert settled[1] == int(np.flatnonzero(lam >= SETTLE)[0])
+    # continuous motion with no stationary neighbour: nothing to refine
+    line = np.linspace(0.0, 1.0, 300)[:, None] * np.array([[1.0, 0.0, 0.0]])
+    out, ons = transport_instants(line, np.array([100, 200]))
+    assert out.tolist() == [100, 200] and ons.tolist() == [100, 200]
+
+
+def test_boundary_instants_is_the_one_entry_point_and_keeps_order() -> None:
+    s = np.linspace(0.0, 1.0, 40)
+    pos, start, end = _still_move_still(s)
+    a = boundary_instants(pos, np.array([start, end]))
+    b = transport_instants(pos, np.array([start, end]))
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    assert transport_instants(pos, np.array([start]))[0].tolist() == [start]  # N = 2: no interior phase
