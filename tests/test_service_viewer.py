@@ -213,7 +213,8 @@ def test_the_page_of_a_uav_sized_skill_draws_every_plot_fast(browser, served):
         pixels = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
         not_white = (pixels < 240).any(axis=2).mean()
         colours = len(np.unique(pixels.reshape(-1, 3)[::7], axis=0))
-        print(f"viewer: cold {cold[2]:.2f} s, warm {seconds:.2f} s (drawing {render_ms:.0f} ms), "
+        print(f"viewer: page {len(response.body()) / 1e6:.2f} MB, cold {cold[2]:.2f} s, warm {seconds:.2f} s "
+              f"(drawing {render_ms:.0f} ms), "
               f"{len(png) / 1e3:.0f} kB screenshot, {not_white:.1%} non-white pixels, {colours} colours")
         assert not_white > 0.03 and colours > 20
         assert seconds <= 2.0, f"the page took {seconds:.2f} s"
