@@ -3,11 +3,16 @@
 Modules
 -------
 risk         envelopes, Mahalanobis deviations, chance-constraint tightening ``z_{1−ε}·√(aᵀΣa)``
-reference    request validation, obstacles (``Sphere``, ``Box``), the Skill's conditioned reference
+coverage     leave-one-out coverage of the 2σ regions, per axis and joint, under small-sample calibrations
+reference    request validation (``PlanRequest`` with its ``seed``), obstacles (``Sphere``, ``Box``), the reference
 mpc          covariance-weighted tracking MPC (CasADi): full-horizon optimisation and receding-horizon control
+ompl_budget  reproducible OMPL solves: re-seeded per solve, iteration budgets, a reported wall-clock cap
 ompl_planner detours around obstacles with OMPL (Mahalanobis objective), in worker processes
 limits       velocity/acceleration/jerk limits with Community Ruckig (chained state-to-state segments)
-executable   ``plan(skill, request) -> ExecutableTrajectory``
+scoring      the one scoring function (plan()'s checks, the service's /risk)
+arm_planning whole-arm collision checks, null-space posture, joint-space detours (Panda)
+stages       the pipeline of plan(): ``PlanState`` through reject → grid → detours → optimise → limits → score → arm
+executable   ``plan(skill, request) -> ExecutableTrajectory``, ``PlanOptions``
 
 Public names are imported lazily so that ``import planning`` stays cheap (CasADi/OMPL load on first use).
 """
