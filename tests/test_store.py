@@ -281,3 +281,30 @@ def test_unusable_url_is_a_store_error(tmp_path):
     blocker.write_text("x")
     with pytest.raises((StoreError, OSError)):
         Store(f"sqlite:///{blocker}/sub/db.sqlite").init_schema()
+
+
+def test_several_processes_may_create_the_schema_at_once(store):
+    """Four stores (own engines, like four processes) starting together on a fresh database all come up."""
+    import threading
+
+    metadata.drop_all(store.engine)
+    errors: list[BaseException] = []
+    barrier = threading.Barrier(4)
+
+    def start():
+        s = Store(store.url)
+        try:
+            barrier.wait()
+            s.init_schema()
+        except BaseException as exc:  # collected and reported below
+            errors.append(exc)
+        finally:
+            s.dispose()
+
+    threads = [threading.Thread(target=start) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == [] and store.schema_version() == SCHEMA_VERSION
+    assert store.count_rows("cadence_meta") == 1

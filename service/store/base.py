@@ -77,32 +77,54 @@ class StoreBase:
     # ---------------------------------------------------------------------------------------------- lifecycle
 
     def init_schema(self) -> None:
-        """Create missing tables and check (or record) the schema version."""
+        """Create missing tables and check (or record) the schema version.
+
+        Safe when several processes start at once on one database: on PostgreSQL the creation runs under a
+        transaction-level advisory lock; elsewhere a creation that loses the race to another process is retried
+        (the second attempt finds the tables).
+        """
+        for attempt in range(3):
+            try:
+                self._create_tables()
+                break
+            except (sa.exc.ProgrammingError, sa.exc.IntegrityError, sa.exc.OperationalError) as exc:
+                if attempt == 2 or "already exists" not in str(exc.orig).lower():
+                    if isinstance(exc, sa.exc.OperationalError):
+                        raise StoreError(f"cannot open the database: {exc.orig}") from None
+                    raise
+                time.sleep(0.1)
+        self._check_version()
+
+    def _create_tables(self) -> None:
+        with self.engine.begin() as conn:
+            if self.dialect == "postgresql":
+                conn.execute(sa.text("SELECT pg_advisory_xact_lock(7243251517)"))  # one creator at a time
+            metadata.create_all(conn)
+
+    def _check_version(self) -> None:
         try:
-            metadata.create_all(self.engine)
-            with self.engine.begin() as conn:
-                row = conn.execute(sa.select(meta_table.c.value).where(meta_table.c.key == "schema_version")).first()
-                if row is None:
-                    try:
-                        with conn.begin_nested():
-                            conn.execute(
-                                sa.insert(meta_table).values(key="schema_version", value=str(SCHEMA_VERSION))
-                            )
-                    except sa.exc.IntegrityError:  # another process recorded it at the same moment
-                        row = conn.execute(
-                            sa.select(meta_table.c.value).where(meta_table.c.key == "schema_version")
-                        ).first()
-                if row is not None and row.value != str(SCHEMA_VERSION):
-                    raise SchemaVersionError(
-                        f"the database has schema version {row.value} but this Cadence uses version "
-                        f"{SCHEMA_VERSION}; point CADENCE_DATABASE_URL at a new database or migrate it"
-                    )
+            row = self._version_row()
+            if row is None:
+                try:
+                    with self.engine.begin() as conn:
+                        conn.execute(sa.insert(meta_table).values(key="schema_version", value=str(SCHEMA_VERSION)))
+                    return
+                except sa.exc.IntegrityError:  # another process recorded it at the same moment
+                    row = self._version_row()
+            if row is not None and row.value != str(SCHEMA_VERSION):
+                raise SchemaVersionError(
+                    f"the database has schema version {row.value} but this Cadence uses version "
+                    f"{SCHEMA_VERSION}; point CADENCE_DATABASE_URL at a new database or migrate it"
+                )
         except sa.exc.OperationalError as exc:
             raise StoreError(f"cannot open the database: {exc.orig}") from None
 
-    def schema_version(self) -> int:
+    def _version_row(self) -> Any:
         with self.engine.connect() as conn:
-            row = conn.execute(sa.select(meta_table.c.value).where(meta_table.c.key == "schema_version")).first()
+            return conn.execute(sa.select(meta_table.c.value).where(meta_table.c.key == "schema_version")).first()
+
+    def schema_version(self) -> int:
+        row = self._version_row()
         if row is None:
             raise StoreError("the database has no schema version; call init_schema first")
         return int(row.value)
