@@ -4,7 +4,8 @@ Modules (imported lazily, so ``import robots`` does not load Pinocchio or MuJoCo
 
 - :mod:`robots.kinematics` — :class:`ArmKinematics` (Panda, UR5): FK, Jacobians, DLS IK with joint limits,
   Cartesian → joint trajectories under velocity/acceleration limits, reachability reports;
-- :mod:`robots.models` — the plant interface :class:`RobotModel`, obstacles, :func:`make_robot`;
+- :mod:`robots.base` — the plant interface :class:`RobotModel`, obstacles; :mod:`robots.models` —
+  :func:`make_robot` (imports point base ← uav/car/panda ← models: no cycle);
 - :mod:`robots.uav`, :mod:`robots.car`, :mod:`robots.panda` — the three MuJoCo plants (and the Panda's joint
   controllers);
 - :mod:`robots.simulation` — :class:`Controller` protocol, :class:`SimulationOptions`, :func:`simulate`,

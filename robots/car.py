@@ -27,7 +27,7 @@ import mujoco
 import numpy as np
 
 from core.errors import ConfigurationError
-from robots.models import RobotModel, add_obstacles, normalize_obstacles, robot_geom
+from robots.base import RobotModel, add_obstacles, normalize_obstacles, robot_geom
 
 __all__ = ["CarModel", "CAR_MASS"]
 

@@ -23,8 +23,8 @@ import numpy as np
 import pinocchio as pin
 
 from core.errors import ConfigurationError
+from robots.base import RobotModel, add_obstacles, normalize_obstacles, robot_geom
 from robots.kinematics import ArmKinematics, arm_model
-from robots.models import RobotModel, add_obstacles, normalize_obstacles, robot_geom
 
 __all__ = ["PandaModel", "JointTrackingController", "build_panda_spec"]
 

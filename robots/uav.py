@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from core.errors import ConfigurationError
-from robots.models import RobotModel, add_obstacles, normalize_obstacles, robot_geom
+from robots.base import RobotModel, add_obstacles, normalize_obstacles, robot_geom
 
 __all__ = ["UAVModel", "UAV_MASS", "GRAVITY"]
 
