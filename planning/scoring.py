@@ -65,15 +65,23 @@ class RiskSummary:
         Deviation of the planned positions from the learned mean.
     per_phase_max_mahalanobis : dict[int, float]
     fraction_inside_envelope : float
-        Share of samples inside the per-dimension ``envelope_k``-σ envelope.
+        Share of samples inside the per-dimension ``envelope_k``-σ envelope (every axis inside its band).
+    fraction_inside_joint_region : float
+        Share of samples whose whole position lies in the joint ellipsoid ``(x − μ)ᵀΣ⁻¹(x − μ) ≤ χ²_d(q)`` of
+        the same confidence ``q = P(|Z| ≤ envelope_k)`` — the statement about the position as a whole, which
+        the per-axis band does not make.
     envelope_k : float
     max_probability_outside_envelope : float
         Largest per-sample probability that a realisation ``N(x_k, Σ_k)`` leaves the ellipsoid of the same
         confidence as the envelope (non-central χ²).
     max_violation_probability : float
-        Largest per-sample probability of crossing any obstacle (linearised, union over obstacles).
+        Largest per-sample probability of crossing any obstacle (linearised, union over obstacles).  The
+        tightening ``z_{1−ε}√(nᵀΣn)`` enforces *individual* chance constraints: for every sample and obstacle
+        separately, ``P(nᵀx < b) ≤ ε`` for the half-space linearised at the sample — not a joint statement
+        over the trajectory.
     total_violation_probability : float
-        Union bound over samples and obstacles (conservative; capped at 1).
+        Union bound over samples and obstacles (conservative; capped at 1): a bound on the probability that
+        the trajectory crosses some obstacle somewhere.
     min_clearance : float
         Smallest (signed distance − required tightened margin) over obstacles and samples; ≥ 0 means every
         chance constraint holds (``inf`` without obstacles).
@@ -91,6 +99,7 @@ class RiskSummary:
     total_violation_probability: float
     min_clearance: float
     risk: float
+    fraction_inside_joint_region: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -100,6 +109,7 @@ class RiskSummary:
                 str(k): _finite(v) for k, v in self.per_phase_max_mahalanobis.items()
             },
             "fraction_inside_envelope": _finite(self.fraction_inside_envelope),
+            "fraction_inside_joint_region": _finite(self.fraction_inside_joint_region),
             "envelope_k": _finite(self.envelope_k),
             "max_probability_outside_envelope": _finite(self.max_probability_outside_envelope),
             "max_violation_probability": _finite(self.max_violation_probability),
@@ -194,6 +204,8 @@ def score_trajectory(
     inside = np.all(np.abs(position - reference_mean) <= envelope_k * std + 1e-9, axis=1)
     conf_ell = float(special.chdtr(1, envelope_k**2))
     p_out = probability_outside_ellipsoid(position, reference_mean, covariance + 1e-9 * np.eye(d), conf_ell)
+    m2 = mahalanobis(position, reference_mean, covariance, regularisation=1e-9) ** 2
+    inside_joint = m2 <= float(special.chdtri(d, 1.0 - conf_ell))  # χ²_d quantile at the band's confidence
     risk = RiskSummary(
         max_mahalanobis=dev.max,
         mean_mahalanobis=dev.mean,
@@ -205,6 +217,7 @@ def score_trajectory(
         total_violation_probability=float(min(1.0, p_viol.sum())) if len(obstacles) else 0.0,
         min_clearance=float(min_clear),
         risk=float(risk_level),
+        fraction_inside_joint_region=float(inside_joint.mean()),
     )
     return risk, reasons
 

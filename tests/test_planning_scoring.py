@@ -79,3 +79,20 @@ def test_a_trajectory_through_an_obstacle_is_rejected_by_both(skill):
     request = build_plan_request(blocked_json, None)
     assert PlanRequest is type(request) and isinstance(request.obstacles[0], Sphere)
     assert isinstance(request.limits, Limits)
+
+
+def test_per_axis_band_and_joint_ellipsoid_are_different_statements():
+    """Hand-worked: Σ = I in 3-D, 2σ.  (1.9, 1.9, 1.9) is inside every per-axis band but outside the joint
+    ellipsoid (r² = 10.83 > χ²₃(0.9545) = 8.02); (2.5, 0, 0) is outside the band but inside the ellipsoid."""
+    from planning.scoring import score_trajectory
+
+    t = np.arange(4.0)
+    mean = np.zeros((4, 3))
+    pos = np.array([[0.0, 0.0, 0.0], [1.9, 1.9, 1.9], [2.5, 0.0, 0.0], [0.5, 0.5, 0.5]])
+    cov = np.tile(np.eye(3), (4, 1, 1))
+    zero = np.zeros((4, 3))
+    risk, reasons = score_trajectory(t, pos, zero, zero, mean, cov, np.zeros(4, int), np.full(4, 0.05), [],
+                                     clearance=0.0, envelope_k=2.0, risk_level=0.05)  # fmt: skip
+    assert reasons == []
+    assert risk.fraction_inside_envelope == 0.75  # samples 0, 1, 3
+    assert risk.fraction_inside_joint_region == 0.75  # samples 0, 2, 3
