@@ -167,6 +167,7 @@ class Worker:
 
     def _loop(self, slot: _Slot) -> None:
         while not self._stopping.is_set():
+            seen = self._woken  # read before claiming: a wake-up during the claim is not lost
             try:
                 claim = self.store.claim_next_job(self.name, self.lease_s)
             except Exception:
@@ -174,7 +175,7 @@ class Worker:
                 self._stopping.wait(self.poll_s)
                 continue
             if claim is None:
-                self._idle()
+                self._idle(seen)
                 continue
             with slot.lock:
                 if self._stopping.is_set():
@@ -188,9 +189,8 @@ class Worker:
             finally:
                 slot.claim = None
 
-    def _idle(self) -> None:
+    def _idle(self, seen: int) -> None:
         with self._wake:
-            seen = self._woken
             self._wake.wait_for(lambda: self._woken != seen or self._stopping.is_set(), timeout=self.poll_s)
 
     def _run(self, slot: _Slot, claim: Claim) -> None:
