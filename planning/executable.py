@@ -34,7 +34,7 @@ import numpy as np
 from core.errors import ConfigurationError
 from planning.limits import Limits
 from planning.mpc import TrackingWeights
-from planning.reference import PlanRequest, Reference, Sphere, build_reference, validate_request
+from planning.reference import PlannableSkill, PlanRequest, Reference, Sphere, build_reference, validate_request
 from planning.scoring import RiskSummary, _finite, score_trajectory
 from planning.stages import PlanState, run_stages
 
@@ -249,7 +249,7 @@ def _rejected(
     )
 
 
-def plan(skill, request: PlanRequest, *, options: PlanOptions | None = None) -> ExecutableTrajectory:
+def plan(skill: PlannableSkill, request: PlanRequest, *, options: PlanOptions | None = None) -> ExecutableTrajectory:
     """Plan an executable trajectory from a learned Skill.
 
     Parameters

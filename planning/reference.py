@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -27,6 +27,7 @@ __all__ = [
     "Sphere",
     "Box",
     "PlanRequest",
+    "PlannableSkill",
     "Reference",
     "ROBOTS",
     "validate_request",
@@ -293,20 +294,36 @@ def reference_from_arrays(
     )
 
 
-def _skill_total_duration(skill) -> float | None:
-    phase_durations = getattr(skill, "phase_durations", None)
-    if phase_durations is not None:
-        return float(np.sum(phase_durations))
-    durations = getattr(skill, "durations", None)
-    if durations is None:
-        return None
-    total = 0.0
-    for item in durations:
-        mean_s = item.get("mean_s") if isinstance(item, Mapping) else getattr(item, "mean_s", None)
-        if mean_s is None:
-            return None
-        total += float(mean_s)
-    return total
+class PlannableSkill(Protocol):
+    """What planning needs from a skill — :class:`core.skill.Skill` is one; nothing else is probed.
+
+    Attributes
+    ----------
+    n_dims, n_phases : int
+    phase_durations : ndarray, shape (n_phases,)
+        Mean duration of each phase (s): the nominal timing timed via-points are checked against.
+    primitive : str
+        ``"promp"`` skills condition exactly on velocities (Eq 25), so the reference can be conditioned to
+        start and end at rest; other primitives keep their end velocities.
+    """
+
+    n_dims: int
+    n_phases: int
+    phase_durations: np.ndarray
+    primitive: str
+
+    def generate(
+        self,
+        *,
+        start: np.ndarray | None = ...,
+        goal: np.ndarray | None = ...,
+        via_points: Sequence[Mapping[str, Any]] = ...,
+        duration_scale: float = ...,
+        dt: float | None = ...,
+    ) -> Any:
+        """A trajectory distribution with ``t``, ``mean``, ``velocity``, ``acceleration``, ``covariance``,
+        ``phase`` (per sample)."""
+        ...
 
 
 def validate_request(
@@ -408,12 +425,13 @@ def validate_request(
         raise ConfigurationError("invalid plan request: " + "; ".join(problems))
 
 
-def build_reference(skill, request: PlanRequest) -> Reference:
+def build_reference(skill: PlannableSkill, request: PlanRequest) -> Reference:
     """Validate ``request`` against ``skill`` and return the Skill's conditioned reference.
 
     Parameters
     ----------
-    skill : core.skill.Skill
+    skill : PlannableSkill
+        E.g. a :class:`core.skill.Skill`.
     request : PlanRequest
 
     Returns
@@ -428,11 +446,11 @@ def build_reference(skill, request: PlanRequest) -> Reference:
         The Skill cannot be conditioned as asked (its own error, with reasons).
     """
     n_dims = int(skill.n_dims)
-    validate_request(request, n_dims, getattr(skill, "n_phases", None), _skill_total_duration(skill))
+    validate_request(request, n_dims, int(skill.n_phases), float(np.sum(skill.phase_durations)))
     via = [dict(vp) for vp in request.via_points]
     for vp in via:
         vp["position"] = [float(v) for v in np.asarray(vp["position"], dtype=float).reshape(-1)]
-    if request.rest_at_ends and getattr(skill, "primitive", None) == "promp":
+    if request.rest_at_ends and skill.primitive == "promp":
         n_phases = int(skill.n_phases)
         rest = [0.0] * n_dims
         via = [{"phase": 0, "s": 0.0, "velocity": rest}, *via, {"phase": n_phases - 1, "s": 1.0, "velocity": rest}]
