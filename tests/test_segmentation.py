@@ -212,3 +212,23 @@ def test_onset_refinement_moves_dwell_boundaries_onto_the_movement() -> None:
         for label, seg in (("plain", plain), ("refined", refined))
     }
     assert err["refined"] <= err["plain"], err
+
+
+def test_segment_cost_matches_a_slow_reference_and_the_sweep_table_matches_single_n() -> None:
+    from core.segmentation import _PieceTable, _segment_cost
+
+    rng = np.random.default_rng(SEED)
+    X = rng.normal(size=(60, 3)) + np.repeat(rng.normal(scale=3, size=(4, 3)), 15, axis=0)
+    points = np.array([0, 5, 14, 15, 29, 30, 44, 51, 60])
+    fast = _segment_cost(X, points, min_length=2)
+    for i, a in enumerate(points):
+        for j, b in enumerate(points):
+            if b - a >= 2:
+                piece = X[a:b]
+                assert fast[i, j] == pytest.approx(np.sum((piece - piece.mean(axis=0)) ** 2), rel=1e-9, abs=1e-9)
+            else:
+                assert fast[i, j] == np.inf
+    table = _PieceTable.build(points[1:-1], X, 6, 2)
+    for n in range(2, 7):
+        np.testing.assert_array_equal(table.boundaries(n), _PieceTable.build(points[1:-1], X, n, 2).boundaries(n))
+    np.testing.assert_array_equal(table.boundaries(4), [15, 30, 44])  # the true change points are among them
