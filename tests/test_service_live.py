@@ -71,6 +71,8 @@ def test_end_to_end_over_http_and_a_short_load_run(server):
     assert set(summary["load_average"]) == {"start_1min", "end_1min"}
     cpu = summary["cpu"]  # the server and its workers did the planning; this process only sent requests
     assert cpu is not None and cpu["server_s"] > 0 and cpu["client_s"] > 0 and cpu["other_s"] >= 0
+    assert cpu["api_process_s"] > 0 and cpu["workers_s"] > 0  # both the API and its compute workers worked
+    assert abs(cpu["api_process_s"] + cpu["workers_s"] - cpu["server_s"]) < 0.02
     with pytest.raises(ValueError, match="loopback"):
         run_load("http://10.1.2.3:80", sid, clients=1, duration=0.1)
 

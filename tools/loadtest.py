@@ -126,11 +126,12 @@ class _CpuMeter:
 
     def __init__(self, server_pid: int | None) -> None:
         self.server_pid = server_pid
-        self._start: tuple[float, float, float, list[int]] | None = None
+        self._start: tuple[float, float, float, float, list[int]] | None = None
 
-    def _sample(self, pids: list[int]) -> tuple[float, float, float]:
+    def _sample(self, pids: list[int]) -> tuple[float, float, float, float]:
         times = os.times()
-        return _machine_busy_s(), sum(_proc_cpu_s(p) for p in pids), times.user + times.system
+        api = _proc_cpu_s(self.server_pid) if self.server_pid is not None else 0.0
+        return _machine_busy_s(), sum(_proc_cpu_s(p) for p in pids), times.user + times.system, api
 
     def start(self) -> None:
         if self.server_pid is None or not os.path.exists("/proc/stat"):
@@ -141,11 +142,13 @@ class _CpuMeter:
     def stop(self) -> dict[str, float] | None:
         if self._start is None:
             return None
-        busy0, server0, client0, pids = self._start
-        busy1, server1, client1 = self._sample(pids)
+        busy0, server0, client0, api0, pids = self._start
+        busy1, server1, client1, api1 = self._sample(pids)
         server, client = server1 - server0, client1 - client0
         return {
             "server_s": round(server, 2),
+            "api_process_s": round(api1 - api0, 2),
+            "workers_s": round(server - (api1 - api0), 2),
             "client_s": round(client, 2),
             "other_s": round(max(0.0, (busy1 - busy0) - server - client), 2),
             "machine_busy_s": round(busy1 - busy0, 2),
@@ -335,11 +338,12 @@ def main(argv: list[str] | None = None) -> int:
         cpu = summary["cpu"]
         if cpu is not None:
             ok = max(1, summary["ok"])
+            per = {k: 1000 * cpu[k] / ok for k in ("server_s", "api_process_s", "workers_s", "client_s")}
             sys.stdout.write(
-                f"CPU during the run: server and workers {cpu['server_s']} s ({1000 * cpu['server_s'] / ok:.2f} ms per "
-                f"request), clients {cpu['client_s']} s ({1000 * cpu['client_s'] / ok:.2f} ms per request), other "
-                f"processes on the machine {cpu['other_s']} s, of {cpu['cores'] * summary['duration_s']:.0f} "
-                "core-seconds\n"
+                f"CPU during the run: server and workers {cpu['server_s']} s ({per['server_s']:.2f} ms per request: "
+                f"API process {per['api_process_s']:.2f} ms, compute workers {per['workers_s']:.2f} ms), "
+                f"clients {cpu['client_s']} s ({per['client_s']:.2f} ms per request), other processes on the "
+                f"machine {cpu['other_s']} s, of {cpu['cores'] * summary['duration_s']:.0f} core-seconds\n"
             )
     return 0 if result.n_errors == 0 else 1
 
