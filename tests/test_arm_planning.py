@@ -227,3 +227,26 @@ def test_demo_hammer_request_plans_feasible_and_collision_free_in_mujoco():
     assert fine.check_trajectory(tr.joints, 0.01).collision_free
     report = check(tr, options=SimulationOptions(seed=0))
     assert report.collisions == 0 and report.success, report.reasons
+
+
+def test_nullspace_sweep_keeps_the_tool_and_the_rate_bounds_and_clears_the_arm(arm, sweep):
+    """The self-motion moves the links, not the tool: fk(q) stays on the path (≤ 1e-4 m), every step keeps the
+    velocity/acceleration bounds it was given (backward differences), the arm ends at rest, the wrist clears."""
+    from planning.arm_planning import nullspace_clearance_sweep
+
+    t, tool, joints = sweep
+    T = t.size
+    checker = ArmCollisionChecker((WRIST_OBSTACLE,))
+    margin, spread = np.full(T, 0.01), np.zeros((T, 3, 3))
+    before = checker.check_trajectory(joints, margin, spread)
+    assert not before.collision_free
+    Q = nullspace_clearance_sweep(t, tool, joints, checker, margin, spread, arm, target=0.015)
+    assert np.linalg.norm(arm.tool_positions(Q) - tool, axis=1).max() <= 1e-4
+    v = np.diff(Q, axis=0) / np.diff(t)[:, None]
+    a = np.diff(v, axis=0) / np.diff(t)[1:, None]
+    assert np.all(np.abs(v) <= 0.9 * arm.velocity_limit + 1e-9)
+    assert np.all(np.abs(a) <= 0.8 * arm.acceleration_limit + 1e-6)
+    assert arm.within_limits(Q)
+    after = checker.check_trajectory(Q, margin, spread)
+    assert after.collision_free and after.min_clearance > before.min_clearance
+    np.testing.assert_allclose(Q[0], joints[0])  # nothing near at the start: the original posture
