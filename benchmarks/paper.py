@@ -41,7 +41,9 @@ from benchmarks import evaluation as ev
 from benchmarks import realdata, stats
 from benchmarks.baselines.base import Detection
 from benchmarks.baselines.bocpd import bocpd_detector
+from benchmarks.baselines.changepoint import dynp_detector, kernelcpd_detector
 from benchmarks.baselines.dtw import dtw_sod
+from benchmarks.baselines.gaussian_hmm import gaussian_hmm_detector
 from benchmarks.baselines.hmm import ABLATIONS, learn_weights, pipeline_detector
 from benchmarks.baselines.pelt import pelt_detector
 from benchmarks.baselines.threshold import curvature_quantile, equal_weights
@@ -257,7 +259,9 @@ PAPER_TABLEA2 = {
 OURS = "Ours: w* + TDA/NMS + HSMM + ProMP"
 OURS_ONSETS = "Ours + onset refinement (not in the paper)"
 HMM = "Multi-feat + TDA/NMS + HMM"
-BASELINES = ("Curvature + quantile", "Multi-feat (equal), no TDA/NMS", "BOCPD", "PELT", HMM)
+PAPER_BASELINES = ("Curvature + quantile", "Multi-feat (equal), no TDA/NMS", "BOCPD", HMM)
+PEERS = ("KernelCPD (rbf)", "Dynp (l2)", "PELT", "GaussianHMM (hmmlearn)")  # not in the paper (issue 12)
+BASELINES = (*PAPER_BASELINES, *PEERS)
 
 
 # ----------------------------------------------------------------------------------------------- profiles
@@ -378,10 +382,13 @@ def run_methods(
     dets: dict[str, Detection] = {}
     timings: dict[str, Any] = {"build_inputs_s": t_inputs}
     if signal_baselines:
-        for fn in (curvature_quantile, equal_weights, bocpd_detector, pelt_detector):
+        for fn in (curvature_quantile, equal_weights, bocpd_detector, pelt_detector, kernelcpd_detector, dynp_detector):
             det, t = _timed(lambda fn=fn: fn(prepared, n))
             dets[det.name] = det
             timings[f"{det.name}_s"] = t
+        det, t = _timed(lambda: gaussian_hmm_detector(inputs, n, random_state=seed))
+        dets[det.name] = det
+        timings[f"{det.name}_s"] = t
     hsmm = dict(profile.hsmm, random_state=seed)
     det, t = _timed(
         lambda: pipeline_detector(inputs, n, weights=None, duration="geometric", name=HMM, **hsmm)
@@ -423,7 +430,8 @@ def run_methods(
         tol = boundary_tolerance(data.dt)
         metrics = {
             name: {
-                "F1": np.array([boundary_scores(c, g, tol).f1 for c, g in zip(d.candidates, data.boundaries)])
+                "F1": np.array([boundary_scores(c, g, tol).f1 for c, g in zip(d.candidates, data.boundaries)]),
+                "F1 (N−1)": np.array([boundary_scores(b, g, tol).f1 for b, g in zip(d.boundaries, data.boundaries)]),
             }
             for name, d in dets.items()
         }
@@ -524,9 +532,9 @@ def _results_table(run: SuiteRun, profile: Profile, scale: float, unit: str) -> 
     ours_jerk = float(np.nanmean(run.metrics[OURS]["Jerk"]))
     head = (
         f"| Method | SOD ({unit}) | AE (s) | GRE ({unit}) | TCR (%) | AAR (%) | Jerk (rel.) | CR (%) | "
-        "F1@δ | BE (s) |"
+        "F1@δ raw | F1@δ (N−1) | BE (s) |"
     )
-    lines = [head, "|" + "---|" * 10]
+    lines = [head, "|" + "---|" * 11]
     out: dict[str, Any] = {}
     for name in names:
         m = run.metrics[name]
@@ -539,6 +547,7 @@ def _results_table(run: SuiteRun, profile: Profile, scale: float, unit: str) -> 
             "Jerk": _pm(m["Jerk"] / ours_jerk, 2),
             "CR": _pm(m["CR"], 1),
             "F1": _pm(m["F1"], 3),
+            "F1 (N−1)": _pm(m["F1 (N−1)"], 3),
             "BE": _pm(m["BE"], 3),
         }
         out[name] = {k: [float(v) for v in np.asarray(m[k], float)] for k in m}
@@ -549,11 +558,11 @@ def _results_table(run: SuiteRun, profile: Profile, scale: float, unit: str) -> 
     gt_ae = ev.per_demo_ae(run.data.boundaries, run.data.dt)
     gt_sod = ev.per_demo_sod(pos, run.data.boundaries)
     lines.append(
-        f"| DTW to the medoid (alignment only) | {sod_dtw * scale:.3f} | – | – | – | – | – | – | – | – |"
+        f"| DTW to the medoid (alignment only) | {sod_dtw * scale:.3f} | – | – | – | – | – | – | – | – | – |"
     )
     lines.append(
         f"| *Ground-truth boundaries (reference)* | {_pm(gt_sod, 3, scale)} | {_pm(gt_ae, 3)} | – | – | "
-        "100.0 | – | – | 1.000 | 0 |"
+        "100.0 | – | – | 1.000 | 1.000 | 0 |"
     )
     out["DTW SOD"] = sod_dtw
     out["GT AE"] = [float(v) for v in gt_ae]
@@ -562,23 +571,26 @@ def _results_table(run: SuiteRun, profile: Profile, scale: float, unit: str) -> 
 
 def _ci_table(run: SuiteRun, scale: float, n_boot: int) -> str:
     names = [n for n in (*BASELINES, OURS, OURS_ONSETS) if n in run.metrics]
-    lines = ["| Method | AE (s) [BCa 95% CI] | SOD [BCa 95% CI] | F1@δ [BCa 95% CI] |", "|---|---|---|---|"]
+    lines = [
+        "| Method | AE (s) [BCa 95% CI] | SOD [BCa 95% CI] | F1@δ raw [BCa 95% CI] | F1@δ (N−1) [BCa 95% CI] |",
+        "|---|---|---|---|---|",
+    ]
     for name in names:
         m = run.metrics[name]
         lines.append(
             f"| {name} | {_fmt(m['AE'], 3, 1, n_boot, True)} | {_fmt(m['SOD'], 3, scale, n_boot, True)} | "
-            f"{_fmt(m['F1'], 3, 1, n_boot, True)} |"
+            f"{_fmt(m['F1'], 3, 1, n_boot, True)} | {_fmt(m['F1 (N−1)'], 3, 1, n_boot, True)} |"
         )
     return "\n".join(lines)
 
 
 def _tests(run: SuiteRun) -> tuple[str, dict[str, bool], list[dict]]:
-    """Ours vs every baseline on AE, SOD (lower is better) and F1 (higher), Holm over the whole family."""
+    """Ours vs every baseline on AE, SOD (lower is better), F1 raw and F1 (N−1) (higher), Holm over the family."""
     rows = []
     for base in BASELINES:
         if base not in run.metrics:
             continue
-        for metric, better in (("AE", "lower"), ("SOD", "lower"), ("F1", "higher")):
+        for metric, better in (("AE", "lower"), ("SOD", "lower"), ("F1", "higher"), ("F1 (N−1)", "higher")):
             a = run.metrics[OURS][metric]
             b = run.metrics[base][metric]
             res = stats.paired_test(a, b)
@@ -658,7 +670,7 @@ def _targets(run: SuiteRun, beats: dict[str, bool]) -> list[str]:
     out = []
     lost = [k for k, v in beats.items() if not v]
     out.append(
-        f"- Full method beats every baseline on AE, SOD and F1@δ with Holm p < 0.05: "
+        f"- Full method beats every baseline on AE, SOD and F1@δ (raw and N − 1) with Holm p < 0.05: "
         f"{'**met**' if not lost else '**missed** — not for ' + ', '.join(lost)}."
     )
     f1 = float(np.mean(run.metrics[OURS]["F1"]))
@@ -748,6 +760,7 @@ def _perturbations(base: DomainData, profile: Profile, seed: int) -> tuple[str, 
             k: {
                 "AE": float(np.mean(v["AE"])),
                 "F1": float(np.mean(v["F1"])),
+                "F1 (N−1)": float(np.mean(v["F1 (N−1)"])),
                 "CR": float(np.nanmean(v["CR"])),
             }
             for k, v in run.metrics.items()
@@ -933,7 +946,7 @@ def stress_study(family: str, profile: Profile, seed: int) -> tuple[str, dict]:
 
 
 def realdata_study(profile: Profile, seed: int, data_dir: Path) -> tuple[str, dict]:
-    """F1@δ of every method against the ICSC-HMM hand labels (benchmarks.realdata)."""
+    """F1@δ of every method against the ICSC-HMM hand labels (benchmarks.realdata), raw and at N − 1."""
     lines = [
         "| Data set | demos | N | δ (samples) | " + " | ".join((*BASELINES, OURS, OURS_ONSETS)) + " |",
         "|---|---|---|---|" + "---|" * (len(BASELINES) + 2),
@@ -942,6 +955,7 @@ def realdata_study(profile: Profile, seed: int, data_dir: Path) -> tuple[str, di
     for name in realdata.DATASETS:
         groups = realdata.load(name, data_dir=data_dir, max_samples=profile.realdata_max_samples)
         scores: dict[str, list[float]] = {k: [] for k in (*BASELINES, OURS, OURS_ONSETS)}
+        scores_n1: dict[str, list[float]] = {k: [] for k in scores}
         n_list, m_total, tol = [], 0, 0
         for g in groups:
             dd = g.as_domain()
@@ -952,8 +966,11 @@ def realdata_study(profile: Profile, seed: int, data_dir: Path) -> tuple[str, di
             for k in scores:
                 if k in run.metrics:
                     scores[k].extend(run.metrics[k]["F1"].tolist())
-        out[name] = {k: v for k, v in scores.items()}
-        cells = [f"{np.mean(v):.3f}" if v else "–" for v in scores.values()]
+                    scores_n1[k].extend(run.metrics[k]["F1 (N−1)"].tolist())
+        out[name] = {k: {"F1": v, "F1 (N−1)": scores_n1[k]} for k, v in scores.items()}
+        cells = [
+            f"{np.mean(v):.3f} / {np.mean(scores_n1[k]):.3f}" if v else "–" for k, v in scores.items()
+        ]
         lines.append(
             f"| {name} | {m_total} | {', '.join(map(str, sorted(set(n_list))))} | {tol} | "
             + " | ".join(cells)
@@ -1206,10 +1223,16 @@ its decision, recorded by the simulator — on the demonstration's uniform grid.
 or larger than δ at 100 Hz (0.2 s).
 - **δ** = max(5 frames, 0.2 s) (`core.metrics.boundary_tolerance`); F1@δ and AAR use the Hungarian one-to-one
 matching of `core.metrics.boundary_scores`.
-- **F1@δ** is computed on each method's *raw* detections (signal-level detectors return any number; precision
-penalises over-detection); **AAR** = Recall@δ of the N − 1 boundaries the method reports after the documented
-reduction (`benchmarks.baselines.base.reduce_to`: keep the N − 1 strongest, pad by splitting the longest segment).
-For the pipeline methods both are the Viterbi boundaries.
+- **F1@δ** is computed twice: *raw* on each method's own detections (signal-level detectors return any number;
+precision penalises over-detection) and *(N − 1)* on exactly N − 1 boundaries per demonstration after the documented
+reduction (`benchmarks.baselines.base.reduce_to`: keep the N − 1 strongest, pad by splitting the longest segment);
+**AAR** = Recall@δ of those N − 1.  For the pipeline methods, KernelCPD and Dynp (`n_bkps = N − 1`) both sets are the
+same; PELT's raw set is its penalised optimum (β = 2·d·log T, a BIC-type penalty for unknown N) and its N − 1 keep
+the largest cost reductions; the hmmlearn GaussianHMM's raw set is its Viterbi state changes (≤ N − 1; padded).
+- **Peers not in the paper** (`benchmarks.baselines.changepoint`, `.gaussian_hmm`, `.pelt`): ruptures KernelCPD
+(rbf) and the exact L2 (Dynp) partition per demonstration on z-scored [speed, velocity, channels]; PELT on the
+robustly standardised velocity; a plain left-to-right `hmmlearn` GaussianHMM fitted jointly on the pipeline's
+observation columns (no minimum duration, no decimation).
 - **AE** = mean over demonstrations of ‖τ^(m) − τ̄‖₂·Δt (Eq 19 divided by M); the ground truth has a non-zero AE of
 its own (dwell times vary by design) — it is listed as a reference row.  **BE** = mean |τ − τ_true| in seconds
 (boundaries paired in order), our addition, because a low AE alone can be achieved by boundaries that agree across
@@ -1373,8 +1396,9 @@ def run(profile: Profile, out: Path, *, seed: int = 0, data_dir: Path | None = N
         sections += [
             "## Real data — boundary F1@δ against the ICSC-HMM hand labels",
             "",
-            "Mean F1@δ over demonstrations (raw detections, Hungarian matching, δ = max(5 frames, 0.2 s)); "
-            "N = the number of labelled segments.  See `benchmarks/realdata.py` for the channels used.",
+            "Mean F1@δ over demonstrations, raw detections / exactly N − 1 boundaries (Hungarian matching, "
+            "δ = max(5 frames, 0.2 s)); N = the number of labelled segments.  See `benchmarks/realdata.py` for "
+            "the channels used.",
             "",
             rd_table,
             "",

@@ -156,3 +156,83 @@ def test_sanitise() -> None:
     np.testing.assert_array_equal(sanitise(np.array([1, 61, 68, 100]), 101), [1, 61, 68, 99])
     np.testing.assert_array_equal(sanitise(np.array([0, 0, 99, 100]), 101), [1, 2, 98, 99])
     np.testing.assert_array_equal(sanitise(np.array([10, 20]), 50), [10, 20])
+
+
+def test_dynp_peer_is_the_exact_l2_partition_of_ruptures_dynp() -> None:
+    import ruptures as rpt
+
+    from benchmarks.baselines.changepoint import optimal_partition
+
+    rng = np.random.default_rng(11)
+    for trial in range(3):
+        X = np.concatenate([rng.normal(mu, 1.0, (n, 2)) for mu, n in ((0, 30), (1.2, 25), (-0.8, 35), (0.5, 20))])
+        k = 3 + trial % 2
+        slow = rpt.Dynp(model="l2", min_size=2, jump=1).fit(X).predict(n_bkps=k)[:-1]
+        fast = optimal_partition(X, k, kernel="linear")
+        np.testing.assert_array_equal(fast, slow)
+
+
+def _steps(seed: int, T: int = 240) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    truth = np.array([70, 150, 190])
+    level = np.zeros(T)
+    for j, b in enumerate(truth):
+        level[b:] = 2.0 * (j + 1) * (-1) ** j
+    return level[:, None] + rng.normal(0, 0.2, (T, 1)), truth
+
+
+def test_change_point_peers_find_clear_steps_and_the_rbf_block_means_map_back(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from benchmarks.baselines import changepoint
+    from benchmarks.baselines.changepoint import optimal_partition
+
+    X, truth = _steps(5)
+    for kernel in ("rbf", "linear"):
+        np.testing.assert_array_equal(optimal_partition(X, 3, kernel=kernel), truth)
+    monkeypatch.setattr(changepoint, "MAX_RBF_SAMPLES", 60)  # 240 samples → block means of 4
+    b = optimal_partition(X, 3, kernel="rbf")
+    assert np.all(b % 4 == 0) and np.abs(b - truth).max() <= 4
+    assert optimal_partition(X, 0, kernel="rbf").size == 0
+
+
+def test_peer_signal_and_detectors_on_prepared_demonstrations() -> None:
+    from benchmarks.baselines.changepoint import dynp_detector, kernelcpd_detector, peer_signal
+
+    demos = _step_demos()
+    prepared = prepare(demos)
+    X = peer_signal(prepared[0])
+    assert X.shape == (prepared[0].n_samples, 3)  # speed + 2 velocity columns
+    np.testing.assert_allclose(X.mean(axis=0), 0.0, atol=1e-12)
+    np.testing.assert_allclose(X.std(axis=0), 1.0)
+    truth = [np.array([100 + 10 * m, 220 + 5 * m]) for m in range(3)]
+    for det in (kernelcpd_detector(prepared, 3), dynp_detector(prepared, 3)):
+        for b, c, g in zip(det.boundaries, det.candidates, truth):
+            np.testing.assert_array_equal(b, c)  # n_bkps = N − 1: raw detections are the boundaries
+            assert np.abs(b - g).max() <= 3, (det.name, b, g)
+
+
+def test_left_to_right_hmm_recovers_a_known_segmentation_and_keeps_its_topology() -> None:
+    from benchmarks.baselines.gaussian_hmm import gaussian_hmm_detector, left_to_right_hmm
+    from core.segmentation import build_inputs
+
+    rng = np.random.default_rng(12)
+    means = np.array([[0.0, 0.0], [3.0, -1.0], [-2.0, 2.0]])
+    seqs, truth = [], []
+    for m in range(4):
+        d = [40 + 5 * m, 60 - 4 * m, 50 + 3 * m]
+        seqs.append(np.concatenate([rng.normal(means[k], 0.5, (d[k], 2)) for k in range(3)]))
+        truth.append(np.cumsum(d)[:-1])
+    model = left_to_right_hmm(seqs, 3, random_state=0)
+    A = model.transmat_
+    assert np.all(A[np.tril_indices(3, -1)] == 0) and A[0, 2] == 0  # no backward moves, no skips
+    np.testing.assert_allclose(A.sum(axis=1), 1.0)
+    for x, g in zip(seqs, truth):
+        states = model.predict(x)
+        assert np.all(np.diff(states) >= 0)
+        np.testing.assert_array_equal(np.flatnonzero(np.diff(states)) + 1, g)
+    # the detector on prepared demonstrations: raw changes are at most N − 1, boundaries exactly N − 1
+    prepared = prepare(_step_demos())
+    det = gaussian_hmm_detector(build_inputs(prepared), 3, random_state=0)
+    for b, c in zip(det.boundaries, det.candidates):
+        assert b.shape == (2,) and c.size <= 2 and set(c.tolist()) <= set(b.tolist())

@@ -68,7 +68,14 @@ def test_results_are_computed_per_demonstration(report: Path) -> None:
         assert np.all((np.asarray(ours["F1"]) >= 0) & (np.asarray(ours["F1"]) <= 1))
         cr = np.asarray(ours["CR"], dtype=float)
         assert np.all(cr[np.isfinite(cr)] <= 100)
-        assert {r["metric"] for r in res[suite]["tests"]} == {"AE", "SOD", "F1"}
+        assert {r["metric"] for r in res[suite]["tests"]} == {"AE", "SOD", "F1", "F1 (N−1)"}
+        assert {r["baseline"] for r in res[suite]["tests"]} == set(paper.BASELINES)
+        for peer in paper.PEERS:  # every peer scored on its raw detections and at exactly N − 1, per demonstration
+            for key in ("F1", "F1 (N−1)"):
+                vals = np.asarray(m[peer][key], dtype=float)
+                assert vals.shape == (n,) and np.all((vals >= 0) & (vals <= 1)), (suite, peer, key)
+        for peer in ("KernelCPD (rbf)", "Dynp (l2)"):  # n_bkps = N − 1: raw detections are the N − 1 boundaries
+            assert m[peer]["F1"] == m[peer]["F1 (N−1)"]
         holm = [r["p_holm"] for r in res[suite]["tests"]]
         raw = [r["p"] for r in res[suite]["tests"]]
         assert all(h >= p - 1e-12 for h, p in zip(holm, raw))
@@ -76,6 +83,9 @@ def test_results_are_computed_per_demonstration(report: Path) -> None:
     assert set(res["Table A1"]) == {"UAV-Sim", "AV-Sim", "Manip-Sim"}
     assert set(res["Table A2"]) == {"2seg", "3seg"}
     assert set(res["real data"]) == {"wiping_fender", "grating_robotframe", "peeling"}
+    for scores in res["real data"].values():
+        for method in (*paper.BASELINES, paper.OURS):
+            assert len(scores[method]["F1"]) == len(scores[method]["F1 (N−1)"]) > 0, method
 
 
 def test_our_numbers_are_not_the_papers(report: Path) -> None:
