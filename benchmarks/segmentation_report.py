@@ -8,7 +8,8 @@ For every family of :mod:`benchmarks.domains.phased` it scores, at the true N, b
 - ``cadence`` — :func:`core.segment` with its defaults (``boundaries``; at the other instant its ``onsets``);
 - ``kernelcpd`` — ``ruptures.KernelCPD(kernel="rbf")`` on each demonstration alone, ``n_bkps = N − 1``, on the
   standardised [speed, velocity, channels] of the prepared demonstration;
-- ``dynp`` — ``ruptures.Dynp(model="l2", jump=2)``, same inputs and ``n_bkps``;
+- ``dynp`` — ``ruptures.Dynp(model="l2")``, same inputs and ``n_bkps``, candidate grid ``jump`` = ⌊δ/2⌋ samples
+  (ruptures' Dynp is pure Python, O(T²/jump²); boundaries on a grid of half the tolerance);
 
 against the documented instant (a transport has covered 2 % / 98 % of its way) and the other one (0 % / 100 %).
 Dev seeds are ``DEV_SEEDS``; test seeds are drawn when the report runs (their entropy is written so the run can be
@@ -64,19 +65,30 @@ def peer_boundaries(method: str, prepared: Sequence[PreparedDemonstration], n_ph
     import ruptures as rpt
 
     out = []
+    jump = max(1, boundary_tolerance(prepared[0].dt) // 2)
     for demo in prepared:
         X = _peer_inputs(demo)
-        algo = rpt.KernelCPD(kernel="rbf", min_size=2) if method == "kernelcpd" else rpt.Dynp(model="l2", jump=2)
+        algo = (
+            rpt.KernelCPD(kernel="rbf", min_size=2)
+            if method == "kernelcpd"
+            else rpt.Dynp(model="l2", jump=jump, min_size=2)
+        )
         out.append(np.asarray(algo.fit(X).predict(n_bkps=n_phases - 1)[:-1], dtype=np.int64))
     return out
 
 
 def _score_suite(demos: Sequence[Any], n_phases: int, dt: float, truths: dict[str, Sequence[np.ndarray]],
-                 tolerance: int) -> dict[str, Any]:
+                 tolerance: int, auto: bool = True) -> dict[str, Any]:
     from core import segment
 
     prepared = prepare(list(demos))
     row: dict[str, Any] = {}
+    if auto:  # model order: the default criterion, the paper's J(N) and Eq (20) alone, from one sweep
+        t0 = time.perf_counter()
+        sel = segment(list(demos), n_phases="auto").selection
+        assert sel is not None
+        row.update(n_auto=sel.best_bic_eff, n_j=sel.best_j, n_bic=sel.best_bic,
+                   auto_seconds=time.perf_counter() - t0)
     t0 = time.perf_counter()
     seg = segment(list(demos), n_phases=n_phases)
     detections: dict[str, tuple[Sequence[np.ndarray], Sequence[np.ndarray]]] = {
@@ -121,7 +133,7 @@ def _real_rows(log: Callable[[str], None]) -> list[dict[str, Any]]:
             row = dict(family=group.name, seed=-1, split="real", n_phases=group.n_phases, n_demos=len(data.demos),
                        rate_hz=1.0 / data.dt)
             row.update(_score_suite(data.demos, group.n_phases, data.dt,
-                                    {"settled": data.boundaries, "onset": data.boundaries}, tol))
+                                    {"settled": data.boundaries, "onset": data.boundaries}, tol, auto=False))
             rows.append(row)
             log(f"real {group.name:18s}  N={group.n_phases}  " + "  ".join(
                 f"{m} {row[f'{m}_settled']:.3f}" for m in METHODS))
@@ -154,6 +166,8 @@ def run(n_test_seeds: int = 2, entropy: int | None = None, log: Callable[[str], 
         summary[split]["cadence_beats_best_peer"] = int(sum(
             r["cadence_settled"] >= max(r["kernelcpd_settled"], r["dynp_settled"]) for r in sub))
         summary[split]["n_suites"] = len(sub)
+        for key in ("n_auto", "n_j", "n_bic"):
+            summary[split][f"{key}_correct"] = int(sum(r[key] == r["n_phases"] for r in sub))
     return dict(cpu=_cpu(), python=platform.python_version(), test_entropy=used_entropy, test_seeds=test_seeds,
                 dev_seeds=list(DEV_SEEDS), rows=rows, summary=summary)
 
@@ -161,20 +175,27 @@ def run(n_test_seeds: int = 2, entropy: int | None = None, log: Callable[[str], 
 def markdown(report: dict[str, Any]) -> str:
     """The README's results table, generated from a report."""
     fams = list(dict.fromkeys(r["family"] for r in report["rows"] if r["split"] != "real"))
-    lines = ["| family | Cadence test (dev) | KernelCPD test (dev) | Dynp test (dev) | Cadence onsets test |",
-             "|---|---|---|---|---|"]
+    lines = ["| family | Cadence test (dev) | KernelCPD test (dev) | Dynp test (dev) | Cadence onsets test | N* right, "
+             "test (dev): BIC_eff / J(N) |", "|---|---|---|---|---|---|"]
     for fam in fams:
         cells = []
         for m in METHODS:
             t = np.mean([r[f"{m}_settled"] for r in report["rows"] if r["family"] == fam and r["split"] == "test"])
             d = np.mean([r[f"{m}_settled"] for r in report["rows"] if r["family"] == fam and r["split"] == "dev"])
             cells.append(f"{t:.2f} ({d:.2f})")
-        o = np.mean([r["cadence_onset"] for r in report["rows"] if r["family"] == fam and r["split"] == "test"])
-        lines.append(f"| {fam} | " + " | ".join(cells) + f" | {o:.2f} |")
+        test = [r for r in report["rows"] if r["family"] == fam and r["split"] == "test"]
+        dev = [r for r in report["rows"] if r["family"] == fam and r["split"] == "dev"]
+        o = np.mean([r["cadence_onset"] for r in test])
+
+        def right(rows: list[dict[str, Any]], key: str) -> str:
+            return f"{sum(r[key] == r['n_phases'] for r in rows)}/{len(rows)}"
+
+        lines.append(f"| {fam} | " + " | ".join(cells) + f" | {o:.2f} | {right(test, 'n_auto')} "
+                     f"({right(dev, 'n_auto')}) / {right(test, 'n_j')} ({right(dev, 'n_j')}) |")
     for r in report["rows"]:
         if r["split"] == "real":
             lines.append(f"| real: {r['family']} (δ = 0.2 s) | {r['cadence_settled']:.2f} | "
-                         f"{r['kernelcpd_settled']:.2f} | {r['dynp_settled']:.2f} | – |")
+                         f"{r['kernelcpd_settled']:.2f} | {r['dynp_settled']:.2f} | – | – |")
     return "\n".join(lines)
 
 

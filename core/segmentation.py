@@ -628,6 +628,7 @@ def segment(
     keyframe_init: str = "change-points",
     refine_onsets: bool = False,
     refine_boundaries: bool = True,
+    selection_criterion: str = "effective-bic",
     **hsmm_options: Any,
 ) -> Segmentation:
     """Demonstrations → phases: prepare, saliency, keyframes, HSMM alignment, selection of N, optional w
@@ -637,7 +638,7 @@ def segment(
     ----------
     demos : list of Demonstration / PreparedDemonstration, or a SegmentationInputs from :func:`build_inputs`
     n_phases : int or "auto"
-        N, or "auto" to choose N ∈ ``n_values`` by J(N) (:mod:`core.selection`).
+        N, or "auto" to choose N ∈ ``n_values`` by ``selection_criterion`` (:mod:`core.selection`).
     weights : array_like (4,), optional
         Saliency weights w; equal weights when None (ignored when ``learn_weights``).
     learn_weights : bool
@@ -657,6 +658,9 @@ def segment(
         Move every dwell ↔ move boundary to the movement's onset or end (:func:`core.onsets.refine_onsets`;
         ``boundaries`` are then the refined ones, ``alignment.boundaries`` stay the Viterbi ones).  Off by default:
         it helps on dwell-and-move demonstrations and can hurt on continuous ones (evidence in core/onsets.py).
+    selection_criterion : {"effective-bic", "j"}
+        How N is chosen with "auto": the effective-sample BIC (correlation time = the motion columns' window,
+        2 × ``MOTION_WINDOW_S``) or the paper's J(N) = ÃE + B̃IC (:mod:`core.selection`).
     refine_boundaries : bool
         Turn the Viterbi boundaries into the documented instants of :mod:`core.boundaries` (the covered-fraction
         rule at transports; on by default).  Off: ``boundaries`` and ``onsets`` are the
@@ -697,6 +701,8 @@ def segment(
             hsmm_options=hsmm_options,
             executor=executor,
             progress=progress,
+            criterion=selection_criterion,
+            correlation_time=2.0 * MOTION_WINDOW_S,
         )
         n_star = selection.best
         if not learn_weights:

@@ -1,4 +1,4 @@
-"""Choosing the number of phases N (Sec 2.3.4 and 3.10): AE(N) (Eq 19), BIC(N) (Eq 20) and the joint J(N).
+"""Choosing the number of phases N: the effective-sample BIC (default), and the paper's J(N) (Sec 2.3.4, 3.10).
 
 For every candidate N ∈ 𝒩 (default {2, …, 8}) an HSMM is fitted with the same observations, initialisation
 rule and stopping criterion, each demonstration is Viterbi-decoded, and
@@ -11,6 +11,17 @@ rule and stopping criterion, each demonstration is Viterbi-decoded, and
   parameters.
 - Both curves are min–max normalised over 𝒩, ÃE = (AE − min AE) / (max AE − min AE + ε) and likewise B̃IC,
   with ε = 1e-12, and N* = argmin J(N), J = ÃE + B̃IC (Sec 3.10, Fig. 13); ties go to the smaller N.
+
+The default criterion is the *effective-sample BIC*
+BIC_eff(N) = −2 log L(Θ*_N) / c + κ_N log(n / c), with n the model steps (samples after decimation) and c the
+number of model steps spanned by ``correlation_time`` (≥ 1).  Eq (20) treats every sample as an independent
+observation; the observation columns are not (the motion columns of :mod:`core.segmentation` average the
+trajectory over a 0.5 s window, so samples closer than that share data), and the likelihood of n correlated
+samples counts about n / c independent ones.  Without the correction BIC keeps falling with N; what J(N) does
+with it instead — AE grows with N (more boundary terms), BIC falls, and J = ÃE + B̃IC of two monotone curves picks
+whichever middle their normalisation happens to favour — is the behaviour the paper's Sec 3.10 does not describe.
+How often each criterion picks the true N is measured on dev and test seeds by ``benchmarks.segmentation_report``
+(README, "Results").  ``criterion="j"`` keeps the paper's rule.
 
 All candidates share one decimation factor (that of the smallest N, which has the longest phases) so that
 their likelihoods refer to the same observation stream and BIC values are comparable.  The sweep is
@@ -48,6 +59,13 @@ logger = logging.getLogger(__name__)
 
 DEFAULT_N_VALUES: tuple[int, ...] = (2, 3, 4, 5, 6, 7, 8)
 EPSILON = 1e-12
+CRITERIA = ("effective-bic", "j")
+
+
+def effective_bic(log_likelihood: float, n_parameters: int, n_obs: int, correlation_steps: float) -> float:
+    """BIC_eff = −2 log L / c + κ log(n / c) with c = max(1, ``correlation_steps``) (module docstring)."""
+    c = max(1.0, float(correlation_steps))
+    return float(-2.0 * log_likelihood / c + n_parameters * math.log(max(n_obs / c, 1.0)))
 
 
 def normalise_curve(values: Sequence[float] | np.ndarray, eps: float = EPSILON) -> np.ndarray:
@@ -90,6 +108,7 @@ class CandidateFit:
     log_likelihood: float
     n_parameters: int
     model: HSMM
+    n_obs: int = 0
 
 
 def fit_candidate(task: CandidateTask) -> CandidateFit:
@@ -98,6 +117,7 @@ def fit_candidate(task: CandidateTask) -> CandidateFit:
         task.observations, init_boundaries=task.init_boundaries
     )
     boundaries = [model.decode(X).boundaries for X in task.observations]
+    n_obs = sum(-(-X.shape[0] // model.decimation_) for X in task.observations)
     return CandidateFit(
         n_states=task.n_states,
         boundaries=boundaries,
@@ -106,6 +126,7 @@ def fit_candidate(task: CandidateTask) -> CandidateFit:
         log_likelihood=model.log_likelihood_,
         n_parameters=model.n_parameters(),
         model=model,
+        n_obs=n_obs,
     )
 
 
@@ -118,8 +139,10 @@ class SelectionResult:
     n_values : ndarray (C,) int
     ae, bic : ndarray (C,)              AE(N) in seconds (Eq 19), BIC(N) (Eq 20)
     ae_norm, bic_norm, j : ndarray (C,) normalised curves and J(N) = ÃE + B̃IC
-    best : int                          N*
-    best_ae, best_bic : int             the AE-only and BIC-only choices (baselines of Sec 3.10)
+    bic_eff : ndarray (C,)              the effective-sample BIC (module docstring)
+    best : int                          N* by ``criterion``
+    best_ae, best_bic, best_j, best_bic_eff : int   the choice of each curve alone
+    criterion : str
     log_likelihood, n_parameters : ndarray (C,)
     candidates : list of CandidateFit   per N, with boundaries and model
     """
@@ -136,6 +159,10 @@ class SelectionResult:
     log_likelihood: np.ndarray
     n_parameters: np.ndarray
     candidates: list[CandidateFit] = field(repr=False)
+    bic_eff: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    best_j: int = 0
+    best_bic_eff: int = 0
+    criterion: str = "effective-bic"
 
     def candidate(self, n_states: int) -> CandidateFit:
         """The fit for one N."""
@@ -153,9 +180,13 @@ class SelectionResult:
             "ae_norm": self.ae_norm.tolist(),
             "bic_norm": self.bic_norm.tolist(),
             "j": self.j.tolist(),
+            "bic_eff": self.bic_eff.tolist(),
             "best": self.best,
             "best_ae": self.best_ae,
             "best_bic": self.best_bic,
+            "best_j": self.best_j,
+            "best_bic_eff": self.best_bic_eff,
+            "criterion": self.criterion,
         }
 
 
@@ -181,8 +212,10 @@ def select_n_phases(
     hsmm_options: dict[str, Any] | None = None,
     executor: Any = None,
     progress: Callable[..., Any] | None = None,
+    criterion: str = "effective-bic",
+    correlation_time: float = 0.5,
 ) -> SelectionResult:
-    """Fit one HSMM per N and choose N* by the joint criterion J(N) = ÃE(N) + B̃IC(N) (Sec 3.10).
+    """Fit one HSMM per N and choose N* by the effective-sample BIC (default) or the paper's J(N) = ÃE + B̃IC.
 
     Parameters
     ----------
@@ -202,11 +235,17 @@ def select_n_phases(
     progress : callable, optional
         ``progress("selection", n_states=N, ae=..., bic=..., done=i, total=C)`` after the sweep, per
         candidate.
+    criterion : {"effective-bic", "j"}
+        Which curve chooses N* (module docstring).
+    correlation_time : float
+        Seconds over which observations share data (c of BIC_eff is this in model steps).
 
     Returns
     -------
     SelectionResult
     """
+    if criterion not in CRITERIA:
+        raise ConfigurationError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
     values = sorted({int(n) for n in n_values})
     if len(values) < 2 or values[0] < 1:
         raise ConfigurationError(
@@ -232,8 +271,15 @@ def select_n_phases(
     if progress is not None:
         for i, r in enumerate(results):
             progress("selection", n_states=r.n_states, ae=r.ae, bic=r.bic, done=i + 1, total=len(results))
-    best = int(n_arr[int(np.argmin(j))])  # argmin returns the first (smallest N) on ties
-    logger.info("model selection: J(N) = %s -> N* = %d", np.round(j, 3).tolist(), best)
+    bic_eff = np.array([
+        effective_bic(r.log_likelihood, r.n_parameters, r.n_obs, correlation_time / (dt * r.model.decimation_))
+        for r in results
+    ])
+    best_j = int(n_arr[int(np.argmin(j))])  # argmin returns the first (smallest N) on ties
+    best_bic_eff = int(n_arr[int(np.argmin(bic_eff))])
+    best = best_bic_eff if criterion == "effective-bic" else best_j
+    logger.info("model selection: BIC_eff(N) = %s, J(N) = %s -> N* = %d", np.round(bic_eff, 1).tolist(),
+                np.round(j, 3).tolist(), best)
     return SelectionResult(
         n_values=n_arr,
         ae=ae,
@@ -247,4 +293,8 @@ def select_n_phases(
         log_likelihood=np.array([r.log_likelihood for r in results]),
         n_parameters=np.array([r.n_parameters for r in results]),
         candidates=results,
+        bic_eff=bic_eff,
+        best_j=best_j,
+        best_bic_eff=best_bic_eff,
+        criterion=criterion,
     )

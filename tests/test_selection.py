@@ -14,6 +14,7 @@ from core.metrics import alignment_error
 from core.selection import (
     CandidateTask,
     common_decimation,
+    effective_bic,
     fit_candidate,
     joint_criterion,
     normalise_curve,
@@ -133,3 +134,21 @@ def test_selection_errors() -> None:
         res.candidate(7)
     assert isinstance(res.candidate(2).model, HSMM)
     assert set(res.to_dict()) >= {"n_values", "ae", "bic", "ae_norm", "bic_norm", "j", "best"}
+
+
+def test_effective_bic_by_hand_and_as_the_default_criterion() -> None:
+    # c = 1 is Eq (20); c tempers the likelihood and shrinks the sample count
+    assert effective_bic(-100.0, 10, 1000, 1.0) == pytest.approx(200.0 + 10 * np.log(1000))
+    assert effective_bic(-100.0, 10, 1000, 4.0) == pytest.approx(50.0 + 10 * np.log(250))
+    assert effective_bic(-100.0, 10, 1000, 0.3) == effective_bic(-100.0, 10, 1000, 1.0)  # c is at least 1
+    obs, _ = _three_phase_data()
+    options = {"n_init": 1, "random_state": SEED}
+    res = select_n_phases(obs, (2, 3, 4, 5), dt=0.1, hsmm_options=options, correlation_time=0.3)
+    for cand, value in zip(res.candidates, res.bic_eff):
+        c = 0.3 / (0.1 * cand.model.decimation_)
+        assert value == pytest.approx(effective_bic(cand.log_likelihood, cand.n_parameters, cand.n_obs, c))
+    assert res.criterion == "effective-bic" and res.best == res.best_bic_eff == 3
+    paper = select_n_phases(obs, (2, 3, 4, 5), dt=0.1, hsmm_options=options, criterion="j")
+    assert paper.best == paper.best_j == int(paper.n_values[np.argmin(paper.j)])
+    with pytest.raises(ConfigurationError, match="criterion"):
+        select_n_phases(obs, (2, 3), dt=0.1, criterion="aic")
