@@ -60,7 +60,9 @@ def _build_state(settings: Settings) -> ServiceState:
         compute.shutdown()
         raise
     keys = KeyCache(store, settings.key_cache_s)
-    return ServiceState(settings=settings, store=store, worker=worker, compute=compute, keys=keys)
+    return ServiceState(
+        settings=settings, store=store, worker=worker, compute=compute, keys=keys, view_secret=store.view_link_secret()
+    )
 
 
 def _teardown(state: ServiceState) -> None:

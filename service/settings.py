@@ -5,7 +5,8 @@
 - ``CADENCE_API_KEY`` — the one-key shortcut: when set, ``/v1`` requests must carry it (or a key made with
   ``cadence keys create``) in the ``X-API-Key`` header; without it and without stored keys there is no auth;
 - ``CADENCE_KEY_CACHE_S`` — how long an API replica trusts what it read of a stored key (a revocation takes effect
-  on every replica within this time; default 2 s);
+  on every replica within this time; default 2 s); ``CADENCE_VIEW_LINK_S`` — lifetime of the signed ``view_url``
+  a browser opens without a key header (default 1 h);
 - ``CADENCE_MAX_BODY_BYTES`` — larger request bodies are refused with 413 (default 8 MiB);
 - ``CADENCE_EXECUTOR`` — inner parallelism of training: ``local``, ``serial``, ``dask://host:port``, ``ray://...``;
 - ``CADENCE_TRAINING_WORKERS`` (1), ``CADENCE_COMPUTE_WORKERS`` (2) — training slots of a worker (child processes),
@@ -56,6 +57,7 @@ class Settings(BaseSettings):
     job_heartbeat_s: float = Field(default=2.0, gt=0, le=600)
     job_poll_s: float | None = Field(default=None, gt=0, le=600)
     key_cache_s: float = Field(default=2.0, ge=0, le=300)
+    view_link_s: float = Field(default=3600.0, gt=0, le=30 * 86400, description="lifetime of signed viewer links")
 
     @model_validator(mode="after")
     def _heartbeat_below_lease(self) -> Settings:

@@ -84,6 +84,7 @@ def test_keys_own_their_skills_on_every_route(env, monkeypatch, capsys, caplog):
     for method, path, body in routes[:2] + routes[3:5] + routes[7:9]:  # the reads work for the owner
         assert client.request(method, path, json=body, headers=A).status_code == 200, path
     assert client.get("/v1/skills", headers=B).json()["total"] == 0
+
     assert [s["skill_id"] for s in client.get("/v1/skills", headers=A).json()["items"]] == [sid]
     # the one-key shortcut is the anonymous owner: it sees neither team's skills
     assert client.get("/v1/skills", headers={"X-API-Key": "one-key-shortcut"}).json()["total"] == 0
@@ -127,3 +128,36 @@ def test_same_idempotency_key_twice_creates_one_skill(env):
 def test_keys_cli_refuses_an_empty_name(env, monkeypatch, capsys):
     _, url, _ = env
     assert _cli(url, monkeypatch, capsys, "create", "  ")[0] == EXIT_BAD_INPUT
+
+
+def test_signed_viewer_links_open_one_skill_until_the_key_is_revoked(env, monkeypatch, capsys):
+    client, url, _ = env
+    _, c = _cli(url, monkeypatch, capsys, "create", "team-c")
+    C = {"X-API-Key": c["token"]}
+    sid = client.post("/v1/skills?wait=true", json=synthetic_skill_body("c-skill", n_demos=2), headers=C).json()["id"]
+    link = client.get(f"/v1/skills/{sid}", headers=C).json()["view_url"]
+    assert "?token=" in link and c["token"] not in link and c["token"].rsplit("_", 1)[1] not in link
+    page = client.get(link)  # a browser: no X-API-Key
+    assert page.status_code == 200 and "cadence-data" in page.text
+    token = link.split("?token=")[1]
+    assert client.get(f"/v1/skills/{sid}", params={"token": token}).status_code == 401  # it opens the viewer only
+    assert client.get(f"/v1/skills/{sid}/view", params={"token": token[:-1] + "x"}).status_code == 401
+    assert client.get(f"/v1/skills/{'0' * 32}/view", params={"token": token}).status_code == 401  # this skill only
+    assert _cli(url, monkeypatch, capsys, "revoke", c["id"])[0] == EXIT_OK
+    assert client.get(link).status_code == 401  # the links of a revoked key stop working
+
+
+def test_viewer_link_tokens_expire_and_bind_skill_and_owner():
+    from service.api.viewlinks import sign_view, verify_view
+
+    secret = bytes(range(32))
+    token = sign_view(secret, "skill-1", "abc123", 60.0, now=1000.0)
+    assert verify_view(secret, "skill-1", token, now=1059.0) == "abc123"
+    assert verify_view(secret, "skill-1", token, now=1061.0) is None  # expired
+    assert verify_view(secret, "skill-2", token, now=1000.0) is None  # another skill
+    assert verify_view(bytes(32), "skill-1", token, now=1000.0) is None  # another database's secret
+    forged = token.replace("abc123", "zzz999")
+    assert verify_view(secret, "skill-1", forged, now=1000.0) is None  # another owner
+    anonymous = sign_view(secret, "skill-1", "", 60.0, now=1000.0)
+    assert anonymous.startswith("-.") and verify_view(secret, "skill-1", anonymous, now=1000.0) == ""
+    assert verify_view(secret, "skill-1", "garbage", now=1000.0) is None

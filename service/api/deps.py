@@ -42,6 +42,7 @@ __all__ = [
     "KeyCache",
     "settings_for_app",
     "get_owner",
+    "view_url",
     "get_skill_or_404",
     "SkillDep",
 ]
@@ -151,6 +152,7 @@ class ServiceState:
     worker: Worker | None  # the in-process training worker of ``cadence serve`` (None on an API replica)
     compute: ComputePool
     keys: KeyCache
+    view_secret: bytes = b""  # signs viewer links (service.api.viewlinks); one per database
     skills: ReadySkillCache = field(default_factory=ReadySkillCache)
 
 
@@ -205,9 +207,13 @@ async def get_owner(
     any_keys = state.keys.cached_any()
     if any_keys is None:
         any_keys = await run_in_threadpool(state.keys.any_keys)
-    if env_key is None and not any_keys:
+    request.state.authenticated = env_key is not None or any_keys
+    if not request.state.authenticated:
         return ""
     if key is None:
+        link = await _view_link_owner(request, state)
+        if link is not None:
+            return link
         raise _unauthorized("missing API key: send it in the X-API-Key header")
     if env_key is not None and secrets.compare_digest(key.encode(), env_key.get_secret_value().encode()):
         return ""
@@ -221,6 +227,36 @@ async def get_owner(
                 raise _unauthorized(f"API key {key_id} was revoked; ask for a new one (cadence keys create)")
             return record.id
     raise _unauthorized("wrong API key: send a valid key in the X-API-Key header")
+
+
+async def _view_link_owner(request: Request, state: ServiceState) -> str | None:
+    """The owner of a signed viewer link (``?token=`` on ``GET /v1/skills/{id}/view`` only), if it is valid and its
+    key is not revoked."""
+    from service.api.viewlinks import verify_view
+
+    token = request.query_params.get("token")
+    skill_id = request.path_params.get("skill_id")
+    if token is None or skill_id is None or request.method != "GET" or not request.url.path.endswith("/view"):
+        return None
+    owner = verify_view(state.view_secret, str(skill_id), token)
+    if owner is None:
+        raise _unauthorized("the viewer link is expired or not valid for this skill; ask the API for a new view_url")
+    if owner:
+        record = await run_in_threadpool(state.keys.key, owner)
+        if record is None or record.revoked:
+            raise _unauthorized(f"API key {owner} was revoked; its viewer links no longer open")
+    return owner
+
+
+def view_url(request: Request, state: ServiceState, skill_id: str, owner: str) -> str:
+    """The viewer URL of a skill for this caller: signed (``?token=``) when requests need a key, so that a browser
+    can open it without sending one."""
+    from service.api.viewlinks import sign_view
+
+    url = str(request.url_for("view_skill", skill_id=skill_id))
+    if getattr(request.state, "authenticated", False):
+        url += "?token=" + sign_view(state.view_secret, skill_id, owner, state.settings.view_link_s)
+    return url
 
 
 OwnerDep = Annotated[str, Depends(get_owner)]

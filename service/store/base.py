@@ -119,6 +119,23 @@ class StoreBase:
         except sa.exc.OperationalError as exc:
             raise StoreError(f"cannot open the database: {exc.orig}") from None
 
+    def view_link_secret(self) -> bytes:
+        """The random secret viewer links are signed with (:mod:`service.api.viewlinks`), made once per database."""
+        import secrets
+
+        key = "view_link_secret"
+        with self.engine.connect() as conn:
+            row = conn.execute(sa.select(meta_table.c.value).where(meta_table.c.key == key)).first()
+        if row is None:
+            try:
+                with self.engine.begin() as conn:
+                    conn.execute(sa.insert(meta_table).values(key=key, value=secrets.token_hex(32)))
+            except sa.exc.IntegrityError:  # another process made it first: use theirs
+                pass
+            with self.engine.connect() as conn:
+                row = conn.execute(sa.select(meta_table.c.value).where(meta_table.c.key == key)).first()
+        return bytes.fromhex(row.value)
+
     def _version_row(self) -> Any:
         with self.engine.connect() as conn:
             return conn.execute(sa.select(meta_table.c.value).where(meta_table.c.key == "schema_version")).first()

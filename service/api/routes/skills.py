@@ -13,7 +13,7 @@ from fastapi import APIRouter, Header, Query, Request, Response, status
 from fastapi.responses import JSONResponse
 
 from core.demos import demonstrations_from_dict, prepare
-from service.api.deps import OwnerDep, SettingsDep, SkillDep, StateDep, StoreDep
+from service.api.deps import OwnerDep, SettingsDep, SkillDep, StateDep, view_url
 from service.api.errors import FieldProblem
 from service.api.views import skill_public
 from service.schemas import ErrorPublic, SkillCreate, SkillCreated, SkillList, SkillPublic
@@ -37,10 +37,6 @@ def _decode_cursor(text: str) -> Cursor:
         return float(created), sid
     except (ValueError, TypeError, UnicodeDecodeError):
         raise FieldProblem("query.cursor", "is not a cursor of this API; give a page's next_cursor") from None
-
-
-def _view_url(request: Request, skill_id: str) -> str:
-    return str(request.url_for("view_skill", skill_id=skill_id))
 
 
 @router.post(
@@ -109,7 +105,7 @@ def create_skill(
             job = store.get_job(job_id)
         record = store.get_skill(skill_id)
         if job is not None and job.status in ("done", "failed") and record is not None:
-            public = skill_public(record, job, _view_url(request, skill_id))
+            public = skill_public(record, job, view_url(request, state, skill_id, owner))
             return JSONResponse(public.model_dump(mode="json"), status_code=status.HTTP_201_CREATED, headers=headers)
     created = SkillCreated(skill_id=skill_id, status="queued", job_id=job_id, job_url=job_url, skill_url=skill_url)
     return JSONResponse(created.model_dump(), status_code=status.HTTP_202_ACCEPTED, headers=headers)
@@ -118,14 +114,14 @@ def create_skill(
 @router.get("", response_model=SkillList, summary="list skills, newest first (cursor pages)")
 def list_skills(
     request: Request,
-    store: StoreDep,
+    state: StateDep,
     owner: OwnerDep,
     cursor: Annotated[str | None, Query(max_length=200, description="next_cursor of the previous page")] = None,
     limit: Annotated[int, Query(ge=1, le=100)] = 20,
 ) -> SkillList:
     after = _decode_cursor(cursor) if cursor is not None else None
-    records, total, nxt = store.list_skills(owner=owner, after=after, limit=limit)
-    items = [skill_public(r, None, _view_url(request, r.id)) for r in records]
+    records, total, nxt = state.store.list_skills(owner=owner, after=after, limit=limit)
+    items = [skill_public(r, None, view_url(request, state, r.id, owner)) for r in records]
     next_cursor = _encode_cursor(nxt) if nxt is not None else None
     next_url = None
     if next_cursor is not None:
@@ -134,10 +130,10 @@ def list_skills(
 
 
 @router.get("/{skill_id}", response_model=SkillPublic, responses={404: {"model": ErrorPublic}})
-def get_skill(record: SkillDep, store: StoreDep, request: Request) -> SkillPublic:
+def get_skill(record: SkillDep, state: StateDep, owner: OwnerDep, request: Request) -> SkillPublic:
     """Status and progress; when ready, N*, phase durations, per-demo boundaries, weights, selection curves and the
-    viewer's URL."""
-    return skill_public(record, store.latest_job(record.id), _view_url(request, record.id))
+    viewer's URL (signed when requests need a key, so a browser opens it)."""
+    return skill_public(record, state.store.latest_job(record.id), view_url(request, state, record.id, owner))
 
 
 @router.delete("/{skill_id}", status_code=status.HTTP_204_NO_CONTENT, responses={404: {"model": ErrorPublic}})
