@@ -1147,7 +1147,20 @@ def _figures(out: Path, uav_run: SuiteRun, curves: dict[str, list[dict]]) -> lis
 # ----------------------------------------------------------------------------------------------- table 2
 
 
-def _runtime_table(runs: dict[str, SuiteRun], profile: Profile) -> str:
+def _cpu_model() -> str:
+    """The CPU model name (``lscpu``'s "Model name", read from /proc/cpuinfo)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _runtime_table(runs: dict[str, SuiteRun], profile: Profile) -> tuple[str, dict[str, Any]]:
+    """Table 2 as markdown and as the figures behind it (written to results.json)."""
+    figures: dict[str, Any] = {}
     lines = [
         "| Domain | M | T (median) | N | decimation | t_sal per demo (ms) median [P25, P75] | HSMM fit (s) | "
         "EM iters | t_vit per demo (ms) | CMA-ES calls × t_call (s) | end-to-end full method (s) | paper |",
@@ -1172,6 +1185,19 @@ def _runtime_table(runs: dict[str, SuiteRun], profile: Profile) -> str:
         cma = f"{cal.n_calls} × {cal.time_per_call:.2f}" if cal is not None else "–"
         n_iter = getattr(al.model, "n_iter_", "–")
         e2e = run.timings["calibration_s"] + run.timings["full_align_s"]
+        figures[name] = {
+            "M": len(run.prepared),
+            "T_median": int(np.median(run.data.lengths)),
+            "N": int(run.data.n_phases),
+            "decimation": getattr(al.model, "decimation_", None),
+            "t_keyframes_ms": sal,
+            "hsmm_fit_s": float(run.timings["full_align_s"]),
+            "em_iterations": n_iter if isinstance(n_iter, int) else None,
+            "t_viterbi_ms": vit,
+            "cma_calls": int(cal.n_calls) if cal is not None else None,
+            "cma_time_per_call_s": float(cal.time_per_call) if cal is not None else None,
+            "end_to_end_s": float(e2e),
+        }
         lines.append(
             f"| {name} | {len(run.prepared)} | {int(np.median(run.data.lengths))} | {run.data.n_phases} | "
             f"{getattr(al.model, 'decimation_', '–')} | {np.median(sal):.1f} [{np.percentile(sal, 25):.1f}, "
@@ -1179,6 +1205,8 @@ def _runtime_table(runs: dict[str, SuiteRun], profile: Profile) -> str:
             f"{cma} | {e2e:.1f} | {PAPER_TABLE2.get(name, '–')} |"
         )
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    figures["peak_rss_mb"] = float(rss)
+    figures["profilers"] = {}
     lines.append("")
     lines.append(
         f"Peak RSS of the whole report process: {rss:.0f} MB.  Timings are wall-clock on this machine "
@@ -1201,6 +1229,9 @@ def _runtime_table(runs: dict[str, SuiteRun], profile: Profile) -> str:
         except Exception as exc:  # a profiler of another part failing must not sink the report
             extra.append(f"- `{mod}.{fn}` failed: {type(exc).__name__}: {exc}")
             continue
+        figures["profilers"][f"{mod}.{fn}"] = (
+            {k: v for k, v in res.items() if isinstance(v, int | float | str)} if isinstance(res, dict) else str(res)
+        )
         if isinstance(res, dict):
             shown = ", ".join(
                 f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
@@ -1210,7 +1241,7 @@ def _runtime_table(runs: dict[str, SuiteRun], profile: Profile) -> str:
         else:
             shown = str(res)[:400]
         extra.append(f"- `{mod}.{fn}({', '.join(f'{k}={v}' for k, v in kwargs.items())})`: {shown}")
-    return "\n".join(lines + ["", "Profilers of the other parts:", *extra])
+    return "\n".join(lines + ["", "Profilers of the other parts:", *extra]), figures
 
 
 # ----------------------------------------------------------------------------------------------- the report
@@ -1408,12 +1439,14 @@ def run(profile: Profile, out: Path, *, seed: int = 0, data_dir: Path | None = N
 
     log.info("figures")
     figures = _figures(out, runs["UAV-Sim"], curves)
-    runtime = _runtime_table(runs, profile)
+    runtime, results["Table 2"] = _runtime_table(runs, profile)
     elapsed = time.perf_counter() - t_start
+    cpu = _cpu_model()
+    results.update(cpu=cpu, wall_s=elapsed, verdicts=verdicts)
     header = [
         "# Cadence — Section 3 re-run (benchmarks.paper)",
         "",
-        f"Profile **{profile.name}**, seed {seed}, wall time {elapsed / 60:.1f} min on {platform.machine()} / "
+        f"Profile **{profile.name}**, seed {seed}, wall time {elapsed / 60:.1f} min on {cpu} ({platform.machine()}) / "
         f"Python {platform.python_version()}.  Every number in the tables below is computed by this run, except the "
         "columns and tables explicitly labelled as the paper's (typed in from the paper for comparison).",
         "",

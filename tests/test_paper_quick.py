@@ -93,3 +93,21 @@ def test_our_numbers_are_not_the_papers(report: Path) -> None:
     ours_rows = [line for line in text.splitlines() if line.startswith(f"| {paper.OURS} | ")]
     paper_row = " | ".join(paper.PAPER_TABLES["UAV-Sim"][paper.OURS])
     assert ours_rows and all(paper_row not in line for line in ours_rows[:1])
+
+
+def test_report_tables_are_the_json_figures(report: Path) -> None:
+    """Every F1 cell of Tables 3–5 is the mean of the per-demonstration values written to results.json."""
+    res = json.loads((report / "results.json").read_text())
+    text = (report / "REPORT.md").read_text()
+    assert res["cpu"] and res["wall_s"] > 0 and res["verdicts"]
+    for suite in ("UAV-Sim", "AV-Sim", "Manip-Sim"):
+        assert res["Table 2"][suite]["M"] == len(res[suite]["lengths"])
+        assert res["Table 2"][suite]["t_viterbi_ms"] and res["Table 2"][suite]["end_to_end_s"] > 0
+        section = text.split(f"— {suite} (")[1].split("BCa 95 %")[0]
+        for method in (*paper.BASELINES, paper.OURS):
+            row = next(line for line in section.splitlines() if line.startswith(f"| {method} |"))
+            cells = [c.strip() for c in row.strip("|").split("|")]
+            m = res[suite]["metrics"][method]
+            assert cells[8].split(" ± ")[0] == f"{np.mean(m['F1']):.3f}", (suite, method)
+            assert cells[9].split(" ± ")[0] == f"{np.mean(m['F1 (N−1)']):.3f}", (suite, method)
+    assert res["Table 2"]["peak_rss_mb"] > 0
