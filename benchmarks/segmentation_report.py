@@ -17,7 +17,9 @@ repeated) and nothing in the pipeline was chosen on them.  The hand-labelled ICS
 (:mod:`benchmarks.realdata`: wiping, grating) are scored at δ = 0.2 s, never tuned on.  Peeling (M = 1,
 13 820 samples, 45 segments) is not run: KernelCPD's T × T Gram matrix would take 1.5 GB.
 
-Writes a JSON file with every figure; ``--markdown`` prints the README table generated from it.
+Writes a JSON file with every figure; ``--markdown`` prints the README table generated from it and
+``--readme README.md`` rewrites the README's block between ``<!-- segmentation-report:begin -->`` and
+``<!-- segmentation-report:end -->`` from the JSON (``tests/test_readme.py`` fails when the two disagree).
 """
 
 from __future__ import annotations
@@ -37,7 +39,9 @@ from benchmarks.domains.phased import DEV_SEEDS, FAMILIES, draw_test_seeds, phas
 from core.demos import PreparedDemonstration, prepare
 from core.metrics import boundary_scores, boundary_tolerance
 
-__all__ = ["pooled_f1", "peer_boundaries", "run", "markdown", "main"]
+__all__ = ["pooled_f1", "peer_boundaries", "run", "markdown", "readme_block", "main"]
+
+BEGIN, END = "<!-- segmentation-report:begin -->", "<!-- segmentation-report:end -->"
 
 METHODS = ("cadence", "kernelcpd", "dynp")
 
@@ -199,15 +203,42 @@ def markdown(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def readme_block(report: dict[str, Any]) -> str:
+    """What stands between the README's markers: the machine and seeds line, the summary, the table."""
+    dev, test = report["summary"]["dev"], report["summary"]["test"]
+    n_dev, n_test = dev["n_suites"], test["n_suites"]
+    head = (
+        f"N given, F1@δ (δ = max(5 samples, 0.2 s)) at the documented instant (a transport has covered 2 % / 98 %"
+        f" of its way); test seeds {report['test_seeds']} (entropy {report['test_entropy']}), dev seeds "
+        f"{report['dev_seeds']}; {report['cpu']}, Python {report['python']}.  Mean over the {n_test} test suites: "
+        f"Cadence {test['cadence_settled']['mean']:.3f} (worst {test['cadence_settled']['min']:.3f}), KernelCPD "
+        f"{test['kernelcpd_settled']['mean']:.3f} (worst {test['kernelcpd_settled']['min']:.3f}), Dynp "
+        f"{test['dynp_settled']['mean']:.3f}; Cadence ≥ the best peer on {test['cadence_beats_best_peer']} of "
+        f"{n_test} (dev: {dev['cadence_beats_best_peer']} of {n_dev}).  At the other instant (onset / arrival, "
+        f"Cadence scored with its `onsets`): Cadence {test['cadence_onset']['mean']:.3f} (worst "
+        f"{test['cadence_onset']['min']:.3f}), KernelCPD {test['kernelcpd_onset']['mean']:.3f}.  N chosen "
+        f"automatically (candidates 2..8): right on {test['n_auto_correct']} of {n_test} test suites with the "
+        f"effective-sample BIC, {test['n_j_correct']} with the paper's J(N), {test['n_bic_correct']} with Eq (20) "
+        f"alone (dev: {dev['n_auto_correct']} / {dev['n_j_correct']} / {dev['n_bic_correct']} of {n_dev})."
+    )
+    return f"{BEGIN}\n{head}\n\n{markdown(report)}\n{END}"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("docs/segmentation_report.json"))
     parser.add_argument("--test-seeds", type=int, default=2)
     parser.add_argument("--entropy", type=int, default=None, help="repeat an earlier run's test seeds")
     parser.add_argument("--markdown", action="store_true", help="print the README table of --out and exit")
+    parser.add_argument("--readme", type=Path, default=None, help="rewrite this README's report block from --out")
     args = parser.parse_args(argv)
     if args.markdown:
         print(markdown(json.loads(args.out.read_text())))
+        return 0
+    if args.readme is not None:
+        text = args.readme.read_text()
+        a, b = text.index(BEGIN), text.index(END) + len(END)
+        args.readme.write_text(text[:a] + readme_block(json.loads(args.out.read_text())) + text[b:])
         return 0
     report = run(args.test_seeds, args.entropy)
     args.out.parent.mkdir(parents=True, exist_ok=True)

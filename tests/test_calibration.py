@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from core.calibration import calibrate_weights, position_scale, sod_objective, softmax
+from core.segmentation.calibration import calibrate_weights, position_scale, sod_objective, softmax
 from core.demos import Demonstration
 from core.errors import ConfigurationError
 
@@ -137,7 +137,7 @@ def test_the_worker_payload_survives_pickling(noisy_inputs) -> None:  # type: ig
     """What a spawn-based pool ships: a module-level function and a picklable task with the cached inputs."""
     import pickle
 
-    from core.calibration import _evaluate_chunk, _Task
+    from core.segmentation.calibration import _evaluate_chunk, _Task
 
     task = _Task(noisy_inputs, N_PHASES, np.zeros((1, 4)), 0.01, position_scale(noisy_inputs), 50, {},
                  {**FAST, "random_state": SEED})
@@ -152,7 +152,7 @@ def test_the_worker_payload_survives_pickling(noisy_inputs) -> None:  # type: ig
 def test_the_objective_decodes_from_the_initialisation_without_an_e_step() -> None:
     """max_iter=0 (the objective's default) decodes exactly what max_iter=1 did: one E-step without its M-step
     leaves the initial parameters in place, so J(w) is unchanged and the forward–backward pass is saved."""
-    from core.calibration import DEFAULT_OBJECTIVE_HSMM_OPTIONS
+    from core.segmentation.calibration import DEFAULT_OBJECTIVE_HSMM_OPTIONS
     from core.hsmm import HSMM
     from core.segmentation import build_inputs
 

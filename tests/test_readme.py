@@ -17,3 +17,17 @@ def test_readme_tour_runs() -> None:
     assert executable.feasible, executable.reasons
     assert report.success, report.reasons
     assert report.collisions == 0
+
+
+def test_readme_segmentation_figures_come_from_the_report_json() -> None:
+    """The README's segmentation results are generated (``python -m benchmarks.segmentation_report --readme``)
+    from docs/segmentation_report.json; this fails when either is edited without the other."""
+    import json
+
+    from benchmarks.segmentation_report import BEGIN, END, readme_block
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "README.md").read_text()
+    block = text[text.index(BEGIN) : text.index(END) + len(END)]
+    report = json.loads((root / "docs" / "segmentation_report.json").read_text())
+    assert block == readme_block(report)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-import types
 from dataclasses import dataclass
 
 import numpy as np
@@ -141,9 +139,9 @@ def test_learn_weights_selects_n_first_then_calibrates_then_realigns(monkeypatch
         calls.append({"n_phases": n_phases, "random_state": random_state, "executor": executor})
         return FakeCalibration(np.array([0.4, 0.3, 0.2, 0.1]))
 
-    fake = types.ModuleType("core.calibration")
-    fake.calibrate_weights = calibrate_weights  # type: ignore[attr-defined]
-    monkeypatch.setitem(sys.modules, "core.calibration", fake)
+    import core.segmentation.pipeline
+
+    monkeypatch.setattr(core.segmentation.pipeline, "calibrate_weights", calibrate_weights)
     seg = segment(demos, n_phases="auto", learn_weights=True, random_state=3, n_values=(3, 4, 5))
     assert len(calls) == 1 and calls[0]["n_phases"] == seg.selection.best == seg.n_phases
     assert calls[0]["random_state"] == 3
@@ -215,7 +213,7 @@ def test_onset_refinement_moves_dwell_boundaries_onto_the_movement() -> None:
 
 
 def test_segment_cost_matches_a_slow_reference_and_the_sweep_table_matches_single_n() -> None:
-    from core.segmentation import _PieceTable, _segment_cost
+    from core.segmentation.initialisation import PieceTable, _segment_cost
 
     rng = np.random.default_rng(SEED)
     X = rng.normal(size=(60, 3)) + np.repeat(rng.normal(scale=3, size=(4, 3)), 15, axis=0)
@@ -228,7 +226,7 @@ def test_segment_cost_matches_a_slow_reference_and_the_sweep_table_matches_singl
                 assert fast[i, j] == pytest.approx(np.sum((piece - piece.mean(axis=0)) ** 2), rel=1e-9, abs=1e-9)
             else:
                 assert fast[i, j] == np.inf
-    table = _PieceTable.build(points[1:-1], X, 6, 2)
+    table = PieceTable.build(points[1:-1], X, 6, 2)
     for n in range(2, 7):
-        np.testing.assert_array_equal(table.boundaries(n), _PieceTable.build(points[1:-1], X, n, 2).boundaries(n))
+        np.testing.assert_array_equal(table.boundaries(n), PieceTable.build(points[1:-1], X, n, 2).boundaries(n))
     np.testing.assert_array_equal(table.boundaries(4), [15, 30, 44])  # the true change points are among them

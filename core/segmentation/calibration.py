@@ -50,6 +50,7 @@ from core.alignment import resample_on_semantic_nodes
 from core.errors import CadenceError, ConfigurationError
 from core.metrics import structural_dispersion
 from core.parallel import Executor, SerialExecutor, get_executor
+from core.segmentation.alignment import align
 
 __all__ = [
     "DEFAULT_OBJECTIVE_HSMM_OPTIONS",
@@ -179,7 +180,6 @@ def sod_objective(
     keyframe_options, hsmm_options : dict, optional
         Passed to :func:`core.segmentation.align`.
     """
-    from core.segmentation import align  # lazy: segmentation imports this module lazily too
 
     result = align(inputs, weights, int(n_phases), keyframe_options=keyframe_options, **dict(hsmm_options or {}))
     resampled = [

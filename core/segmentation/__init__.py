@@ -1,0 +1,97 @@
+"""Demonstrations → phases: the glue of Sec 2.2–2.3 (pre-processing, saliency, keyframes, HSMM, selection).
+
+The package is split so that the weight calibration of Sec 2.2.4 can re-run only what depends on w
+(:mod:`~core.segmentation.inputs`, :mod:`~core.segmentation.initialisation`, :mod:`~core.segmentation.alignment`,
+:mod:`~core.segmentation.pipeline`):
+
+1. :func:`build_inputs` (once): :func:`core.demos.prepare` on all demonstrations, the kinematic feature
+   streams of :func:`core.features.kinematic_features`, and the w-independent observation columns,
+   standardised.
+2. :func:`align` (once per candidate w, what an SOD objective calls): saliency Score(t; w) (Eq 6), keyframes
+   (:func:`core.keyframes.extract_keyframes`), initial boundaries from the keyframes, joint-EM HSMM (Eq 12–17)
+   and Viterbi boundaries per demonstration.
+3. :func:`segment`: the whole chain, with model selection over N (:mod:`core.selection`) and optional weight
+   learning (:func:`core.calibration.calibrate_weights`).
+
+Observations o_t (Sec 2.3.1: "kinematic descriptors … and any available modalities (pose, …)"; our choice,
+configurable with ``observation=``).  Available parts: ``"positions"`` (smoothed P̃, d columns), ``"motion"``
+(:func:`motion_columns`: log speed, path rate and net rate over ±0.25 s — what tells holding, working in place and
+transporting apart, whatever the velocity profile), ``"velocity"`` (the central-difference velocity of P̃, d
+columns: the heading that tells one transport from another), ``"features"`` (the four min–max-normalised
+descriptors speed, acceleration, curvature, DCR), ``"speed"`` (only the first of them), ``"saliency"`` (the fused
+Score(t; w)) and ``"channels"`` (the demonstrations' extra channels, e.g. force).  Every column is standardised
+with the mean and standard deviation pooled over all demonstrations (so demonstrations stay comparable; a constant
+column gets std 1); :func:`observation_columns` is the one place the raw columns are made.  The default is
+``("motion", "velocity", "channels")``: translation-invariant (a demonstration done 15 cm further left is the same
+task), and a phase that only a channel shows (a press) is visible.  Positions are not in the default because
+demonstrations of one task rarely happen at the same place; add them (``("positions", "velocity")``) when phases
+differ by place rather than by motion — continuous moves through waypoints with no dwell, where the motion
+columns split every move at its speed ramps.  All four descriptors *and* the saliency would make the saliency an
+exact linear combination of other columns (a singular full covariance held up only by the δI floor), so if you
+add "features", leave out "saliency" or use ``covariance="diag"``.  Without "saliency" among the observations the
+weights w act only through the keyframe candidates of the initialisation.
+
+Initial boundaries (:func:`keyframe_boundaries`).  ``keyframe_init="change-points"`` (the default): for each
+demonstration the N − 1 boundaries of the optimal N-piece least-squares segmentation of its w-independent
+observation columns (no piece shorter than D_min), over the candidates keyframes ∪ a uniform grid of at most 300
+points — an exact dynamic programme, the hard-assignment, isotropic version of the Gaussian emission fit that EM
+then refines.  ``"least-squares"``: the same over the keyframes alone.  ``"equal-split"`` (and whenever there are
+no w-independent columns): the keyframes closest (in total absolute distance) to the equal-split positions
+k·T/N, k = 1..N − 1.  With fewer than N − 1 keyframes the missing boundaries are the equal-split positions farthest
+from every keyframe.  :class:`core.hsmm.HSMM` also restarts once from the equal split (``equal_split_restart``)
+and keeps the restart with the best likelihood.  EM then refines all boundaries jointly.
+
+Boundary instants.  The Viterbi boundaries are turned into the documented instants of :mod:`core.boundaries`
+(``refine_boundaries=True``, the default): a boundary into / out of a transport is the first sample at which it
+has covered 2 % / 98 % of its way; ``Segmentation.onsets`` holds the other instant (where the motion first shows
+above the noise).  ``benchmarks.segmentation_report`` measures all of it against per-demonstration change-point
+peers on dev and test seeds.
+
+Shortest phase.  Unless ``min_duration`` is given, the HSMM gets D_min = δ = max(5 frames, 0.2 s)
+(:func:`core.metrics.boundary_tolerance`, the resolution at which boundaries are scored), capped at
+T_min / (2 N_max) so that every candidate N stays feasible.  A phase is a macro-action: without D_min the
+5–10-sample acceleration ramps between dwells (widened by the Savitzky–Golay smoothing, and salient by
+construction) become phases of their own, BIC keeps falling and the selected N over-segments; on data
+sampled from a known 4-phase HSMM, N* is 7 without D_min and 4 with it.
+
+Onset refinement (``segment(refine_onsets=True)``, off by default, the older rule): :mod:`core.onsets` moves
+dwell ↔ move boundaries onto the movement's onset by a local polynomial fit of the Viterbi boundaries; it replaces
+the covered-fraction instants when on.
+
+Learning w with automatic N (``segment(n_phases="auto", learn_weights=True)``): N* is selected with equal
+weights w = (¼, ¼, ¼, ¼) first (the weights change the saliency, not the number of macro-actions), then w is
+calibrated at N*, then the demonstrations are re-aligned with the learned w at N*.
+"""
+
+from core.segmentation.alignment import Alignment, align, refined_onsets
+from core.segmentation.initialisation import KEYFRAME_INITS, keyframe_boundaries
+from core.segmentation.inputs import (
+    DEFAULT_OBSERVATION,
+    EQUAL_WEIGHTS,
+    MOTION_WINDOW_S,
+    OBSERVATION_PARTS,
+    SegmentationInputs,
+    build_inputs,
+    motion_columns,
+    observation_columns,
+)
+from core.segmentation.pipeline import PhaseDuration, Segmentation, segment
+
+__all__ = [
+    "OBSERVATION_PARTS",
+    "DEFAULT_OBSERVATION",
+    "EQUAL_WEIGHTS",
+    "MOTION_WINDOW_S",
+    "KEYFRAME_INITS",
+    "SegmentationInputs",
+    "Alignment",
+    "PhaseDuration",
+    "Segmentation",
+    "build_inputs",
+    "motion_columns",
+    "observation_columns",
+    "keyframe_boundaries",
+    "align",
+    "refined_onsets",
+    "segment",
+]
