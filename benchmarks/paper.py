@@ -8,14 +8,20 @@ clearly labelled reference columns ``PAPER_*`` below):
 
 - Table 2 — runtime of our pipeline on each suite (front-end per demonstration, HSMM EM, Viterbi, CMA-ES
   calibration, end-to-end, peak RSS), plus the other engineers' profilers (``benchmarks.profile_*``) if present.
-- Tables 3–5 — every method of Sec 3.4 on UAV-Sim, AV-Sim and Manip-Sim: SOD, AE, GRE, TCR, AAR, jerk, CR,
-  F1@δ and the boundary error against the simulator's ground truth; paired tests of the full method against each
-  baseline (Shapiro–Wilk + Levene → paired t or Wilcoxon), Holm–Bonferroni, Cohen's d, BCa 95 % CIs.
+- Tables 3–5 — every method of Sec 3.4, and the peers that are not in the paper (``PEERS``: ruptures KernelCPD
+  and Dynp per demonstration with N − 1 change points, PELT with a BIC-type penalty, a plain left-to-right
+  hmmlearn GaussianHMM), on UAV-Sim, AV-Sim and Manip-Sim: SOD, AE, GRE, TCR, AAR, jerk, CR, F1@δ on the raw
+  detections and on exactly N − 1 boundaries, and the boundary error against the simulator's ground truth; paired
+  tests of the full method against each of them (Shapiro–Wilk + Levene → paired t or Wilcoxon), Holm–Bonferroni,
+  Cohen's d, BCa 95 % CIs.
 - Table 6 — the ablations on UAV-Sim (relative change vs the full method).
 - Table 7 — AV-Sim under t^0.8, t^1.2 warps, σ = 0.05 m noise and 20 % drops, every method re-run end to end.
 - Table A1 — leave-one-subject-out selection of N by AE-only, BIC-only and the joint criterion.
 - Table A2 — the synthetic stress test (2 and 3 segments), 80/20 split.
-- Real data — boundary F1@δ against the ICSC-HMM hand labels for every method.
+- Real data — boundary F1@δ (raw and N − 1) against the ICSC-HMM hand labels for every method.
+
+``results.json`` holds every figure the tables are made of (per-demonstration metrics, tests, Table 2 timings and
+peak RSS, the CPU model, the verdicts); ``tests/test_paper_quick.py`` checks that the tables' F1 cells are its means.
 
 Conventions (also printed in the report): see :func:`_conventions`.
 """
