@@ -7,7 +7,7 @@ trajectory at 50 Hz
 - with two spherical obstacles on the learned path (OMPL + optimisation + Ruckig; target p95 ≤ 300 ms),
 - and one receding-horizon MPC step (horizon 25, target median ≤ 10 ms);
 - the flagship arm case: the hammer skill (``make demo``'s, ProMP, learned weights) to the demo's goal, with one
-  3 cm sphere placed on the conditioned mean at ``n`` positions evenly spread over the middle 80 % of the motion
+  3 cm sphere placed on the conditioned mean at ``n`` positions evenly spread over the middle 80 % of its length
   (100 by default, 20 with ``--quick``): share of feasible plans (target ≥ 95 %), median and p95 planning time.
 
 Cold calls (first use of a CasADi formulation, OMPL import) are reported separately from the warm medians/p95.
@@ -183,11 +183,13 @@ def profile_panda_sphere(n_positions: int = 100, radius: float = 0.03) -> dict[s
     skill = learn_skill(load_hammer(), n_phases="auto", primitive="promp", learn_weights=True, random_state=0)
     base = panda_request(skill)
     gen = skill.generate(start=base.start, goal=base.goal)
-    n = len(gen.t)
+    mean = np.asarray(gen.mean, dtype=float)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(mean, axis=0), axis=1))])
     fractions = np.linspace(0.1, 0.9, int(n_positions))
     times, feasible, routes, reasons = [], [], {}, []
     for f in fractions:
-        centre = np.asarray(gen.mean[int(round(f * (n - 1)))], dtype=float)
+        # the point at arc-length fraction f of the conditioned mean (the motion dwells at its ends)
+        centre = np.array([np.interp(f * arc[-1], arc, mean[:, i]) for i in range(mean.shape[1])])
         request = dataclasses.replace(base, obstacles=(Sphere(center=tuple(centre), radius=radius),))
         s = time.perf_counter()
         tr = plan(skill, request)

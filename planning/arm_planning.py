@@ -980,6 +980,7 @@ def refine_arm_trajectory(
     diag["arm_nullspace_tool_error"] = tool_err
     ve, ae = joint_limit_violations(t, Q_ns, arm.velocity_limit, arm.acceleration_limit)
     ns_ok_limits = ve <= 1e-6 and ae <= 1e-6 and arm.within_limits(Q_ns)
+    diag["arm_nullspace_velocity_excess"], diag["arm_nullspace_acceleration_excess"] = ve, ae
     if report_ns.collision_free and ns_ok_limits and tool_err <= 1e-3:
         diag["arm_status"] = "null-space posture: collision-free with the tool on its path"
         joints_ns = Q_ns
@@ -1085,6 +1086,11 @@ def refine_arm_trajectory(
             continue
         Q_new = spliced
         paths.append(path)
+    if reasons and report_ns.collision_free and ns_ok_limits:
+        # no joint-space detour, but the posture sweep is collision-free within the joint limits with the tool
+        # moved off its path where the bounds did not let it follow: the tool follows fk(joints), scored again
+        Q_new, paths, windows, reasons, used_ns = Q_ns.copy(), [], [], [], True
+        statuses.append(f"null-space posture instead (tool off its path by up to {1000 * tool_err:.1f} mm)")
     diag["time_arm_ompl"] = time.perf_counter() - t1
     diag["arm_ompl_status"] = "; ".join(statuses)
     diag["arm_ompl_iterations"] = iterations_used
@@ -1114,7 +1120,12 @@ def refine_arm_trajectory(
         moved = np.any(np.abs(P_new - P) > 0, axis=1)
         grown = np.convolve(moved.astype(float), np.ones(5), mode="same") > 0
         V_new[grown], A_new[grown] = V_fd[grown], A_fd[grown]
-    diag["arm_status"] = "joint-space detour" if changed and not reasons else ("failed" if reasons else "ok")
+    if reasons:
+        diag["arm_status"] = "failed"
+    elif paths:
+        diag["arm_status"] = "joint-space detour"
+    else:
+        diag["arm_status"] = "null-space posture, tool following fk(joints)" if used_ns else "ok"
     return ArmPlanResult(
         success=not reasons,
         changed=changed,
@@ -1219,7 +1230,7 @@ def nullspace_clearance_sweep(
     arm,
     *,
     target: float = 0.01,
-    activation: float = 0.06,
+    activation: float = 0.12,
     posture_gain: float = 0.05,
     max_step: float = 0.02,
     iterations: int = 6,
@@ -1243,7 +1254,9 @@ def nullspace_clearance_sweep(
     each sample (the tool back on its path as far as the bounds allow).  The self-motion step is also capped
     by ``½·min(ā)·(t_end − t_k)·Δt`` so that the arm can come to rest with the tool at the goal.  Every
     step stays inside the joint position limits and the velocity/acceleration bounds of the previous step
-    (``rate_scale`` of the velocity and ``acceleration_scale`` of the acceleration limits — head-room for the
+    (never faster towards a joint limit than ``v² ≤ ā·distance`` allows to brake — half the deceleration, for
+    the discrete steps;
+    ``rate_scale`` of the velocity and ``acceleration_scale`` of the acceleration limits — head-room for the
     joint controller's transients in closed loop —, backward differences: the rule of
     :meth:`robots.kinematics.ArmKinematics.cartesian_to_joint`).  Sample 0 is solved without rate bounds (the
     arm is placed there).  The caller checks the result densely; nothing is assumed.
@@ -1287,6 +1300,7 @@ def nullspace_clearance_sweep(
 
     c_orig = checker.clearance(Q, margin, spread)
     qd_prev = np.zeros(nq)
+    moved = 0.0  # self-motion (max-norm, rad) of the previous sample
     for k in range(T):
         on_original = k == 0 or bool(np.all(out[k - 1] == Q[k - 1]))
         if on_original and c_orig[k] >= want:
@@ -1300,16 +1314,24 @@ def nullspace_clearance_sweep(
             n_it = 8 * iterations
         else:
             dt = t[k] - t[k - 1]
-            lo = np.maximum(arm.lower, out[k - 1] + np.maximum(-vmax, qd_prev - amax * dt) * dt)
-            hi = np.minimum(arm.upper, out[k - 1] + np.minimum(vmax, qd_prev + amax * dt) * dt)
-            if np.any(lo > hi):  # braking before a joint limit: keep the velocity bounds only
-                lo = np.maximum(arm.lower, out[k - 1] - vmax * dt)
-                hi = np.minimum(arm.upper, out[k - 1] + vmax * dt)
+            # never faster towards a joint limit than it can brake for at half its deceleration: v² ≤ ā·distance
+            v_up = np.minimum(vmax, np.sqrt(amax * np.clip(arm.upper - out[k - 1], 0.0, None)))
+            v_down = np.minimum(vmax, np.sqrt(amax * np.clip(out[k - 1] - arm.lower, 0.0, None)))
+            lo = np.maximum(arm.lower, out[k - 1] + np.maximum(-v_down, qd_prev - amax * dt) * dt)
+            hi = np.minimum(arm.upper, out[k - 1] + np.minimum(v_up, qd_prev + amax * dt) * dt)
+            stuck = lo > hi  # that joint cannot brake in time: velocity bounds only, for that joint alone
+            if stuck.any():
+                lo[stuck] = np.maximum(arm.lower, out[k - 1] - vmax * dt)[stuck]
+                hi[stuck] = np.minimum(arm.upper, out[k - 1] + vmax * dt)[stuck]
             q = np.clip(out[k - 1] + (Q[k] - Q[k - 1]), lo, hi)
             n_it = iterations
         # the self-motion must be able to stop by the end (the tool does): its step shrinks with the time left
         dt_k = t[k] - t[k - 1] if k > 0 else 1.0
         cap = max_step if k == 0 else min(max_step, brake * (t[-1] - t[k]) * dt_k)
+        # one self-motion budget per sample, growing by at most 0.3·min(ā)·Δt² from the previous sample's: the
+        # self-motion accelerates gently and leaves the rest of the acceleration bounds to the tool
+        budget = 8.0 * cap if k == 0 else min(cap, moved + 0.3 * float(amax.min()) * dt_k**2)
+        moved_k = 0.0
         for _ in range(n_it):
             e, J, _, _ = arm._error(q, position[k], None, 0.0)
             JJ = J @ J.T + damping * np.eye(3)
@@ -1324,12 +1346,19 @@ def nullspace_clearance_sweep(
                     alpha = (want - c) / gain
                     step = alpha * ng
                     size = float(np.abs(step).max())
-                    dq = dq + (step * (cap / size) if size > cap else step)
+                    room = max(budget - moved_k, 0.0)
+                    if size > room:
+                        step, size = step * (room / size), room
+                    dq, moved_k = dq + step, moved_k + size
             elif c > want + 0.01:
                 pull = posture_gain * (N @ (Q[k] - q))
                 size = float(np.abs(pull).max())
-                dq = dq + (pull * (cap / size) if size > cap else pull)
+                room = max(budget - moved_k, 0.0)
+                if size > room:
+                    pull, size = pull * (room / size), room
+                dq, moved_k = dq + pull, moved_k + size
             q = np.clip(q + dq, lo, hi)
+        moved = moved_k
         for _ in range(iterations):  # the tool back on its path within the step's bounds
             e, J, err, _ = arm._error(q, position[k], None, 0.0)
             if err <= 1e-6:
