@@ -67,7 +67,7 @@ def learn_skill(
     *,
     n_phases: int | str = "auto",
     primitive: str = "promp",
-    learn_weights: bool = True,
+    learn_weights: bool = False,
     random_state: int = 0,
     executor: Any = None,
     progress: Callable[..., Any] | None = None,
@@ -85,7 +85,11 @@ def learn_skill(
         N, or "auto" (BIC + AE selection, :mod:`core.selection`).
     primitive : {"promp", "gmr", "dmp"}
     learn_weights : bool
-        Calibrate the saliency weights (Sec 2.2.4) before the final alignment.
+        Calibrate the saliency weights (Sec 2.2.4) before the final alignment.  Off by default: with the default
+        observations (:mod:`core.segmentation`) the weights act only through the keyframe candidates of the
+        initialisation, and on the dev suites of ``benchmarks.domains.phased`` CMA-ES returned the equal weights
+        with an unchanged SOD after 25 evaluations, at 3–15× the time of the whole segmentation.  Turn it on
+        with observations that include ``"saliency"``.
     random_state : int
         Seed of everything (HSMM restarts, CMA-ES, GMR EM, DMP Monte Carlo).
     executor : None, str or Executor
