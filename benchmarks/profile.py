@@ -6,6 +6,7 @@ Each part is its own module with a ``main(argv)`` that prints its table (and can
 - ``frontend``     saliency + keyframes on a 3-D trajectory of T = 2900 (paper Table 2: 34 ms; goal ≤ 3.4 ms);
 - ``hsmm``         forward–backward per EM iteration, Viterbi, peak RSS, doubling slopes, gaussian-hsmm ratio;
 - ``calibration``  time per CMA-ES objective call (paper 0.68 s; goal ≤ 0.07 s);
+- ``learn``        learn_skill(n_phases="auto") end to end, M = 24, T ≈ 3000 (paper 75 s; goal ≤ 7.5 s, ≤ 300 MB);
 - ``planning``     plan() latency without / with obstacles, one receding-horizon MPC step;
 - ``simulation``   closed-loop real-time factors (UAV and car with MPC, Panda with computed torque).
 
@@ -19,7 +20,7 @@ import importlib
 import time
 from collections.abc import Sequence
 
-PARTS = ("frontend", "hsmm", "calibration", "planning", "simulation")
+PARTS = ("frontend", "hsmm", "calibration", "learn", "planning", "simulation")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
