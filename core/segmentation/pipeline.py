@@ -160,6 +160,10 @@ def segment(
         raise ConfigurationError(f"n_phases must be a positive integer or 'auto', got {n_phases!r}")
     n_max = max(int(n) for n in n_values) if auto else int(n_phases)
     hsmm_options = hsmm_defaults(inputs, n_max, dict(hsmm_options, random_state=random_state))
+    if auto:
+        # one EM run per candidate N: from the change-point initialisation the restarts (equal split, jitter)
+        # changed the mean dev F1 by 0.001 and cost 3× the sweep's time; pass n_init to restart anyway
+        hsmm_options.setdefault("n_init", 1)
     w0 = EQUAL_WEIGHTS.copy() if (weights is None or learn_weights) else validate_weights(weights)
     selection: SelectionResult | None = None
     alignment: Alignment | None = None
