@@ -33,11 +33,14 @@ boundaries the two main arms place more than δ apart; ``f1_viterbi`` and ``chan
 arm's Viterbi boundaries before :mod:`core.boundaries` turns them into the documented instants (that rule
 re-places every boundary of a transport from the positions alone, whatever the duration model said).  The paired
 difference hsmm − hmm has one unit per suite; its 95 % interval is the BCa bootstrap of the mean
-(:func:`benchmarks.stats.bca_ci`, 2000 resamples, seed 0).
+(:func:`benchmarks.stats.bca_ci`, 2000 resamples, seed 0).  ``emission_margin_median`` / ``duration_gain_median``
+(:func:`boundary_margins`, HSMM arm) say why the answer does or does not change: the emission log-likelihood lost by
+moving a Viterbi boundary by δ against what the fitted duration pmfs would gain by the same move.
 
 Seeds: ``DEV_SEEDS`` of :mod:`benchmarks.domains.phased` and test seeds drawn when the study runs
 (:func:`benchmarks.domains.phased.draw_test_seeds`, entropy written to the JSON so a run can be repeated); the
-twin-hold scenarios are generated here from the same seeds.  Nothing in the pipeline was chosen on either.
+twin-hold scenarios are generated here from the same seeds (``TWIN_REPLICATES`` independent tasks per
+seed).  Nothing in the pipeline was chosen on either.
 """
 
 from __future__ import annotations
@@ -66,7 +69,18 @@ from benchmarks.domains.phased import (
 from core.demos import Demonstration
 from core.metrics import boundary_scores, boundary_tolerance
 
-__all__ = ["ARMS", "SCENARIOS", "twin_hold_suite", "with_gap", "pooled_f1", "score_suite", "run", "markdown", "main"]
+__all__ = [
+    "ARMS",
+    "SCENARIOS",
+    "twin_hold_suite",
+    "with_gap",
+    "pooled_f1",
+    "boundary_margins",
+    "score_suite",
+    "run",
+    "markdown",
+    "main",
+]
 
 ARMS: dict[str, dict[str, Any]] = {
     "hsmm": {},
@@ -78,12 +92,14 @@ SCENARIOS = ("phased", "twin-timing", "twin-cue", "twin-cue-loose", "gaps")
 GAP_FAMILIES = ("minjerk-still", "trapezoid-still", "asymmetric-still", "work-minjerk", "work-mixed")
 GAP_SECONDS = (0.5, 1.0)
 N_BOOT = 2000
+TWIN_REPLICATES = 3  # one twin-hold suite per seed would give 2 test units; three tasks per seed give 6
+TWINS = {"twin-timing": (0.0, 0.08), "twin-cue": (0.5, 0.08), "twin-cue-loose": (0.5, 0.35)}  # (cue σ, CV)
 
 
 # ----------------------------------------------------------------------------------------------- situations
 
 
-def twin_hold_suite(seed: int, *, cue: float, cv: float, name: str = "twin") -> PhasedSuite:
+def twin_hold_suite(seed: int, *, cue: float, cv: float, name: str = "twin", replicate: int = 0) -> PhasedSuite:
     """still → move → hold → hold → move → still, the two holds at one place, split by timing (and ``cue``).
 
     Parameters
@@ -93,11 +109,13 @@ def twin_hold_suite(seed: int, *, cue: float, cv: float, name: str = "twin") -> 
         Shift of the force channel's mean at the hold → hold switch, in units of its noise σ (0: timing only).
     cv : float
         Coefficient of variation of every phase duration across demonstrations (task-level means drawn per seed).
+    replicate : int
+        Index of an independent task drawn from the same seed (the study runs ``TWIN_REPLICATES`` per seed).
 
     Ground truth: dwell → move at 2 % of the move covered, move → dwell at 98 % (as
     :mod:`benchmarks.domains.phased`), hold → hold at the switch instant; ``onsets`` at 0 % / 100 % and the switch.
     """
-    rng = np.random.default_rng([seed, 7_919, int(round(1000 * cue)), int(round(1000 * cv))])
+    rng = np.random.default_rng([seed, 7_919, int(round(1000 * cue)), int(round(1000 * cv)), replicate])
     rate = float(rng.uniform(30.0, 60.0))
     dt = 1.0 / rate
     kinds = ("still", "move", "hold", "hold", "move", "still")
@@ -154,8 +172,9 @@ def twin_hold_suite(seed: int, *, cue: float, cv: float, name: str = "twin") -> 
         meas = pos + rng.normal(scale=sigma, size=pos.shape)
         demos.append(Demonstration(meas, dt=dt, channels={"force": force + rng.normal(scale=sigma_f, size=(n, 3))},
                                    name=f"{name}-{seed}-{m}"))
-    return PhasedSuite(name=f"{name}#{seed}", demos=tuple(demos), n_phases=len(kinds), boundaries=tuple(bounds),
-                       onsets=tuple(onsets), dt=dt, kinds=kinds, info=dict(seed=seed, cue=cue, cv=cv, rate=rate))
+    return PhasedSuite(name=f"{name}#{seed}.{replicate}", demos=tuple(demos), n_phases=len(kinds),
+                       boundaries=tuple(bounds), onsets=tuple(onsets), dt=dt, kinds=kinds,
+                       info=dict(seed=seed, cue=cue, cv=cv, rate=rate, replicate=replicate))
 
 
 def with_gap(suite: PhasedSuite, seed: int, seconds: tuple[float, float] = GAP_SECONDS) -> tuple[PhasedSuite, int]:
@@ -217,6 +236,50 @@ def _boundary_error(detected: Sequence[np.ndarray], truth: Sequence[np.ndarray],
     return float(err.mean() * dt) if err.size else 0.0
 
 
+def boundary_margins(seg: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Why a duration model can or cannot move a boundary: for every Viterbi boundary of a
+    :class:`core.segmentation.Segmentation`, the emission evidence against moving it by δ and what the fitted
+    duration pmfs would gain by that move.
+
+    With r the model's decimation and s = max(1, round(δ / r)) model steps, boundary k between phases k and k + 1
+    at step b: the emission margin is min(Σ_{t∈[b−s, b)} log e_k(o_t) − log e_{k+1}(o_t),
+    Σ_{t∈[b, b+s)} log e_{k+1}(o_t) − log e_k(o_t)) — the log-likelihood lost by relabelling s samples either way —
+    and the duration gain is
+    max over both moves of log p_k(d_k ∓ s) + log p_{k+1}(d_{k+1} ± s) − log p_k(d_k) − log p_{k+1}(d_{k+1}).  A
+    duration model can only move a boundary by δ where the gain exceeds the margin.  Returns (margins, gains) in
+    nats, one entry per boundary of every demonstration.
+    """
+    model = seg.model
+    r = int(model.decimation_)
+    log_dur = model.duration_.log_pmf()
+    d_max = log_dur.shape[1]
+    step = max(1, int(round(boundary_tolerance(seg.inputs.dt) / r)))
+    margins, gains = [], []
+    for X, path in zip(seg.inputs.observations(seg.weights), seg.alignment.paths):
+        n_blocks = -(-X.shape[0] // r)
+        pad = np.concatenate([X, np.repeat(X[-1:], n_blocks * r - X.shape[0], axis=0)])
+        full = X.shape[0] // r  # block means as the model saw them (the last, partial block its own mean)
+        Xd = pad.reshape(n_blocks, r, X.shape[1]).mean(axis=1)
+        if full < n_blocks:
+            Xd[-1] = X[full * r :].mean(axis=0)
+        log_e = model.emission_.log_prob(Xd)
+        b = np.asarray(path.boundaries, dtype=np.int64) // r  # decimated boundaries are multiples of r
+        d = np.diff(np.concatenate([[0], b, [n_blocks]]))
+
+        def log_p(k: int, dk: int) -> float:
+            return float(log_dur[k, dk - 1]) if 1 <= dk <= d_max else -math.inf
+
+        for k, bk in enumerate(b):
+            lo, hi = max(bk - step, 0), min(bk + step, log_e.shape[0])
+            left = float(np.sum(log_e[lo:bk, k] - log_e[lo:bk, k + 1]))
+            right = float(np.sum(log_e[bk:hi, k + 1] - log_e[bk:hi, k]))
+            margins.append(min(left, right))
+            base = log_p(k, d[k]) + log_p(k + 1, d[k + 1])
+            gains.append(max(log_p(k, d[k] - step) + log_p(k + 1, d[k + 1] + step),
+                             log_p(k, d[k] + step) + log_p(k + 1, d[k + 1] - step)) - base)
+    return np.array(margins), np.array(gains)
+
+
 def score_suite(suite: PhasedSuite, *, max_gap: int | None = None, seed: int = 0) -> dict[str, Any]:
     """Every arm of ``ARMS`` on one suite: F1 at both instants, boundary error, time, and how often the main two
     arms disagree."""
@@ -239,6 +302,11 @@ def score_suite(suite: PhasedSuite, *, max_gap: int | None = None, seed: int = 0
         row[f"{arm}_be_s"] = _boundary_error(seg.boundaries, suite.boundaries, suite.dt)
         row[f"{arm}_f1_viterbi"] = pooled_f1(seg.alignment.boundaries, suite.boundaries, tol)
         row[f"{arm}_duration_means_s"] = [round(d.mean_s, 4) for d in seg.durations]
+        if arm == PAIR[0]:
+            margin, gain = boundary_margins(seg)
+            row["emission_margin_median"] = float(np.median(margin))
+            row["duration_gain_median"] = float(np.median(gain))
+            row["duration_beats_emission"] = float(np.mean(gain > margin))
     a, b = PAIR
     diff = np.concatenate([np.abs(x - y) for x, y in zip(found[a], found[b])])
     row["changed"] = float(np.mean(diff > tol)) if diff.size else 0.0
@@ -254,12 +322,12 @@ def score_suite(suite: PhasedSuite, *, max_gap: int | None = None, seed: int = 0
 def _suites(scenario: str, seed: int) -> list[tuple[str, PhasedSuite, int | None]]:
     if scenario == "phased":
         return [(fam, phased_suite(fam, seed), None) for fam in FAMILIES]
-    if scenario == "twin-timing":
-        return [("twin-timing", twin_hold_suite(seed, cue=0.0, cv=0.08, name="twin-timing"), None)]
-    if scenario == "twin-cue":
-        return [("twin-cue", twin_hold_suite(seed, cue=0.5, cv=0.08, name="twin-cue"), None)]
-    if scenario == "twin-cue-loose":
-        return [("twin-cue-loose", twin_hold_suite(seed, cue=0.5, cv=0.35, name="twin-cue-loose"), None)]
+    if scenario in TWINS:
+        cue, cv = TWINS[scenario]
+        return [
+            (f"{scenario}.{k}", twin_hold_suite(seed, cue=cue, cv=cv, name=scenario, replicate=k), None)
+            for k in range(TWIN_REPLICATES)
+        ]
     if scenario == "gaps":
         out = []
         for fam in GAP_FAMILIES:
@@ -297,6 +365,9 @@ def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     out["changed"] = float(np.mean([r["changed"] for r in rows]))
     out["changed_any"] = float(np.mean([r["changed_any"] for r in rows]))
     out["changed_viterbi"] = float(np.mean([r["changed_viterbi"] for r in rows]))
+    for key in ("emission_margin_median", "duration_gain_median"):
+        out[key] = float(np.median([r[key] for r in rows]))
+    out["duration_beats_emission"] = float(np.mean([r["duration_beats_emission"] for r in rows]))
     return out
 
 
@@ -361,8 +432,8 @@ def markdown(report: dict[str, Any]) -> str:
         f"{report['test_seeds']} (entropy {report['test_entropy']}), dev seeds {report['dev_seeds']}.",
         "",
         "| situation | split | suites | F1 HSMM | F1 HMM | F1 HMM D_min=1 | ΔF1 [95 % CI] | BE HSMM (s) | BE HMM (s) "
-        "| ΔBE (s) [95 % CI] | boundaries moved > δ (Viterbi) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| ΔBE (s) [95 % CI] | boundaries moved > δ (Viterbi) | emission margin / duration gain at ±δ (nats) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for scenario, splits in report["summary"].items():
         for split in ("test", "dev"):
@@ -373,7 +444,8 @@ def markdown(report: dict[str, Any]) -> str:
                 f"| {scenario} | {split} | {s['n_suites']} | {s['hsmm']['f1']:.3f} | {s['hmm']['f1']:.3f} | "
                 f"{s['hmm-dmin1']['f1']:.3f} | {_ci(s['f1_difference'])} | {s['hsmm']['be_s']:.3f} | "
                 f"{s['hmm']['be_s']:.3f} | {_ci(s['be_difference_s'])} | {100 * s['changed']:.1f} % "
-                f"({100 * s['changed_viterbi']:.1f} %) |"
+                f"({100 * s['changed_viterbi']:.1f} %) | {s['emission_margin_median']:.1f} / "
+                f"{s['duration_gain_median']:+.2f} |"
             )
     return "\n".join(lines)
 

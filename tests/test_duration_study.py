@@ -90,6 +90,9 @@ def test_score_suite_runs_every_arm_and_the_table_comes_from_the_report(monkeypa
         assert 0.0 <= row[f"{arm}_f1"] <= 1.0 and 0.0 <= row[f"{arm}_f1_onset"] <= 1.0
         assert row[f"{arm}_be_s"] >= 0 and len(row[f"{arm}_duration_means_s"]) == small.n_phases
     assert 0.0 <= row["changed"] <= row["changed_any"] <= 1.0
+    # the Viterbi path is optimal: no boundary move by δ gains more in duration log-probability than it loses in
+    # emission log-likelihood (left-to-right transitions are 1), so the margin diagnostic can never be beaten here
+    assert row["duration_beats_emission"] == 0.0 and row["emission_margin_median"] > 0
     row.update(scenario="twin-cue", split="test")
     summary = {"twin-cue": {"test": ds.summarise([row, dict(row)])}}
     summary["twin-cue"]["test"]["hmm-dmin1"] = summary["twin-cue"]["test"]["hmm"]
