@@ -396,6 +396,10 @@ def test_simulation_from_a_request_and_bad_simulation_input(client, skill_uav, s
     # the 2-D skill has no robot configured
     r = client.post(f"/v1/skills/{skill2d['skill_id']}/simulations", json={"trajectory_id": other})
     assert r.status_code == 422 and "body.robot" in r.json()["detail"]
+    # a 2-D skill cannot fly the UAV (x, y, z): 422 before any planning, not a crash in the closed loop
+    for body in ({"trajectory_id": other, "robot": "uav"}, {"trajectory_request": {}, "robot": "panda"}):
+        r = client.post(f"/v1/skills/{skill2d['skill_id']}/simulations", json=body)
+        assert r.status_code == 422 and "at least 3 dimensions" in r.json()["detail"], r.text
 
 
 def test_timestamps_that_would_resample_to_huge_lengths_are_refused(client):

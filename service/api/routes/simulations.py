@@ -13,6 +13,7 @@ from service.api.routes.common import require_ready, skill_ref
 from service.api.routes.trajectories import plan_and_store
 from service.compute import simulate_task
 from service.schemas import MAX_SIMULATED_SECONDS, ErrorPublic, SimulationReportPublic, SimulationRequest
+from service.store import SkillRecord
 
 router = APIRouter(prefix="/skills/{skill_id}/simulations", tags=["simulations"])
 
@@ -22,6 +23,22 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
     422: {"model": ErrorPublic, "description": "invalid request, or the trajectory request is infeasible"},
     503: {"model": ErrorPublic, "description": "a worker process died or timed out; retry"},
 }
+
+
+# The closed loop of each robot tracks the first positions of the trajectory: x, y, z for the UAV and the Panda's
+# end effector, x, y for the car.  A skill with fewer dimensions cannot be simulated on that robot.
+_ROBOT_DIMS = {"uav": 3, "panda": 3, "car": 2}
+
+
+def _check_robot(record: SkillRecord, robot: str | None) -> None:
+    need = _ROBOT_DIMS.get(robot or "")
+    if need is not None and record.n_dims < need:
+        raise FieldProblem(
+            "body.robot",
+            f"{robot} needs trajectories of at least {need} dimensions but the skill has {record.n_dims}; "
+            f"choose a robot for {record.n_dims}-D positions"
+            + (" (car)" if record.n_dims == 2 else ""),
+        )
 
 
 @router.post(
@@ -34,6 +51,7 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 def create_simulation(record: SkillDep, body: SimulationRequest, store: StoreDep, compute: ComputeDep) -> JSONResponse:
     """Run the MPC tracking controller on the robot model: collisions, tracking error, envelope, limits, goal."""
     require_ready(record)
+    _check_robot(record, body.robot or record.config.get("robot"))  # before any planning
     if body.trajectory_id is not None:
         stored = store.get_trajectory(body.trajectory_id)
         if stored is None or stored.skill_id != record.id:
@@ -58,6 +76,7 @@ def create_simulation(record: SkillDep, body: SimulationRequest, store: StoreDep
     robot = body.robot or trajectory.get("robot") or record.config.get("robot")
     if robot in (None, "none"):
         raise FieldProblem("body.robot", "no robot given and the skill has none configured; give uav, car or panda")
+    _check_robot(record, robot)
     disturbances = body.disturbances.model_dump(mode="json")
     report = compute.run(simulate_task, skill_ref(store.url, record), trajectory, None, robot, disturbances)
     request = body.model_dump(mode="json")
