@@ -1,10 +1,12 @@
 """PELT (Killick et al. 2012) through ``ruptures``: an offline, penalised change-point baseline.
 
-Each demonstration's velocity is standardised by a robust noise scale σ̂ (the median absolute first difference
-/ (0.6745 √2) per coordinate), so that the L2 cost counts squared residuals in units of the noise variance, and
-segmented by ``ruptures.Pelt(model="l2")`` with the BIC-type penalty β = ``penalty_factor`` · d · log T
-(d coordinates).  The strength of a change point is the cost it saves, C(a, c) − C(a, b) − C(b, c) with a, c its
-neighbours; candidates are reduced to N − 1 by :func:`benchmarks.baselines.base.reduce_to`.
+Each demonstration's columns [‖v‖, v, channels...] — the same columns as the N-given peers of
+:mod:`benchmarks.baselines.changepoint` — are each divided by a robust noise scale σ̂ (the median absolute first
+difference / (0.6745 √2)), so that the L2 cost counts squared residuals in units of the noise variance, and segmented
+by ``ruptures.Pelt(model="l2")`` with the BIC-type penalty β = ``penalty_factor`` · d · log T (d columns): the
+number of change points is PELT's own choice (N unknown).  The strength of a change point is the cost it saves,
+C(a, c) − C(a, b) − C(b, c) with a, c its neighbours; candidates are reduced to N − 1 by
+:func:`benchmarks.baselines.base.reduce_to`.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ def pelt_detector(
     min_size: int | None = None,
     jump: int = 5,
 ) -> Detection:
-    """PELT on the robustly standardised velocity of each demonstration.
+    """PELT on the robustly standardised [speed, velocity, channels] of each demonstration.
 
     Parameters
     ----------
@@ -53,7 +55,11 @@ def pelt_detector(
     demos = check_inputs(prepared, n_phases)
     bounds, cands = [], []
     for d in demos:
-        x = d.velocity / robust_scale(d.velocity)
+        v = np.asarray(d.velocity, dtype=float)
+        cols = [np.linalg.norm(v, axis=1)[:, None], v]
+        cols += [np.asarray(d.channels[k], dtype=float).reshape(v.shape[0], -1) for k in sorted(d.channels)]
+        raw = np.concatenate(cols, axis=1)
+        x = raw / robust_scale(raw)
         T, dim = x.shape
         size = int(min_size) if min_size is not None else max(5, math.ceil(0.2 / d.dt - 1e-9))
         algo = rpt.Pelt(model="l2", min_size=size, jump=int(jump)).fit(x)
