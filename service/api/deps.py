@@ -24,6 +24,7 @@ from fastapi import Depends, FastAPI, HTTPException, Request, Security, status
 from fastapi.security import APIKeyHeader
 from starlette.concurrency import run_in_threadpool
 
+from service.api.viewlinks import sign_view, verify_view
 from service.compute import ComputePool
 from service.settings import Settings, get_settings
 from service.store import ApiKeyRecord, SkillRecord, Store, parse_token, token_digest
@@ -232,8 +233,6 @@ async def get_owner(
 async def _view_link_owner(request: Request, state: ServiceState) -> str | None:
     """The owner of a signed viewer link (``?token=`` on ``GET /v1/skills/{id}/view`` only), if it is valid and its
     key is not revoked."""
-    from service.api.viewlinks import verify_view
-
     token = request.query_params.get("token")
     skill_id = request.path_params.get("skill_id")
     if token is None or skill_id is None or request.method != "GET" or not request.url.path.endswith("/view"):
@@ -251,8 +250,6 @@ async def _view_link_owner(request: Request, state: ServiceState) -> str | None:
 def view_url(request: Request, state: ServiceState, skill_id: str, owner: str) -> str:
     """The viewer URL of a skill for this caller: signed (``?token=``) when requests need a key, so that a browser
     can open it without sending one."""
-    from service.api.viewlinks import sign_view
-
     url = str(request.url_for("view_skill", skill_id=skill_id))
     if getattr(request.state, "authenticated", False):
         url += "?token=" + sign_view(state.view_secret, skill_id, owner, state.settings.view_link_s)
