@@ -161,3 +161,20 @@ def test_viewer_link_tokens_expire_and_bind_skill_and_owner():
     anonymous = sign_view(secret, "skill-1", "", 60.0, now=1000.0)
     assert anonymous.startswith("-.") and verify_view(secret, "skill-1", anonymous, now=1000.0) == ""
     assert verify_view(secret, "skill-1", "garbage", now=1000.0) is None
+
+
+def test_worker_command_refuses_bad_lease_settings(monkeypatch, capsys, tmp_path):
+    monkeypatch.setenv("CADENCE_DATABASE_URL", f"sqlite:///{tmp_path / 'w.sqlite'}")
+    monkeypatch.setenv("CADENCE_JOB_LEASE_S", "2")
+    monkeypatch.setenv("CADENCE_JOB_HEARTBEAT_S", "5")
+    assert main(["worker"]) == EXIT_BAD_INPUT
+    assert "CADENCE_JOB_HEARTBEAT_S" in capsys.readouterr().err
+
+
+def test_keys_list_in_text(env, monkeypatch, capsys):
+    _, url, _ = env
+    _cli(url, monkeypatch, capsys, "create", "team-text")
+    monkeypatch.setenv("CADENCE_DATABASE_URL", url)
+    assert main(["keys", "list"]) == EXIT_OK
+    out = capsys.readouterr().out
+    assert "team-text" in out and "active" in out and "cad_" not in out  # ids and names, never tokens
