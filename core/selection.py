@@ -15,8 +15,9 @@ rule and stopping criterion, each demonstration is Viterbi-decoded, and
 The default criterion is the *effective-sample BIC*
 BIC_eff(N) = −2 log L(Θ*_N) / c + κ_N log(n / c), with n the model steps (samples after decimation) and c the
 number of model steps spanned by ``correlation_time`` (≥ 1).  Eq (20) treats every sample as an independent
-observation; the observation columns are not (the motion columns of :mod:`core.segmentation` average the
-trajectory over a 0.5 s window, so samples closer than that share data), and the likelihood of n correlated
+observation; the observation columns are not (smoothing, the motion columns' 0.5 s windows and the slow drift of
+a demonstrator's motion make neighbouring samples share information — :mod:`core.segmentation` uses c = 2 s with
+diagonal covariances, chosen on dev seeds), and the likelihood of n correlated
 samples counts about n / c independent ones.  Without the correction BIC keeps falling with N; what J(N) does
 with it instead — AE grows with N (more boundary terms), BIC falls, and J = ÃE + B̃IC of two monotone curves picks
 whichever middle their normalisation happens to favour — is the behaviour the paper's Sec 3.10 does not describe.

@@ -92,11 +92,17 @@ def test_align_depends_on_the_weights() -> None:
 
 def test_segment_recovers_the_phases_of_a_known_hsmm() -> None:
     """With the observation model that generated the data (positions; its samples jump between phase means, so
-    their velocity is a train of spikes, not kinematics), the pipeline recovers N = 4 and the boundaries."""
+    their velocity is a train of spikes, not kinematics), the pipeline recovers N = 4 and the boundaries.
+
+    These samples are independent given the phase, which the default effective-sample BIC does not assume (it
+    counts one observation per 2 s, right for smooth demonstrations): with it N* = 3 here; the paper's J(N) finds
+    4, so this test selects with J."""
     demos, truth = _known_hsmm_demos()
     tol = boundary_tolerance(DT)
+    options = dict(observation=("positions", "saliency"), selection_criterion="j")
+    assert segment(demos, n_phases="auto", random_state=SEED, observation=options["observation"]).n_phases == 3
     for n_phases in (4, "auto"):
-        seg = segment(demos, n_phases=n_phases, random_state=SEED, observation=("positions", "saliency"))
+        seg = segment(demos, n_phases=n_phases, random_state=SEED, **options)  # type: ignore[arg-type]
         assert isinstance(seg, Segmentation)
         assert seg.n_phases == 4, f"seed {SEED}: J = {seg.selection.j if seg.selection else None}"
         f1 = [boundary_scores(b, r, tol).f1 for b, r in zip(seg.boundaries, truth)]

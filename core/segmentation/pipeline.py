@@ -23,13 +23,19 @@ from core.segmentation.initialisation import PieceTable, initial_boundaries, key
 from core.segmentation.inputs import (
     DEFAULT_OBSERVATION,
     EQUAL_WEIGHTS,
-    MOTION_WINDOW_S,
     SegmentationInputs,
     build_inputs,
 )
 from core.selection import DEFAULT_N_VALUES, SelectionResult, select_n_phases
 
-__all__ = ["PhaseDuration", "Segmentation", "segment"]
+__all__ = ["PhaseDuration", "Segmentation", "segment", "SELECTION_COVARIANCE", "SELECTION_CORRELATION_S"]
+
+#: The N sweep of ``n_phases="auto"``: diagonal covariances and the effective-sample BIC's correlation time (s).
+#: Chosen on the dev seeds of ``benchmarks.domains.phased``: with full covariances the parameter count per phase
+#: grows with the square of the observation width (force channels) and BIC_eff under-selects; with diagonal ones
+#: the share of right N* plateaus for correlation times of 1.75–2.5 s (fewer below, under-selection above).
+SELECTION_COVARIANCE = "diag"
+SELECTION_CORRELATION_S = 2.0
 
 logger = logging.getLogger(__name__)
 
@@ -141,8 +147,9 @@ def segment(
         ``boundaries`` are then the refined ones, ``alignment.boundaries`` stay the Viterbi ones).  Off by default:
         it helps on dwell-and-move demonstrations and can hurt on continuous ones (evidence in core/onsets.py).
     selection_criterion : {"effective-bic", "j"}
-        How N is chosen with "auto": the effective-sample BIC (correlation time = the motion columns' window,
-        2 × ``MOTION_WINDOW_S``) or the paper's J(N) = ÃE + B̃IC (:mod:`core.selection`).
+        How N is chosen with "auto": the effective-sample BIC (diagonal covariances in the sweep, correlation
+        time ``SELECTION_CORRELATION_S``) or the paper's J(N) = ÃE + B̃IC (:mod:`core.selection`); the alignment
+        at N* then uses the caller's HSMM options (full covariances by default).
     refine_boundaries : bool
         Turn the Viterbi boundaries into the documented instants of :mod:`core.boundaries` (the covered-fraction
         rule at transports; on by default).  Off: ``boundaries`` and ``onsets`` are the
@@ -179,19 +186,23 @@ def segment(
                 inputs, keyframes, n, int(hsmm_options["min_duration"]), keyframe_init, tables, n_max
             )
 
+        # the sweep fits diagonal covariances unless the caller chose one (module docstring of core.selection)
+        sweep_options = dict(hsmm_options)
+        sweep_options.setdefault("covariance", SELECTION_COVARIANCE)
         selection = select_n_phases(
             observations,
             n_values,
             dt=inputs.dt,
             init_boundaries=init_for,
-            hsmm_options=hsmm_options,
+            hsmm_options=sweep_options,
             executor=executor,
             progress=progress,
             criterion=selection_criterion,
-            correlation_time=2.0 * MOTION_WINDOW_S,
+            correlation_time=SELECTION_CORRELATION_S if selection_criterion == "effective-bic" else 0.0,
         )
         n_star = selection.best
-        if not learn_weights:
+        hsmm_options.setdefault("decimation", selection.candidate(n_star).model.decimation_)
+        if not learn_weights and sweep_options["covariance"] == hsmm_options.get("covariance", "full"):
             cand = selection.candidate(n_star)
             alignment = Alignment(
                 boundaries=cand.boundaries,
@@ -203,7 +214,6 @@ def segment(
                 n_phases=n_star,
                 log_likelihood=cand.log_likelihood,
             )
-            hsmm_options.setdefault("decimation", cand.model.decimation_)
     else:
         n_star = int(n_phases)
     calibration = None
@@ -213,8 +223,6 @@ def segment(
             inputs, n_star, random_state=random_state, executor=executor, progress=progress
         )
         w = validate_weights(calibration.weights)
-        if selection is not None:
-            hsmm_options.setdefault("decimation", selection.candidate(n_star).model.decimation_)
     if alignment is None:
         alignment = align(
             inputs,
