@@ -1232,7 +1232,8 @@ def nullspace_clearance_sweep(
     target: float = 0.01,
     activation: float = 0.12,
     posture_gain: float = 0.05,
-    max_step: float = 0.02,
+    max_step: float = 0.05,
+    ramp: float = 0.3,
     iterations: int = 6,
     rate_scale: float = 0.9,
     acceleration_scale: float = 0.8,
@@ -1276,7 +1277,9 @@ def nullspace_clearance_sweep(
     arm : robots.kinematics.ArmKinematics
     target, activation : float
         Clearance (m, beyond the margins) to reach, and the band above it in which the arm already moves away.
-    posture_gain, max_step, iterations, rate_scale, acceleration_scale, damping : float
+    posture_gain, max_step, ramp, iterations, rate_scale, acceleration_scale, damping : float
+        ``max_step``: the self-motion (rad, max-norm) one sample may add; ``ramp``: how fast that budget may grow
+        from one sample to the next, in units of ``min(ā)·Δt²``.
 
     Returns
     -------
@@ -1330,7 +1333,7 @@ def nullspace_clearance_sweep(
         cap = max_step if k == 0 else min(max_step, brake * (t[-1] - t[k]) * dt_k)
         # one self-motion budget per sample, growing by at most 0.3·min(ā)·Δt² from the previous sample's: the
         # self-motion accelerates gently and leaves the rest of the acceleration bounds to the tool
-        budget = 8.0 * cap if k == 0 else min(cap, moved + 0.3 * float(amax.min()) * dt_k**2)
+        budget = 8.0 * cap if k == 0 else min(cap, moved + ramp * float(amax.min()) * dt_k**2)
         moved_k = 0.0
         for _ in range(n_it):
             e, J, _, _ = arm._error(q, position[k], None, 0.0)
