@@ -236,7 +236,7 @@ def _boundary_error(detected: Sequence[np.ndarray], truth: Sequence[np.ndarray],
     return float(err.mean() * dt) if err.size else 0.0
 
 
-def boundary_margins(seg: Any) -> tuple[np.ndarray, np.ndarray]:
+def boundary_margins(seg: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Why a duration model can or cannot move a boundary: for every Viterbi boundary of a
     :class:`core.segmentation.Segmentation`, the emission evidence against moving it by δ and what the fitted
     duration pmfs would gain by that move.
@@ -245,8 +245,9 @@ def boundary_margins(seg: Any) -> tuple[np.ndarray, np.ndarray]:
     at step b: the emission margin is min(Σ_{t∈[b−s, b)} log e_k(o_t) − log e_{k+1}(o_t),
     Σ_{t∈[b, b+s)} log e_{k+1}(o_t) − log e_k(o_t)) — the log-likelihood lost by relabelling s samples either way —
     and the duration gain is
-    max over both moves of log p_k(d_k ∓ s) + log p_{k+1}(d_{k+1} ± s) − log p_k(d_k) − log p_{k+1}(d_{k+1}).  A
-    duration model can only move a boundary by δ where the gain exceeds the margin.  Returns (margins, gains) in
+    max over both moves of log p_k(d_k ∓ s) + log p_{k+1}(d_{k+1} ± s) − log p_k(d_k) − log p_{k+1}(d_{k+1}).
+    ``net`` is max over the two moves of (duration gain − emission loss) of the *same* move: the Viterbi path is
+    optimal, so it is ≤ 0 for every boundary (a check of the decoding, tested).  Returns (margins, gains, net) in
     nats, one entry per boundary of every demonstration.
     """
     model = seg.model
@@ -254,7 +255,7 @@ def boundary_margins(seg: Any) -> tuple[np.ndarray, np.ndarray]:
     log_dur = model.duration_.log_pmf()
     d_max = log_dur.shape[1]
     step = max(1, int(round(boundary_tolerance(seg.inputs.dt) / r)))
-    margins, gains = [], []
+    margins, gains, net = [], [], []
     for X, path in zip(seg.inputs.observations(seg.weights), seg.alignment.paths):
         n_blocks = -(-X.shape[0] // r)
         pad = np.concatenate([X, np.repeat(X[-1:], n_blocks * r - X.shape[0], axis=0)])
@@ -271,13 +272,18 @@ def boundary_margins(seg: Any) -> tuple[np.ndarray, np.ndarray]:
 
         for k, bk in enumerate(b):
             lo, hi = max(bk - step, 0), min(bk + step, log_e.shape[0])
-            left = float(np.sum(log_e[lo:bk, k] - log_e[lo:bk, k + 1]))
-            right = float(np.sum(log_e[bk:hi, k + 1] - log_e[bk:hi, k]))
-            margins.append(min(left, right))
             base = log_p(k, d[k]) + log_p(k + 1, d[k + 1])
-            gains.append(max(log_p(k, d[k] - step) + log_p(k + 1, d[k + 1] + step),
-                             log_p(k, d[k] + step) + log_p(k + 1, d[k + 1] - step)) - base)
-    return np.array(margins), np.array(gains)
+            # (emission loss, duration gain) of moving the boundary s steps earlier, then s steps later
+            moves = [
+                (float(np.sum(log_e[lo:bk, k] - log_e[lo:bk, k + 1])),
+                 log_p(k, d[k] - (bk - lo)) + log_p(k + 1, d[k + 1] + (bk - lo)) - base),
+                (float(np.sum(log_e[bk:hi, k + 1] - log_e[bk:hi, k])),
+                 log_p(k, d[k] + (hi - bk)) + log_p(k + 1, d[k + 1] - (hi - bk)) - base),
+            ]
+            margins.append(min(loss for loss, _ in moves))
+            gains.append(max(gain for _, gain in moves))
+            net.append(max(gain - loss for loss, gain in moves))
+    return np.array(margins), np.array(gains), np.array(net)
 
 
 def score_suite(suite: PhasedSuite, *, max_gap: int | None = None, seed: int = 0) -> dict[str, Any]:
@@ -303,10 +309,10 @@ def score_suite(suite: PhasedSuite, *, max_gap: int | None = None, seed: int = 0
         row[f"{arm}_f1_viterbi"] = pooled_f1(seg.alignment.boundaries, suite.boundaries, tol)
         row[f"{arm}_duration_means_s"] = [round(d.mean_s, 4) for d in seg.durations]
         if arm == PAIR[0]:
-            margin, gain = boundary_margins(seg)
+            margin, gain, net = boundary_margins(seg)
             row["emission_margin_median"] = float(np.median(margin))
             row["duration_gain_median"] = float(np.median(gain))
-            row["duration_beats_emission"] = float(np.mean(gain > margin))
+            row["viterbi_improvable"] = float(np.mean(net > 1e-9))
     a, b = PAIR
     diff = np.concatenate([np.abs(x - y) for x, y in zip(found[a], found[b])])
     row["changed"] = float(np.mean(diff > tol)) if diff.size else 0.0
@@ -367,7 +373,7 @@ def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     out["changed_viterbi"] = float(np.mean([r["changed_viterbi"] for r in rows]))
     for key in ("emission_margin_median", "duration_gain_median"):
         out[key] = float(np.median([r[key] for r in rows]))
-    out["duration_beats_emission"] = float(np.mean([r["duration_beats_emission"] for r in rows]))
+    out["viterbi_improvable"] = float(np.mean([r["viterbi_improvable"] for r in rows]))
     return out
 
 

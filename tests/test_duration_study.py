@@ -81,6 +81,18 @@ def test_paired_difference_and_its_interval() -> None:
     assert same["difference"] == 0 and same["ci95"] == [0.0, 0.0]
 
 
+def test_boundary_margins_respect_viterbi_optimality() -> None:
+    from core import segment
+
+    suite = ds.twin_hold_suite(1, cue=0.0, cv=0.08, replicate=1)  # margins of both signs on this one
+    seg = segment(list(suite.demos[:6]), n_phases=suite.n_phases, duration="gamma")
+    margin, gain, net = ds.boundary_margins(seg)
+    assert margin.size == 6 * (suite.n_phases - 1)
+    assert np.all(net <= 1e-9), net.max()
+    assert np.all(net <= gain - margin + 1e-9)  # one move's gain − loss ≤ the best gain − the smallest loss
+    assert np.any(margin < 0)  # the emissions alone would move some boundaries: the durations hold them
+
+
 def test_score_suite_runs_every_arm_and_the_table_comes_from_the_report(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(ds, "ARMS", {k: ds.ARMS[k] for k in ds.PAIR})  # the two arms of the paired difference
     full = ds.twin_hold_suite(SEED, cue=0.5, cv=0.08)
@@ -91,8 +103,8 @@ def test_score_suite_runs_every_arm_and_the_table_comes_from_the_report(monkeypa
         assert row[f"{arm}_be_s"] >= 0 and len(row[f"{arm}_duration_means_s"]) == small.n_phases
     assert 0.0 <= row["changed"] <= row["changed_any"] <= 1.0
     # the Viterbi path is optimal: no boundary move by δ gains more in duration log-probability than it loses in
-    # emission log-likelihood (left-to-right transitions are 1), so the margin diagnostic can never be beaten here
-    assert row["duration_beats_emission"] == 0.0 and row["emission_margin_median"] > 0
+    # emission log-likelihood (left-to-right transitions are 1)
+    assert row["viterbi_improvable"] == 0.0 and np.isfinite(row["emission_margin_median"])
     row.update(scenario="twin-cue", split="test")
     summary = {"twin-cue": {"test": ds.summarise([row, dict(row)])}}
     summary["twin-cue"]["test"]["hmm-dmin1"] = summary["twin-cue"]["test"]["hmm"]
