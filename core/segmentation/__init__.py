@@ -33,7 +33,7 @@ weights w act only through the keyframe candidates of the initialisation.
 
 Initial boundaries (:func:`keyframe_boundaries`).  ``keyframe_init="change-points"`` (the default): for each
 demonstration the N − 1 boundaries of the optimal N-piece least-squares segmentation of its w-independent
-observation columns (no piece shorter than D_min), over the candidates keyframes ∪ a uniform grid of at most 300
+observation columns (no piece shorter than D_min), over the candidates keyframes ∪ a uniform grid of at most 100
 points — an exact dynamic programme, the hard-assignment, isotropic version of the Gaussian emission fit that EM
 then refines.  ``"least-squares"``: the same over the keyframes alone.  ``"equal-split"`` (and whenever there are
 no w-independent columns): the keyframes closest (in total absolute distance) to the equal-split positions

@@ -17,7 +17,7 @@ from core.segmentation.inputs import SegmentationInputs
 __all__ = ["KEYFRAME_INITS", "keyframe_boundaries", "initial_boundaries", "PieceTable"]
 
 KEYFRAME_INITS = ("equal-split", "least-squares", "change-points")
-_GRID_POINTS = 300
+_GRID_POINTS = 100
 
 
 def _segment_cost(X: np.ndarray, points: np.ndarray, min_length: int) -> np.ndarray:
@@ -169,7 +169,7 @@ def initial_boundaries(
 ) -> list[np.ndarray]:
     """Initial boundaries of every demonstration (module docstring): ``rule="change-points"`` is the optimal
     N-piece least-squares segmentation of the w-independent observation columns over the keyframes and a uniform
-    grid of at most 300 candidates; ``"least-squares"`` the same over the keyframes alone (both fall back to the
+    grid of at most 100 candidates; ``"least-squares"`` the same over the keyframes alone (both fall back to the
     equal-split rule when there are no w-independent columns); ``"equal-split"`` the keyframes closest to the
     equal split.  ``tables`` (filled here, keyed by demonstration) keeps each demonstration's programme, solved
     up to ``n_max``, for the other N of a sweep."""
