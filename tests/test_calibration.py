@@ -8,9 +8,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from core.segmentation.calibration import calibrate_weights, position_scale, sod_objective, softmax
 from core.demos import Demonstration
 from core.errors import ConfigurationError
+from core.segmentation.calibration import calibrate_weights, position_scale, sod_objective, softmax
 
 SEED = 424244
 FAST = {"n_init": 1, "max_iter": 2}
@@ -152,9 +152,9 @@ def test_the_worker_payload_survives_pickling(noisy_inputs) -> None:  # type: ig
 def test_the_objective_decodes_from_the_initialisation_without_an_e_step() -> None:
     """max_iter=0 (the objective's default) decodes exactly what max_iter=1 did: one E-step without its M-step
     leaves the initial parameters in place, so J(w) is unchanged and the forward–backward pass is saved."""
-    from core.segmentation.calibration import DEFAULT_OBJECTIVE_HSMM_OPTIONS
     from core.hsmm import HSMM
     from core.segmentation import build_inputs
+    from core.segmentation.calibration import DEFAULT_OBJECTIVE_HSMM_OPTIONS
 
     assert DEFAULT_OBJECTIVE_HSMM_OPTIONS["max_iter"] == 0
     inputs = build_inputs(_demos(4, 300, N_PHASES, SEED))

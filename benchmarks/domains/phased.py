@@ -147,7 +147,9 @@ def phased_suite(family: str, seed: int, *, settle: float = 0.02) -> PhasedSuite
         step *= rng.uniform(0.15, 0.6) / np.linalg.norm(step)
         sites.append(sites[-1] + step)
     bends = rng.uniform(-0.4, 0.4, size=n_stationary)
-    mean_dur = {i: float(rng.uniform(0.8, 2.5) if kd == "move" else rng.uniform(0.7, 3.0)) for i, kd in enumerate(kinds)}
+    mean_dur = {
+        i: float(rng.uniform(0.8, 2.5) if kd == "move" else rng.uniform(0.7, 3.0)) for i, kd in enumerate(kinds)
+    }
     work_amp = {i: float(rng.uniform(0.01, 0.04)) for i in range(len(kinds))}
     work_freq = {i: float(rng.uniform(0.8, 3.0)) for i in range(len(kinds))}
     force_level = {i: float(rng.uniform(4.0, 15.0)) for i in range(len(kinds))}
@@ -174,7 +176,9 @@ def phased_suite(family: str, seed: int, *, settle: float = 0.02) -> PhasedSuite
         t = np.arange(n) * dt
         gamma = float(rng.uniform(*warp_range))
         u = total * (t / total) ** gamma  # operator clock at physical time t
-        to_phys = lambda uu: total * (np.asarray(uu) / total) ** (1.0 / gamma)  # noqa: E731
+        def to_phys(uu: float, total: float = total, gamma: float = gamma) -> float:
+            return float(total * (np.asarray(uu) / total) ** (1.0 / gamma))
+
         # each demonstration happens somewhere else (±15 cm) and every site moves a few cm on its own
         offset = rng.uniform(-0.15, 0.15, size=3)
         jitter = [s + offset + rng.normal(scale=0.03, size=3) for s in sites]
