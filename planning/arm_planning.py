@@ -70,6 +70,7 @@ import numpy as np
 import pinocchio as pin
 
 from core.errors import ConfigurationError
+from planning.limits import limit_violations
 from planning.ompl_budget import SolveOutcome, WorkBudget, reseed
 from planning.ompl_budget import solve as solve_with_budget
 from planning.reference import Box, Sphere
@@ -881,6 +882,7 @@ def refine_arm_trajectory(
     max_iterations: int = 4000,
     stall_iterations: int | None = 300,
     attempts: int = 3,
+    tool_limits=None,
 ) -> ArmPlanResult:
     """Check a Panda joint trajectory against the obstacles with the whole arm; detour in joint space.
 
@@ -925,6 +927,9 @@ def refine_arm_trajectory(
     max_iterations, stall_iterations : int, int or None
         Work budget of one joint-space search (planner iterations; stop once a detour exists and its cost has
         not improved by 2 % for ``stall_iterations``).
+    tool_limits : planning.limits.Limits, optional
+        Cartesian limits the tool must keep where a joint-space detour moves it (a detour that breaks them is
+        smoothed more or planned again, like one that breaks the joint limits).
     attempts : int
         Searches per window (seeds ``seed, seed + 1, …``; the last one with ``RRTConnect``) while the detour
         cannot be re-timed within the joint limits or smoothed clear of the margin.
@@ -954,6 +959,7 @@ def refine_arm_trajectory(
     A = np.gradient(V, t, axis=0) if acceleration is None else np.asarray(acceleration, dtype=float)
     cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
     S = z[:, None, None] ** 2 * cov  # spread z_k²Σ_k: margin √(nᵀS_k n) in direction n
+    tool = (P, V, A, tool_limits)
     m = np.full(T, float(clearance))
     arm = ArmKinematics.panda()
     checker = ArmCollisionChecker(obstacles, resolution=resolution)
@@ -1075,9 +1081,9 @@ def refine_arm_trajectory(
                 continue
             target = _retime(path, Q[a : b + 1])
             pulled = _pull_to_original(target, Q[a : b + 1], checker, float(clearance) + buffer, S[a : b + 1])
-            spliced, why = _fit_window(t, Q_new, a, b, pulled, checker, m, S, arm)
+            spliced, why = _fit_window(t, Q_new, a, b, pulled, checker, m, S, arm, tool)
             if spliced is None:  # the pulled path did not survive smoothing: the planner's own path
-                spliced, why = _fit_window(t, Q_new, a, b, target, checker, m, S, arm)
+                spliced, why = _fit_window(t, Q_new, a, b, target, checker, m, S, arm, tool)
             failure = f"{where}; the joint-space detour {why}"
             if spliced is not None:
                 break
@@ -1191,8 +1197,28 @@ def _pull_to_original(
     return target + beta[:, None] * (original - target)
 
 
-def _fit_window(t, Q, a, b, target, checker, m, S, arm) -> tuple[np.ndarray | None, str]:
-    """Smooth the re-timed detour into ``Q[a:b+1]``; the smoothest version passing collision and limits."""
+def _tool_limit_excess(t, Qc, a, b, tool, arm) -> list[str]:
+    """Cartesian limits the tool would break with ``fk(Qc)`` in the window (the way the result is scored)."""
+    P, V, A, limits = tool
+    T = P.shape[0]
+    lo, hi = max(0, a - 6), min(T, b + 7)
+    Pn = P[lo:hi].copy()
+    Pn[a - lo : b + 1 - lo] = arm.tool_positions(Qc[a : b + 1])
+    tl = t[lo:hi]
+    Vf = np.gradient(Pn, tl, axis=0)
+    Af = np.gradient(Vf, tl, axis=0)
+    Vn, An = V[lo:hi].copy(), A[lo:hi].copy()
+    grown = slice(max(a - 2 - lo, 0), min(b + 3 - lo, hi - lo))
+    Vn[grown], An[grown] = Vf[grown], Af[grown]
+    jerk = np.diff(An, axis=0) / np.diff(tl)[:, None]
+    return limit_violations(Vn, An, limits, jerk=jerk, tol=1e-3)
+
+
+def _fit_window(t, Q, a, b, target, checker, m, S, arm, tool=None) -> tuple[np.ndarray | None, str]:
+    """Smooth the re-timed detour into ``Q[a:b+1]``; the smoothest version passing collision and limits.
+
+    With ``tool = (P, V, A, limits)`` the tool's Cartesian limits (of ``fk(joints)``, as it is scored) must
+    hold too."""
     T = Q.shape[0]
     lo, hi = max(0, a - 2), min(T - 1, b + 2)
     fixed = np.array([Q[max(a - 1, 0)], Q[a], Q[b], Q[min(b + 1, T - 1)]])
@@ -1212,6 +1238,11 @@ def _fit_window(t, Q, a, b, target, checker, m, S, arm) -> tuple[np.ndarray | No
                 f"acceleration {100 * max(ae, 0):.0f} % over); increase duration_scale"
             )
             continue
+        if tool is not None and tool[3] is not None:
+            excess = _tool_limit_excess(t, Qc, a, b, tool, arm)
+            if excess:
+                last = f"moves the tool beyond its limits ({excess[0]})"
+                continue
         return Qc, ""
     return None, last
 

@@ -22,6 +22,7 @@ it is returned together with the reasons.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Sequence
@@ -66,6 +67,10 @@ class PlanOptions:
         Fraction of the limits given to the optimiser (head-room for the Ruckig stage).
     clearance : float
         Deterministic distance added to every obstacle (beyond the chance-constraint margin).
+    arm_clearance_retries : tuple of float
+        ``robot="panda"``: when the whole-arm stage finds no collision-free way (the tool path is clear but the
+        links are not), the plan is made again with the tool this much farther from the obstacles (m, added to
+        ``clearance``), in turn; the diagnostics say which (``arm_clearance_retry``).
     interpolation_buffer : float
         Extra distance used only inside the optimiser, absorbing the deviation of Ruckig's segments from the
         optimiser's grid points (on top of the chord sagitta ``1.5·c²/(8R)`` between grid points); the final
@@ -116,6 +121,7 @@ class PlanOptions:
 
     optimisation_dt: float = 0.2
     solver: str = "auto"
+    arm_clearance_retries: tuple[float, ...] = (0.02, 0.04)
     weights: TrackingWeights = field(default_factory=TrackingWeights)
     limit_scale: float = 0.9
     clearance: float = 0.0
@@ -304,6 +310,14 @@ def plan_reference(
             "PlanOptions: optimisation_dt > 0, 0 < limit_scale <= 1, clearance >= 0 required"
         )
     state = run_stages(PlanState.start(ref, request, opt, _t_reference))
+    for extra in opt.arm_clearance_retries:
+        if state.rejected or state.timings.get("arm_status") != "failed":
+            break
+        # the whole arm found no way around: plan the tool farther from the obstacles and try the arm again
+        wider = dataclasses.replace(opt, clearance=opt.clearance + extra)
+        retry = run_stages(PlanState.start(ref, request, wider, _t_reference))
+        retry.timings["arm_clearance_retry"] = float(extra)
+        state = retry
     if state.rejected:
         return _rejected(ref, request, state.reasons, state.timings)
     out, scored, timings = state.output, state.scored, state.timings

@@ -490,7 +490,7 @@ def arm(state: PlanState) -> PlanState:
         out.t, out.position, jt.q, list(request.obstacles), clearance=opt.clearance + ARM_CLEARANCE,
         risk=scored.eps, reference_mean=scored.reference_mean, covariance=scored.covariance,
         velocity=out.velocity, acceleration=out.acceleration, planning_time=request.planning_time,
-        planner=opt.planner, deviation_weight=opt.deviation_weight, seed=request.seed,
+        planner=opt.planner, deviation_weight=opt.deviation_weight, seed=request.seed, tool_limits=request.limits,
     )  # fmt: skip
     state.timings.update(arm_plan.diagnostics)
     state.reasons.extend(arm_plan.reasons)
