@@ -355,8 +355,8 @@ def _paired(rows: Sequence[dict[str, Any]], metric: str) -> dict[str, Any]:
         b: float(y.mean()) if y.size else math.nan,
         "difference": float(d.mean()) if d.size else math.nan,
         "ci95": [lo, hi],
-        "n_better": int(np.sum(d > 0)),
-        "n_worse": int(np.sum(d < 0)),
+        "n_positive": int(np.sum(d > 0)),  # suites where hsmm − hmm > 0 (better F1, but a larger error)
+        "n_negative": int(np.sum(d < 0)),
     }
 
 

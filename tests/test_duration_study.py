@@ -76,7 +76,7 @@ def test_paired_difference_and_its_interval() -> None:
     assert p["difference"] == pytest.approx(np.mean([r["hsmm_f1"] - r["hmm_f1"] for r in rows]))
     lo, hi = p["ci95"]
     assert lo < p["difference"] < hi and lo > 0.08 and hi < 0.12
-    assert p["n_better"] == 12 and p["n_worse"] == 0
+    assert p["n_positive"] == 12 and p["n_negative"] == 0
     same = ds._paired([{"hsmm_f1": 0.9, "hmm_f1": 0.9}] * 5, "f1")
     assert same["difference"] == 0 and same["ci95"] == [0.0, 0.0]
 
