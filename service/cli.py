@@ -224,7 +224,7 @@ def _cmd_learn(args: argparse.Namespace) -> int:
     config = {
         "n_phases": "auto" if args.n_phases == "auto" else _int(args.n_phases, "--n-phases"),
         "primitive": args.primitive,
-        "learn_weights": not args.fixed_weights,
+        "learn_weights": bool(args.learn_weights) and not args.fixed_weights,
         "refine_onsets": args.refine_onsets,
         "seed": args.seed,
     }
@@ -577,7 +577,10 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--out", required=True, help="where to write the skill JSON")
     learn.add_argument("--n-phases", default="auto", help='"auto" or an integer')
     learn.add_argument("--primitive", choices=["promp", "gmr", "dmp"], default="promp")
-    learn.add_argument("--fixed-weights", action="store_true", help="do not calibrate the saliency weights")
+    learn.add_argument("--learn-weights", action="store_true",
+                       help="calibrate the saliency weights with CMA-ES (off by default: with the default observations "
+                            "they change nothing, see core.skill.learn_skill)")
+    learn.add_argument("--fixed-weights", action="store_true", help="equal saliency weights (the default)")
     learn.add_argument("--refine-onsets", action="store_true", help=_REFINE_HELP)
     learn.add_argument("--seed", type=int, default=0)
     learn.add_argument("--dt", type=float, help="sample period for files without timing")

@@ -154,7 +154,7 @@ def train(
     from core.skill import learn_skill
 
     n_phases = config.get("n_phases", "auto")
-    learn_weights = bool(config.get("learn_weights", True))
+    learn_weights = bool(config.get("learn_weights", False))
     seed = int(config.get("seed", 0))
     seg = segment(
         demos,

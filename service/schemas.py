@@ -111,7 +111,11 @@ class SkillConfig(_Strict):
         default="auto", description='number of phases N, or "auto" to select N* by AE + BIC'
     )
     primitive: Literal["promp", "gmr", "dmp"] = "promp"
-    learn_weights: bool = Field(default=True, description="calibrate the saliency weights with CMA-ES")
+    learn_weights: bool = Field(
+        default=False,
+        description="calibrate the saliency weights with CMA-ES (off by default: with the default observations "
+        "they act only on the keyframe candidates and CMA-ES returns the equal weights)",
+    )
     refine_onsets: bool = Field(
         default=False,
         description="move dwell/move boundaries onto the movement's onset or end (core.onsets; helps on "
