@@ -236,3 +236,19 @@ def test_segment_cost_matches_a_slow_reference_and_the_sweep_table_matches_singl
     for n in range(2, 7):
         np.testing.assert_array_equal(table.boundaries(n), PieceTable.build(points[1:-1], X, n, 2).boundaries(n))
     np.testing.assert_array_equal(table.boundaries(4), [15, 30, 44])  # the true change points are among them
+
+
+def test_orientations_enter_as_angular_velocity_and_quaternion_signs_do_not_matter() -> None:
+    from core.demos import Demonstration
+
+    demos = load_hammer(orientation="pose")[:3]
+    inputs = build_inputs(demos)
+    assert inputs.observation == ("motion", "velocity", "angular")
+    flipped = [
+        Demonstration(d.positions, timestamps=d.timestamps, dt=None if d.timestamps is not None else d.dt,
+                      orientations=-np.asarray(d.orientations), name=d.name)
+        for d in demos
+    ]
+    for a, b in zip(inputs.observations(), build_inputs(flipped).observations()):
+        np.testing.assert_allclose(a, b, atol=1e-9)
+    assert build_inputs(load_hammer(orientation="none")[:3]).observation == ("motion", "velocity")

@@ -14,22 +14,24 @@ The package is split so that the weight calibration of Sec 2.2.4 can re-run only
    learning (:func:`core.calibration.calibrate_weights`).
 
 Observations o_t (Sec 2.3.1: "kinematic descriptors … and any available modalities (pose, …)"; our choice,
-configurable with ``observation=``).  Available parts: ``"positions"`` (smoothed P̃, d columns), ``"motion"``
+configurable with ``observation=``). Available parts: ``"positions"`` (smoothed P̃, d columns), ``"motion"``
 (:func:`motion_columns`: log speed, path rate and net rate over ±0.25 s — what tells holding, working in place and
 transporting apart, whatever the velocity profile), ``"velocity"`` (the central-difference velocity of P̃, d
-columns: the heading that tells one transport from another), ``"features"`` (the four min–max-normalised
-descriptors speed, acceleration, curvature, DCR), ``"speed"`` (only the first of them), ``"saliency"`` (the fused
-Score(t; w)) and ``"channels"`` (the demonstrations' extra channels, e.g. force).  Every column is standardised
-with the mean and standard deviation pooled over all demonstrations (so demonstrations stay comparable; a constant
-column gets std 1); :func:`observation_columns` is the one place the raw columns are made.  The default is
-``("motion", "velocity", "channels")``: translation-invariant (a demonstration done 15 cm further left is the same
-task), and a phase that only a channel shows (a press) is visible.  Positions are not in the default because
-demonstrations of one task rarely happen at the same place; add them (``("positions", "velocity")``) when phases
-differ by place rather than by motion — continuous moves through waypoints with no dwell, where the motion
-columns split every move at its speed ramps.  All four descriptors *and* the saliency would make the saliency an
-exact linear combination of other columns (a singular full covariance held up only by the δI floor), so if you
-add "features", leave out "saliency" or use ``covariance="diag"``.  Without "saliency" among the observations the
-weights w act only through the keyframe candidates of the initialisation.
+columns: the heading that tells one transport from another), ``"angular"`` (the world-frame angular velocity of the
+demonstrations' orientations, when they have any — never raw quaternion components, so q and −q give the same
+columns), ``"features"`` (the four min–max-normalised descriptors speed, acceleration, curvature, DCR), ``"speed"``
+(only the first of them), ``"saliency"`` (the fused Score(t; w)) and ``"channels"`` (the demonstrations' extra
+channels, e.g. force). Every column is standardised with the mean and standard deviation pooled over all
+demonstrations (so demonstrations stay comparable; a constant column gets std 1); :func:`observation_columns` is the
+one place the raw columns are made. The default, ``("motion", "velocity", "angular", "channels")``, is
+translation-invariant (a demonstration done 15 cm further left is the same task), and a phase that only a channel
+shows (a press) is visible. Positions are not in the default because demonstrations of one task rarely happen at the
+same place; add them (``("positions", "velocity")``) when phases differ by place rather than by motion — continuous
+moves through waypoints with no dwell, where the motion columns split every move at its speed ramps. All four
+descriptors *and* the saliency would make the saliency an exact linear combination of other columns (a singular full
+covariance held up only by the δI floor), so if you add "features", leave out "saliency" or use
+``covariance="diag"``. Without "saliency" among the observations the weights w act only through the keyframe
+candidates of the initialisation.
 
 Initial boundaries (:func:`keyframe_boundaries`).  ``keyframe_init="change-points"`` (the default): for each
 demonstration the N − 1 boundaries of the optimal N-piece least-squares segmentation of its w-independent

@@ -16,7 +16,7 @@ from scipy.ndimage import uniform_filter1d
 
 from core.demos import Demonstration, PreparedDemonstration, prepare
 from core.errors import ConfigurationError, DemonstrationError
-from core.features import FeatureStreams, fuse, kinematic_features, validate_weights
+from core.features import FeatureStreams, angular_velocity, fuse, kinematic_features, validate_weights
 
 __all__ = [
     "OBSERVATION_PARTS",
@@ -29,8 +29,8 @@ __all__ = [
     "build_inputs",
 ]
 
-OBSERVATION_PARTS = ("positions", "motion", "velocity", "features", "speed", "saliency", "channels")
-DEFAULT_OBSERVATION: tuple[str, ...] = ("motion", "velocity", "channels")
+OBSERVATION_PARTS = ("positions", "motion", "velocity", "angular", "features", "speed", "saliency", "channels")
+DEFAULT_OBSERVATION: tuple[str, ...] = ("motion", "velocity", "angular", "channels")
 EQUAL_WEIGHTS = np.full(4, 0.25)
 MOTION_WINDOW_S = 0.25
 
@@ -130,6 +130,9 @@ def observation_columns(
         return np.asarray(demo.velocity, dtype=float)
     if part == "motion":
         return motion_columns(demo.positions, demo.velocity, demo.dt)
+    if part == "angular":  # world-frame angular velocity of the orientations, independent of quaternion signs
+        quats = demo.orientations
+        return None if quats is None else angular_velocity(quats, demo.dt)
     if part == "features":
         return np.asarray(features.normalised, dtype=float)
     if part == "speed":
@@ -191,7 +194,7 @@ def build_inputs(
     for part in [p for p in OBSERVATION_PARTS if p in parts and p != "saliency"]:
         cols = [observation_columns(part, p, f, channels=channels) for p, f in zip(prepared, features)]
         if cols[0] is None:
-            continue  # no extra channels in these demonstrations
+            continue  # no extra channels / orientations in these demonstrations
         used.append(part)
         for m, c in enumerate(_standardise([np.asarray(c, dtype=float) for c in cols])):
             blocks[m].append(c)
