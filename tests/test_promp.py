@@ -235,3 +235,37 @@ def test_stitched_promp_serialises_exactly() -> None:
     a, b = model.generate(ph, s, dur), copy.generate(ph, s, dur)
     np.testing.assert_array_equal(a.mean, b.mean)
     np.testing.assert_array_equal(a.covariance, b.covariance)
+
+
+@pytest.mark.parametrize("continuity", ["c1", "c0", "none"])
+def test_stitched_weights_equal_the_dense_null_space_solve(continuity: str) -> None:
+    """The block-wise KKT solve of StitchedProMP.fit against the obvious reference: the dense reduced system
+    W = N (Nᵀ G N + λ I)⁻¹ Nᵀ b with λ = ridge · mean diag(Nᵀ G N), N = null_space(A)."""
+    from scipy import linalg
+
+    from core.alignment import sample_phase
+    from core.primitives.stitching import _phase_nodes
+
+    pos, bnd = _phased_demos(np.random.default_rng(SEED + 3))
+    dur = duration_statistics([p.shape[0] for p in pos], bnd, 0.01).mean
+    model = StitchedProMP(8, continuity=continuity).fit(pos, bnd, dur)
+    n_phases, d, b = model.n_phases_, model.n_dims_, 8
+    rows = model._continuity_rows()
+    null = np.eye(n_phases * d * b) if rows is None else linalg.null_space(rows)
+    for m, (p, bb) in enumerate(zip(pos, bnd)):
+        gram = np.zeros((n_phases * d * b,) * 2)
+        rhs = np.zeros(n_phases * d * b)
+        for k in range(n_phases):
+            s = _phase_nodes(p.shape[0], np.asarray(bb), k, 0.0, model.max_nodes)
+            y = sample_phase(p, bb, k, s)
+            (phi,) = gaussian_basis(s, b, model.width)
+            for j in range(d):
+                sl = slice(k * d * b + j * b, k * d * b + (j + 1) * b)
+                gram[sl, sl] += phi.T @ phi
+                rhs[sl] += phi.T @ y[:, j]
+        reduced = null.T @ gram @ null
+        lam = model.ridge * np.mean(np.diag(reduced))
+        expected = null @ np.linalg.solve(reduced + lam * np.eye(reduced.shape[0]), null.T @ rhs)
+        np.testing.assert_allclose(model.weights_[m], expected, rtol=1e-7, atol=1e-9)
+        if rows is not None:
+            np.testing.assert_allclose(rows @ model.weights_[m], 0.0, atol=1e-9)

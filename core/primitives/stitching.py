@@ -275,22 +275,7 @@ class StitchedProMP:
         self.n_phases_, self.n_dims_, self.n_demos_ = n_phases, d, len(pos)
         rows = self._continuity_rows()
         null = np.eye(n_phases * d * int(self.n_basis)) if rows is None else linalg.null_space(rows)
-        # Constrained ridge fit per demonstration: W_m = N z_m with A N = 0, so every W_m (hence μ_W and the
-        # sample covariance) satisfies the continuity constraints exactly.
-        weights = []
-        for nodes in demo_nodes:
-            gram = np.zeros((null.shape[0], null.shape[0]))
-            rhs = np.zeros(null.shape[0])
-            for k, (phi, y) in enumerate(nodes):
-                for j in range(d):
-                    blk = slice(k * d * int(self.n_basis) + j * int(self.n_basis),
-                                k * d * int(self.n_basis) + (j + 1) * int(self.n_basis))
-                    gram[blk, blk] += phi.T @ phi
-                    rhs[blk] += phi.T @ y[:, j]
-            reduced = null.T @ gram @ null
-            lam = float(self.ridge) * float(np.mean(np.diag(reduced)))
-            factor = linalg.cho_factor(reduced + lam * np.eye(reduced.shape[0]), lower=True)
-            weights.append(null @ linalg.cho_solve(factor, null.T @ rhs))
+        weights = self._constrained_weights(demo_nodes, rows, null)
         w_arr = np.stack(weights)
         mean = w_arr.mean(axis=0)
         sample = np.cov(w_arr, rowvar=False, ddof=1) if w_arr.shape[0] > 1 else np.zeros((null.shape[0],) * 2)
@@ -302,6 +287,49 @@ class StitchedProMP:
         self.weights_ = w_arr
         self.mean_, self.cov_ = mean, 0.5 * (cov + cov.T)
         return self
+
+    def _constrained_weights(
+        self, demo_nodes: list[list[tuple[np.ndarray, np.ndarray]]], rows: np.ndarray | None, null: np.ndarray
+    ) -> list[np.ndarray]:
+        """Constrained ridge fit per demonstration: W_m = argmin ‖Φ W − y‖² + λ‖W‖² subject to A W = 0, so every
+        W_m (hence μ_W and the sample covariance) satisfies the continuity constraints exactly.
+
+        It equals W_m = N (Nᵀ G N + λ I)⁻¹ Nᵀ b with N an orthonormal basis of null(A) (NᵀN = I), λ = ridge ×
+        mean diag(Nᵀ G N), but is solved without the dense (n × n) reduced system: G is block diagonal (one
+        Φ_kᵀΦ_k block per phase and axis), so H = G + λI is inverted block by block and the constraints enter
+        through the small Schur complement Q H⁻¹ Qᵀ, Q an orthonormal basis of A's rows (the KKT system of the
+        same problem).  O(N d B³ + n r²) per demonstration instead of O(n³), n = N d B, r = rank A.
+        """
+        b, d = int(self.n_basis), int(self.n_dims_)
+        projector = null @ null.T  # N Nᵀ: trace(Nᵀ G N) = Σ_blocks ⟨G_blk, P_blk⟩
+        q = None if rows is None else linalg.orth(rows.T).T  # (r, n), orthonormal rows spanning A's row space
+        out = []
+        for nodes in demo_nodes:
+            grams = [phi.T @ phi for phi, _ in nodes]  # (B, B) per phase, the same for every axis
+            rhs = np.concatenate([(phi.T @ y).T.reshape(-1) for phi, y in nodes])  # phase-major, then axis
+            trace = sum(
+                float(np.sum(g * projector[k * d * b + j * b : k * d * b + (j + 1) * b,
+                                           k * d * b + j * b : k * d * b + (j + 1) * b]))
+                for k, g in enumerate(grams) for j in range(d)
+            )
+            lam = float(self.ridge) * trace / null.shape[1]
+            factors = [linalg.cho_factor(g + lam * np.eye(b), lower=True) for g in grams]
+
+            def solve(x: np.ndarray, factors: list = factors) -> np.ndarray:  # H⁻¹ x, x (n,) or (n, c)
+                y = np.empty_like(x)
+                for k, f in enumerate(factors):
+                    for j in range(d):
+                        sl = slice(k * d * b + j * b, k * d * b + (j + 1) * b)
+                        y[sl] = linalg.cho_solve(f, x[sl])
+                return y
+
+            w = solve(rhs)
+            if q is not None and q.shape[0]:
+                hq = solve(np.ascontiguousarray(q.T))  # H⁻¹ Qᵀ (n, r)
+                mu = linalg.solve(q @ hq, q @ w, assume_a="pos")
+                w = w - hq @ mu
+            out.append(w)
+        return out
 
     def _localise(self, sample: np.ndarray, null: np.ndarray) -> np.ndarray:
         """Covariance localisation: S ∘ C projected back onto the continuity null space.
