@@ -377,6 +377,20 @@ def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _code_version() -> dict[str, Any]:
+    """The git commit the study ran on and whether core/ or benchmarks/ had uncommitted changes (provenance)."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "core", "benchmarks"], cwd=root,
+                               capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return {"commit": None, "uncommitted": None}
+    return {"commit": commit.stdout.strip(), "uncommitted": [ln[3:] for ln in dirty.stdout.splitlines()]}
+
+
 def _cpu() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -398,6 +412,7 @@ def run(
     """Every figure of the study as a JSON-able dict (rows per suite, summaries per scenario and split)."""
     warnings.filterwarnings("ignore", category=RuntimeWarning)
     t_start = time.perf_counter()
+    version = _code_version()
     test_seeds, used_entropy = draw_test_seeds(n_test_seeds, entropy=entropy)
     rows: list[dict[str, Any]] = []
     for scenario in scenarios:
@@ -419,9 +434,9 @@ def run(
             sub = [r for r in rows if r["scenario"] == scenario and r["split"] == split]
             if sub:
                 summary[scenario][split] = summarise(sub)
-    return dict(cpu=_cpu(), python=platform.python_version(), test_entropy=used_entropy, test_seeds=test_seeds,
-                dev_seeds=[int(s) for s in dev_seeds], arms=ARMS, pair=list(PAIR), n_bootstrap=N_BOOT,
-                wall_s=time.perf_counter() - t_start, rows=rows, summary=summary)
+    return dict(cpu=_cpu(), python=platform.python_version(), code=version, test_entropy=used_entropy,
+                test_seeds=test_seeds, dev_seeds=[int(s) for s in dev_seeds], arms=ARMS, pair=list(PAIR),
+                n_bootstrap=N_BOOT, wall_s=time.perf_counter() - t_start, rows=rows, summary=summary)
 
 
 def _ci(p: dict[str, Any], digits: int = 3, scale: float = 1.0) -> str:
@@ -435,7 +450,8 @@ def markdown(report: dict[str, Any]) -> str:
     """The study's table, generated from a report (test seeds, dev seeds beside)."""
     lines = [
         f"HSMM (gamma durations) vs HMM (geometric durations, same D_min), true N; CPU {report['cpu']}; test seeds "
-        f"{report['test_seeds']} (entropy {report['test_entropy']}), dev seeds {report['dev_seeds']}.",
+        f"{report['test_seeds']} (entropy {report['test_entropy']}), dev seeds {report['dev_seeds']}; code "
+        f"{(report.get('code') or {}).get('commit')}.",
         "",
         "| situation | split | suites | F1 HSMM | F1 HMM | F1 HMM D_min=1 | ΔF1 [95 % CI] | BE HSMM (s) | BE HMM (s) "
         "| ΔBE (s) [95 % CI] | boundaries moved > δ (Viterbi) | emission margin / duration gain at ±δ (nats) |",
