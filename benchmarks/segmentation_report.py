@@ -8,8 +8,8 @@ For every family of :mod:`benchmarks.domains.phased` it scores, at the true N, b
 - ``cadence`` — :func:`core.segment` with its defaults (``boundaries``; at the other instant its ``onsets``);
 - ``kernelcpd`` — ``ruptures.KernelCPD(kernel="rbf")`` on each demonstration alone, ``n_bkps = N − 1``, on the
   standardised [speed, velocity, channels] of the prepared demonstration;
-- ``dynp`` — ``ruptures.Dynp(model="l2")``, same inputs and ``n_bkps``, candidate grid ``jump`` = ⌊δ/2⌋ samples
-  (ruptures' Dynp is pure Python, O(T²/jump²); boundaries on a grid of half the tolerance);
+- ``dynp`` — the exact L2 partition of ``ruptures.Dynp(model="l2")``, same inputs and ``n_bkps``, computed by
+  ``KernelCPD(kernel="linear")`` (C code; :mod:`benchmarks.baselines.changepoint`, tested equal to ``Dynp``);
 
 against the documented instant (a transport has covered 2 % / 98 % of its way) and the other one (0 % / 100 %).
 Dev seeds are ``DEV_SEEDS``; test seeds are drawn when the report runs (their entropy is written so the run can be
@@ -57,28 +57,12 @@ def pooled_f1(detected: Sequence[np.ndarray], truth: Sequence[np.ndarray], toler
     return 2 * p * r / (p + r) if p + r > 0 else 0.0
 
 
-def _peer_inputs(demo: PreparedDemonstration) -> np.ndarray:
-    v = np.asarray(demo.velocity, dtype=float)
-    cols = [np.linalg.norm(v, axis=1)[:, None], v] + [np.asarray(demo.channels[k]) for k in sorted(demo.channels)]
-    X = np.concatenate(cols, axis=1)
-    return (X - X.mean(axis=0)) / np.where(X.std(axis=0) > 1e-12, X.std(axis=0), 1.0)
-
-
 def peer_boundaries(method: str, prepared: Sequence[PreparedDemonstration], n_phases: int) -> list[np.ndarray]:
-    """N − 1 boundaries per demonstration from a ruptures peer run on each demonstration alone."""
-    import ruptures as rpt
+    """N − 1 boundaries per demonstration from a ruptures peer run on each demonstration alone
+    (:func:`benchmarks.baselines.changepoint.optimal_partition` on its z-scored [speed, velocity, channels])."""
+    from benchmarks.baselines.changepoint import KERNELS, optimal_partition, peer_signal
 
-    out = []
-    jump = max(1, boundary_tolerance(prepared[0].dt) // 2)
-    for demo in prepared:
-        X = _peer_inputs(demo)
-        algo = (
-            rpt.KernelCPD(kernel="rbf", min_size=2)
-            if method == "kernelcpd"
-            else rpt.Dynp(model="l2", jump=jump, min_size=2)
-        )
-        out.append(np.asarray(algo.fit(X).predict(n_bkps=n_phases - 1)[:-1], dtype=np.int64))
-    return out
+    return [optimal_partition(peer_signal(d), n_phases - 1, kernel=KERNELS[method]) for d in prepared]
 
 
 def _score_suite(demos: Sequence[Any], n_phases: int, dt: float, truths: dict[str, Sequence[np.ndarray]],
