@@ -63,7 +63,7 @@ def transport_instants(
 
     Returns
     -------
-    boundaries, onsets : ndarray (N − 1,) int each, non-decreasing
+    boundaries, onsets : ndarray (N − 1,) int each, strictly increasing in 1..T − 1
     """
     P = np.asarray(positions, dtype=float)
     b = np.asarray(boundaries, dtype=np.int64)
@@ -102,7 +102,17 @@ def transport_instants(
         arrival = t50 + int(arrived[0]) if arrived.size else end
         out[k - 1], out[k] = lo + start, lo + end
         ons[k - 1], ons[k] = lo + min(onset, start), lo + max(arrival, end)
-    return np.maximum.accumulate(out), np.maximum.accumulate(ons)
+    return _strictly_increasing(out, P.shape[0]), _strictly_increasing(ons, P.shape[0])
+
+
+def _strictly_increasing(b: np.ndarray, n_samples: int) -> np.ndarray:
+    """Boundaries kept in 1..T − 1 and strictly increasing (no empty phase), moving as little as possible."""
+    out = np.asarray(b, dtype=np.int64).copy()
+    for k in range(out.size):
+        out[k] = max(out[k], out[k - 1] + 1 if k else 1)
+    for k in range(out.size - 1, -1, -1):
+        out[k] = min(out[k], out[k + 1] - 1 if k < out.size - 1 else n_samples - 1)
+    return out
 
 
 def boundary_instants(

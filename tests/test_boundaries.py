@@ -73,3 +73,15 @@ def test_boundary_instants_is_the_one_entry_point_and_keeps_order() -> None:
     np.testing.assert_array_equal(a[0], b[0])
     np.testing.assert_array_equal(a[1], b[1])
     assert transport_instants(pos, np.array([start]))[0].tolist() == [start]  # N = 2: no interior phase
+
+
+def test_outputs_never_make_an_empty_phase() -> None:
+    from core.boundaries import _strictly_increasing
+
+    assert _strictly_increasing(np.array([3, 3, 3]), 10).tolist() == [3, 4, 5]
+    assert _strictly_increasing(np.array([0, 9, 9]), 10).tolist() == [1, 8, 9]
+    s = np.linspace(0.0, 1.0, 40)
+    pos, start, end = _still_move_still(s, n_still=3)  # stationary neighbours of 3 samples only
+    for viterbi in ([1, 2], [start, end], [2, pos.shape[0] - 1]):
+        for out in transport_instants(pos, np.array(viterbi)):
+            assert np.all(np.diff(out) > 0) and out[0] >= 1 and out[-1] <= pos.shape[0] - 1
