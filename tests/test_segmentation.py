@@ -141,8 +141,10 @@ def test_learn_weights_selects_n_first_then_calibrates_then_realigns(monkeypatch
     class FakeCalibration:
         weights: np.ndarray
 
-    def calibrate_weights(inputs, n_phases, *, random_state, executor, progress):  # type: ignore[no-untyped-def]
-        calls.append({"n_phases": n_phases, "random_state": random_state, "executor": executor})
+    def calibrate_weights(inputs, n_phases, *, random_state, executor, progress, keyframe_options,  # type: ignore[no-untyped-def]
+                          hsmm_options):
+        calls.append({"n_phases": n_phases, "random_state": random_state, "executor": executor,
+                      "keyframe_options": keyframe_options, "hsmm_options": hsmm_options})
         return FakeCalibration(np.array([0.4, 0.3, 0.2, 0.1]))
 
     import core.segmentation.pipeline
@@ -151,6 +153,12 @@ def test_learn_weights_selects_n_first_then_calibrates_then_realigns(monkeypatch
     seg = segment(demos, n_phases="auto", learn_weights=True, random_state=3, n_values=(3, 4, 5))
     assert len(calls) == 1 and calls[0]["n_phases"] == seg.selection.best == seg.n_phases
     assert calls[0]["random_state"] == 3
+    # the objective scores the pipeline w* is used in: one decimation for every candidate w and the final
+    # alignment, the caller's keyframe options and initialisation rule
+    options = calls[0]["hsmm_options"]
+    assert options["decimation"] == seg.model.decimation_ and options["keyframe_init"] == "change-points"
+    assert "n_init" not in options and options["min_duration"] == seg.model.min_duration
+    assert calls[0]["keyframe_options"] == {}
     np.testing.assert_allclose(seg.weights, [0.4, 0.3, 0.2, 0.1])
     np.testing.assert_allclose(seg.alignment.weights, [0.4, 0.3, 0.2, 0.1])
     assert isinstance(seg.calibration, FakeCalibration)

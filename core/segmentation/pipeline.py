@@ -26,7 +26,7 @@ from core.segmentation.inputs import (
     SegmentationInputs,
     build_inputs,
 )
-from core.selection import DEFAULT_N_VALUES, SelectionResult, select_n_phases
+from core.selection import DEFAULT_N_VALUES, SelectionResult, common_decimation, select_n_phases
 
 __all__ = ["PhaseDuration", "Segmentation", "segment", "SELECTION_COVARIANCE", "SELECTION_CORRELATION_S"]
 
@@ -219,8 +219,21 @@ def segment(
     calibration = None
     w = w0
     if learn_weights:
+        # the objective scores the pipeline w* is used in: the caller's HSMM and keyframe options, the same
+        # initialisation rule, and one decimation for every candidate w (and for the final alignment)
+        hsmm_options.setdefault(
+            "decimation", common_decimation(inputs.lengths, n_star, int(hsmm_options.get("duration_budget", 256)))
+        )
+        objective_options = dict(hsmm_options, keyframe_init=keyframe_init)
+        objective_options.pop("n_init", None)  # the objective's own restarts (DEFAULT_OBJECTIVE_HSMM_OPTIONS)
         calibration = calibrate_weights(
-            inputs, n_star, random_state=random_state, executor=executor, progress=progress
+            inputs,
+            n_star,
+            random_state=random_state,
+            executor=executor,
+            progress=progress,
+            keyframe_options=kf_options,
+            hsmm_options=objective_options,
         )
         w = validate_weights(calibration.weights)
     if alignment is None:
