@@ -103,7 +103,8 @@ def test_keys_own_their_skills_on_every_route(env, monkeypatch, capsys, caplog):
     # neither token is in any log record or anywhere in the database file
     for token in (a["token"], b["token"]):
         assert token not in caplog.text
-        secret = token.rsplit("_", 1)[1]
+        secret = token.split("_", 2)[2]  # cad_<id>_<secret>; the secret itself may contain "_"
+        assert len(secret) >= 40
         for path in tmp.glob("keys.sqlite*"):
             assert secret.encode() not in path.read_bytes()
 
