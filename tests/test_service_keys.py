@@ -137,7 +137,7 @@ def test_signed_viewer_links_open_one_skill_until_the_key_is_revoked(env, monkey
     C = {"X-API-Key": c["token"]}
     sid = client.post("/v1/skills?wait=true", json=synthetic_skill_body("c-skill", n_demos=2), headers=C).json()["id"]
     link = client.get(f"/v1/skills/{sid}", headers=C).json()["view_url"]
-    assert "?token=" in link and c["token"] not in link and c["token"].rsplit("_", 1)[1] not in link
+    assert "?token=" in link and c["token"] not in link and c["token"].split("_", 2)[2] not in link
     page = client.get(link)  # a browser: no X-API-Key
     assert page.status_code == 200 and "cadence-data" in page.text
     token = link.split("?token=")[1]
