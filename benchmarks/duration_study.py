@@ -66,8 +66,9 @@ from benchmarks.domains.phased import (
     move_progress,
     phased_suite,
 )
+from benchmarks.evaluation import cpu_model, pooled_f1
 from core.demos import Demonstration
-from core.metrics import boundary_scores, boundary_tolerance
+from core.metrics import boundary_tolerance
 
 __all__ = [
     "ARMS",
@@ -218,17 +219,6 @@ def with_gap(suite: PhasedSuite, seed: int, seconds: tuple[float, float] = GAP_S
 
 
 # ----------------------------------------------------------------------------------------------- scoring
-
-
-def pooled_f1(detected: Sequence[np.ndarray], truth: Sequence[np.ndarray], tolerance: float) -> float:
-    """F1 with true positives, detections and references summed over demonstrations (one-to-one matching)."""
-    tp = nd = nr = 0
-    for d, t in zip(detected, truth):
-        s = boundary_scores(d, t, tolerance)
-        tp, nd, nr = tp + s.true_positives, nd + s.n_detected, nr + s.n_reference
-    p = tp / nd if nd else 1.0
-    r = tp / nr if nr else 1.0
-    return 2 * p * r / (p + r) if p + r > 0 else 0.0
 
 
 def _boundary_error(detected: Sequence[np.ndarray], truth: Sequence[np.ndarray], dt: float) -> float:
@@ -391,16 +381,6 @@ def _code_version() -> dict[str, Any]:
     return {"commit": commit.stdout.strip(), "uncommitted": [ln[3:] for ln in dirty.stdout.splitlines()]}
 
 
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def run(
     n_test_seeds: int = 2,
     entropy: int | None = None,
@@ -434,7 +414,7 @@ def run(
             sub = [r for r in rows if r["scenario"] == scenario and r["split"] == split]
             if sub:
                 summary[scenario][split] = summarise(sub)
-    return dict(cpu=_cpu(), python=platform.python_version(), code=version, test_entropy=used_entropy,
+    return dict(cpu=cpu_model(), python=platform.python_version(), code=version, test_entropy=used_entropy,
                 test_seeds=test_seeds, dev_seeds=[int(s) for s in dev_seeds], arms=ARMS, pair=list(PAIR),
                 n_bootstrap=N_BOOT, wall_s=time.perf_counter() - t_start, rows=rows, summary=summary)
 

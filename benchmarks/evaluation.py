@@ -40,6 +40,8 @@ __all__ = [
     "template_reconstructions",
     "boundary_error",
     "sanitise",
+    "pooled_f1",
+    "cpu_model",
 ]
 
 
@@ -202,3 +204,30 @@ def boundary_error(detected: Sequence[np.ndarray], truth: Sequence[np.ndarray], 
             for a, b in zip(detected, truth)
         ]
     )
+
+
+def pooled_f1(detected: Sequence[np.ndarray], truth: Sequence[np.ndarray], tolerance: float) -> float:
+    """F1 with true positives, detections and references summed over demonstrations (one-to-one matching of
+    :func:`core.metrics.boundary_scores` per demonstration)."""
+    tp = nd = nr = 0
+    for d, t in zip(detected, truth):
+        s = boundary_scores(d, t, tolerance)
+        tp, nd, nr = tp + s.true_positives, nd + s.n_detected, nr + s.n_reference
+    p = tp / nd if nd else 1.0
+    r = tp / nr if nr else 1.0
+    return 2 * p * r / (p + r) if p + r > 0 else 0.0
+
+
+def cpu_model() -> str:
+    """The CPU model name (``lscpu``'s "Model name", read from /proc/cpuinfo) that every report prints beside its
+    timings."""
+    import platform
+    from pathlib import Path
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()

@@ -1153,17 +1153,6 @@ def _figures(out: Path, uav_run: SuiteRun, curves: dict[str, list[dict]]) -> lis
 # ----------------------------------------------------------------------------------------------- table 2
 
 
-def _cpu_model() -> str:
-    """The CPU model name (``lscpu``'s "Model name", read from /proc/cpuinfo)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def _runtime_table(runs: dict[str, SuiteRun], profile: Profile) -> tuple[str, dict[str, Any]]:
     """Table 2 as markdown and as the figures behind it (written to results.json)."""
     figures: dict[str, Any] = {}
@@ -1447,7 +1436,7 @@ def run(profile: Profile, out: Path, *, seed: int = 0, data_dir: Path | None = N
     figures = _figures(out, runs["UAV-Sim"], curves)
     runtime, results["Table 2"] = _runtime_table(runs, profile)
     elapsed = time.perf_counter() - t_start
-    cpu = _cpu_model()
+    cpu = ev.cpu_model()
     results.update(cpu=cpu, wall_s=elapsed, verdicts=verdicts)
     header = [
         "# Cadence — Section 3 re-run (benchmarks.paper)",

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.evaluation import cpu_model
+
 _CHILD = r"""
 import json, resource, sys, time, warnings
 warnings.filterwarnings("ignore")
@@ -32,16 +34,6 @@ print(json.dumps(dict(segment_s=t_seg, learn_s=t_all, n_star=int(skill.n_phases)
                       n_demos=len(demos), n_samples=int(sum(len(d.positions) for d in demos) / len(demos)),
                       peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)))
 """
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown CPU"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -63,7 +55,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     load = os.getloadavg()
     print(f"median: segment(auto) {med['segment_s']:.2f} s, learn_skill(auto) {med['learn_s']:.2f} s "
           f"(goal ≤ 7.5 s; paper 75 s), peak RSS {med['peak_rss_mb']:.0f} MB (goal ≤ 300 MB); "
-          f"{_cpu()}, load average {load[0]:.1f}")
+          f"{cpu_model()}, load average {load[0]:.1f}")
     return 0
 
 

@@ -36,25 +36,15 @@ from typing import Any
 import numpy as np
 
 from benchmarks.domains.phased import DEV_SEEDS, FAMILIES, draw_test_seeds, phased_suite
+from benchmarks.evaluation import cpu_model, pooled_f1
 from core.demos import PreparedDemonstration, prepare
-from core.metrics import boundary_scores, boundary_tolerance
+from core.metrics import boundary_tolerance
 
 __all__ = ["pooled_f1", "peer_boundaries", "run", "markdown", "readme_block", "main"]
 
 BEGIN, END = "<!-- segmentation-report:begin -->", "<!-- segmentation-report:end -->"
 
 METHODS = ("cadence", "kernelcpd", "dynp")
-
-
-def pooled_f1(detected: Sequence[np.ndarray], truth: Sequence[np.ndarray], tolerance: float) -> float:
-    """F1 of all demonstrations' matches pooled (true positives, detections and references summed)."""
-    tp = nd = nr = 0
-    for d, t in zip(detected, truth):
-        s = boundary_scores(d, t, tolerance)
-        tp, nd, nr = tp + s.true_positives, nd + s.n_detected, nr + s.n_reference
-    p = tp / nd if nd else 1.0
-    r = tp / nr if nr else 1.0
-    return 2 * p * r / (p + r) if p + r > 0 else 0.0
 
 
 def peer_boundaries(method: str, prepared: Sequence[PreparedDemonstration], n_phases: int) -> list[np.ndarray]:
@@ -73,12 +63,12 @@ def _score_suite(demos: Sequence[Any], n_phases: int, dt: float, truths: dict[st
     row: dict[str, Any] = {}
     if auto:  # model order: the default criterion, the paper's J(N) and Eq (20) alone, from one sweep
         t0 = time.perf_counter()
-        sel = segment(list(demos), n_phases="auto").selection
+        sel = segment(prepared, n_phases="auto").selection
         assert sel is not None
         row.update(n_auto=sel.best_bic_eff, n_j=sel.best_j, n_bic=sel.best_bic,
                    auto_seconds=time.perf_counter() - t0)
     t0 = time.perf_counter()
-    seg = segment(list(demos), n_phases=n_phases)
+    seg = segment(prepared, n_phases=n_phases)
     detections: dict[str, tuple[Sequence[np.ndarray], Sequence[np.ndarray]]] = {
         "cadence": (seg.boundaries, seg.onsets)
     }
@@ -128,16 +118,6 @@ def _real_rows(log: Callable[[str], None]) -> list[dict[str, Any]]:
     return rows
 
 
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def run(n_test_seeds: int = 2, entropy: int | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Every figure of the report as a JSON-able dict."""
     warnings.filterwarnings("ignore", category=RuntimeWarning)
@@ -156,7 +136,7 @@ def run(n_test_seeds: int = 2, entropy: int | None = None, log: Callable[[str], 
         summary[split]["n_suites"] = len(sub)
         for key in ("n_auto", "n_j", "n_bic"):
             summary[split][f"{key}_correct"] = int(sum(r[key] == r["n_phases"] for r in sub))
-    return dict(cpu=_cpu(), python=platform.python_version(), test_entropy=used_entropy, test_seeds=test_seeds,
+    return dict(cpu=cpu_model(), python=platform.python_version(), test_entropy=used_entropy, test_seeds=test_seeds,
                 dev_seeds=list(DEV_SEEDS), rows=rows, summary=summary)
 
 
