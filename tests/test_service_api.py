@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+from _waiting import wait_trained
 from fastapi.testclient import TestClient
 
 from service.app import create_app
@@ -34,23 +35,13 @@ def client(tmp_path_factory):
         yield c
 
 
-def _wait(client, skill_id, timeout=240.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        body = client.get(f"/v1/skills/{skill_id}").json()
-        if body["status"] in ("ready", "failed"):
-            return body
-        time.sleep(0.2)
-    raise AssertionError(f"skill {skill_id} not trained within {timeout} s: {body}")
-
-
 @pytest.fixture(scope="module")
 def skill2d(client):
     r = client.post("/v1/skills", json=synthetic_skill_body("reach2d"))
     assert r.status_code == 202, r.text
     body = r.json()
     assert set(body) >= {"skill_id", "job_url", "skill_url", "status"}
-    skill = _wait(client, body["skill_id"])
+    skill = wait_trained(client, body["skill_id"])
     assert skill["status"] == "ready", skill
     return skill
 
@@ -158,7 +149,7 @@ def test_a_failing_training_job_reports_why_and_others_still_train(client):
     good = synthetic_skill_body("fine", n_demos=2, seed=3)
     bad_id = client.post("/v1/skills", json=bad).json()["skill_id"]
     good_id = client.post("/v1/skills", json=good).json()["skill_id"]
-    failed, fine = _wait(client, bad_id), _wait(client, good_id)
+    failed, fine = wait_trained(client, bad_id), wait_trained(client, good_id)
     assert failed["status"] == "failed" and "fewer than the 12 phases" in failed["reason"]
     assert fine["status"] == "ready"
     r = client.post(f"/v1/skills/{bad_id}/trajectories", json={})

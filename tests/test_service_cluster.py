@@ -12,12 +12,12 @@ claim after that.
 from __future__ import annotations
 
 import os
-import time
 
 import httpx
 import numpy as np
 import pytest
 import sqlalchemy as sa
+from _waiting import wait_until
 
 from service.server import ServerProcess, WorkerProcess
 from service.store import Store, metadata
@@ -39,16 +39,6 @@ def _bodies() -> list[dict]:
     slow["config"].update({"n_phases": "auto", "learn_weights": True})
     tiny = [synthetic_skill_body(f"tiny-{i}", n_demos=2, seed=i) for i in range(N_SKILLS - 1)]
     return [slow, *tiny]
-
-
-def _wait(predicate, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
 @pytest.fixture
@@ -94,7 +84,7 @@ def test_two_apis_two_workers_one_killed_mid_training(database, tmp_path):
             job = store.latest_job(slow_id)
             return job if job.status == "running" and job.progress.get("stage") not in ("starting", "loading") else None
 
-        slow_job = _wait(slow_running, 120, "the slow skill to train")
+        slow_job = wait_until(slow_running, 120, "the slow skill to train")
         victim = names[slow_job.lease_owner]
         survivor = next(w for w in workers if w is not victim)
         victim.kill()
@@ -107,7 +97,7 @@ def test_two_apis_two_workers_one_killed_mid_training(database, tmp_path):
             assert "failed" not in statuses, [s for s in page["items"] if s["status"] == "failed"]
             return page if page["total"] == N_SKILLS and statuses.count("ready") == N_SKILLS else None
 
-        _wait(all_ready, 240, "all skills to be ready")
+        wait_until(all_ready, 240, "all skills to be ready")
         assert clients[1].get("/v1/skills", params={"limit": 100}).json()["total"] == N_SKILLS
 
         # nothing posted was lost

@@ -8,6 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from _waiting import wait_until
 
 from core.demos import Demonstration
 from service.jobs import ProgressRecorder, _Abandoned, run_training_job, skill_summary
@@ -105,16 +106,6 @@ def test_a_job_that_is_not_this_attempts_is_skipped(store):
     assert run_training_job(store.url, "no-such-job", 1, "serial") == "skipped"
 
 
-def _wait(predicate, timeout, what):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-
-
 def _slow_body():
     """A job that trains for several seconds (CMA-ES weights, automatic N) on the synthetic load-test skill."""
     from core.demos import demonstrations_from_dict
@@ -129,7 +120,7 @@ def test_worker_trains_a_queued_job_and_records_its_attempt(store):
     worker = Worker(store, slots=1, executor_spec="serial", lease_s=5.0, heartbeat_s=0.5, name="w-test").start()
     try:
         worker.wake()
-        _wait(lambda: store.get_job(job_id).status == "done", 120, "the job to finish")
+        wait_until(lambda: store.get_job(job_id).status == "done", 120, "the job to finish")
         assert store.get_skill(skill_id).status == "ready"
         history = store.attempts(job_id)
         assert [(a.attempt, a.worker, a.outcome) for a in history] == [(1, "w-test", "done")]
@@ -146,19 +137,19 @@ def test_delete_stops_a_running_job_within_one_heartbeat(store):
     worker = Worker(store, slots=1, executor_spec="serial", lease_s=10.0, heartbeat_s=heartbeat).start()
     try:
         worker.wake()
-        pid = _wait(lambda: worker.running().get(job_id), 120, "the job to start training")
-        _wait(lambda: store.get_job(job_id).progress.get("stage") not in ("starting", "loading"), 60, "training")
+        pid = wait_until(lambda: worker.running().get(job_id), 120, "the job to start training")
+        wait_until(lambda: store.get_job(job_id).progress.get("stage") not in ("starting", "loading"), 60, "training")
         deleted_at = time.monotonic()
         assert store.delete_skill(skill_id)
-        _wait(lambda: not worker.running(), heartbeat + 5.0, "the worker to drop the job")
+        wait_until(lambda: not worker.running(), heartbeat + 5.0, "the worker to drop the job")
         stopped_after = time.monotonic() - deleted_at
-        _wait(lambda: not _pid_alive(pid), 10, "the training child to exit")
+        wait_until(lambda: not _pid_alive(pid), 10, "the training child to exit")
         assert stopped_after <= heartbeat + 1.0, stopped_after  # one heartbeat, plus the terminate itself
         assert store.count_rows("jobs") == 0 and store.count_rows("job_attempts") == 0
         # the slot has a new child and goes on with the next job
         next_skill, next_job = store.create_skill("next", {"n_phases": 2, "learn_weights": False}, _demos())
         worker.wake()
-        _wait(lambda: store.get_job(next_job).status == "done", 120, "the next job")
+        wait_until(lambda: store.get_job(next_job).status == "done", 120, "the next job")
     finally:
         worker.stop()
 
@@ -181,7 +172,7 @@ def test_a_stopped_worker_releases_its_job_and_another_finishes_it(store):
     first = Worker(store, slots=1, executor_spec="serial", lease_s=30.0, heartbeat_s=0.5, name="first").start()
     try:
         first.wake()
-        _wait(lambda: first.running().get(job_id), 120, "the first worker to train")
+        wait_until(lambda: first.running().get(job_id), 120, "the first worker to train")
     finally:
         first.stop(release=True)
     job = store.get_job(job_id)
@@ -189,7 +180,7 @@ def test_a_stopped_worker_releases_its_job_and_another_finishes_it(store):
     second = Worker(store, slots=1, executor_spec="serial", lease_s=30.0, heartbeat_s=0.5, name="second").start()
     try:
         second.wake()
-        _wait(lambda: store.get_job(job_id).status == "done", 180, "the second worker to finish")
+        wait_until(lambda: store.get_job(job_id).status == "done", 180, "the second worker to finish")
     finally:
         second.stop()
     assert [(a.worker, a.outcome) for a in store.attempts(job_id)] == [("first", "released"), ("second", "done")]
@@ -206,11 +197,13 @@ def test_cadence_worker_process_trains_and_releases_its_job_on_sigterm(store, tm
     slow_skill, slow_job = store.create_skill("slow", config, demos)
     proc = WorkerProcess(store.url, env=env, log_path=tmp_path / "worker.log").start()
     try:
-        _wait(lambda: store.get_job(quick_job).status == "done", 120, "the quick job")
-        running = _wait(lambda: store.get_job(slow_job).status == "running" and store.get_job(slow_job), 60, "slow")
+        wait_until(lambda: store.get_job(quick_job).status == "done", 120, "the quick job")
+        running = wait_until(
+            lambda: store.get_job(slow_job).status == "running" and store.get_job(slow_job), 60, "slow"
+        )
         assert running.lease_owner == proc.name and store.attempts(quick_job)[0].worker == proc.name
         first_expiry = running.lease_expires_at
-        _wait(lambda: store.get_job(slow_job).lease_expires_at > first_expiry, 10, "a heartbeat")
+        wait_until(lambda: store.get_job(slow_job).lease_expires_at > first_expiry, 10, "a heartbeat")
     finally:
         code = proc.stop()
     assert code == 0
@@ -230,9 +223,9 @@ def test_a_training_child_that_dies_fails_only_its_job_and_the_slot_recovers(sto
     worker = Worker(store, slots=1, executor_spec="serial", lease_s=10.0, heartbeat_s=0.5).start()
     try:
         worker.wake()
-        pid = _wait(lambda: worker.running().get(victim_job), 120, "the victim to train")
+        pid = wait_until(lambda: worker.running().get(victim_job), 120, "the victim to train")
         os.kill(pid, signal.SIGKILL)  # an out-of-memory kill, say
-        _wait(lambda: store.get_job(next_job).status in ("done", "failed"), 180, "the next job")
+        wait_until(lambda: store.get_job(next_job).status in ("done", "failed"), 180, "the next job")
         victim = store.get_skill(victim_skill)
         assert victim.status == "failed" and "worker process died" in victim.status_reason
         assert store.get_job(next_job).attempt == 1  # it ran once, in the new child

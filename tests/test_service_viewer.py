@@ -16,6 +16,7 @@ import time
 import httpx
 import numpy as np
 import pytest
+from _waiting import wait_trained
 
 from service.server import ServerProcess
 from service.viewer.data import thin, view_data
@@ -161,14 +162,9 @@ def served(tmp_path_factory):
 
 
 def _ready(client, skill_id, timeout=240.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        skill = client.get(f"/v1/skills/{skill_id}").json()
-        if skill["status"] in ("ready", "failed"):
-            assert skill["status"] == "ready", skill
-            return skill
-        time.sleep(0.2)
-    raise AssertionError(f"skill {skill_id} not ready after {timeout} s")
+    skill = wait_trained(client, skill_id, timeout)
+    assert skill["status"] == "ready", skill
+    return skill
 
 
 def _open(browser, url):
