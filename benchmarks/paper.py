@@ -1275,9 +1275,10 @@ signal-level ones).  **CR** = 2σ coverage of each demonstration by per-phase Pr
 - **Tests**: per suite, the full method vs every baseline on AE, SOD and F1@δ over demonstrations (paired),
 Shapiro–Wilk + Levene → paired t or Wilcoxon, Holm–Bonferroni over the whole family of the suite, Cohen's d with the
 pooled SD; BCa 95 % CIs with {bootstrap} resamples.
-- **w\\*** is learned once per suite by `core.calibration.calibrate_weights` with {calibration} (a reduced CMA-ES
-budget so the run fits its time limit) and reused by the ablations that keep w\\*.  Table 6 is computed in-sample on
-the whole suite (each variant fitted on all demonstrations), not under LOSO as in the paper — a budget decision.
+- **w\\*** is learned once per suite by `core.segmentation.calibration.calibrate_weights` with {calibration}
+(a reduced CMA-ES budget so the run fits its time limit) and reused by the ablations that keep w\\*.  Table 6 is
+computed in-sample on the whole suite (each variant fitted on all demonstrations), not under LOSO as in the paper — a
+budget decision.
 - HMM = `core.hsmm.HSMM(duration="geometric")`, left-to-right; HSMM = the default gamma durations.  HSMM options of
 this profile: {hsmm}.  Observations o_t of every pipeline method: the library default {observation}
 (`core.segmentation`), the least-squares keyframe initialisation.

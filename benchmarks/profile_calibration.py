@@ -7,7 +7,7 @@ objective call and its stages, and runs a short calibration:
 
 - ``stages``: saliency fusion, keyframes, HSMM fit (the objective's options), Viterbi, resampling + SOD — medians
   over ``repeats`` calls at different weights;
-- ``per_call``: median wall time of a whole J(w) evaluation (:func:`core.calibration.sod_objective`);
+- ``per_call``: median wall time of a whole J(w) evaluation (:func:`core.segmentation.calibration.sod_objective`);
 - ``calibration``: ``calibrate_weights`` with the default budget (25 calls) — calls, time per call, wall time.
 
 Usage::
@@ -112,8 +112,8 @@ def profile_calibration(quick: bool = False, *, repeats: int | None = None, exec
     calibrate : bool
         Also run ``calibrate_weights`` with its default budget.
     """
-    from core.calibration import DEFAULT_OBJECTIVE_HSMM_OPTIONS, calibrate_weights, sod_objective, softmax
     from core.segmentation import build_inputs
+    from core.segmentation.calibration import DEFAULT_OBJECTIVE_HSMM_OPTIONS, calibrate_weights, sod_objective, softmax
 
     size = QUICK if quick else FULL
     reps = repeats if repeats is not None else (3 if quick else 5)

@@ -18,8 +18,9 @@ ablation: HMM in place of HSMM            w*              yes          yes      
 
 "HMM" is the explicit-duration model with the geometric duration family, ``core.hsmm.HSMM(duration="geometric")``:
 with left-to-right topology and a geometric dwell law it is exactly a left-to-right HMM whose self-transition
-probability is the geometric parameter.  w* is learned once per suite by :func:`core.calibration.calibrate_weights`
-at the given N and reused by the ablations that keep it (so an ablation changes one switch only).
+probability is the geometric parameter.  w* is learned once per suite by
+:func:`core.segmentation.calibration.calibrate_weights` at the given N and reused by the ablations that keep it
+(so an ablation changes one switch only).
 """
 
 from __future__ import annotations
@@ -120,11 +121,11 @@ def hmm_baseline(
 def learn_weights(
     inputs: SegmentationInputs, n_phases: int, *, random_state: int = 0, executor: Any = None, **options: Any
 ) -> tuple[np.ndarray, Any]:
-    """w* by :func:`core.calibration.calibrate_weights` (label-free, SOD on the simplex, CMA-ES).
+    """w* by :func:`core.segmentation.calibration.calibrate_weights` (label-free, SOD on the simplex, CMA-ES).
 
     ``options`` go to the calibrator (e.g. ``max_evaluations``).  Returns (w*, the calibration result).
     """
-    from core.calibration import calibrate_weights
+    from core.segmentation.calibration import calibrate_weights
 
     cal = calibrate_weights(
         inputs, int(n_phases), random_state=random_state, executor=executor, progress=None, **options

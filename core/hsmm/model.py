@@ -14,7 +14,7 @@ sufficient statistics, and applies the M-step (Eq 17).  The log-likelihood is re
 ``tol`` or after ``max_iter`` E-steps; the parameters kept are those whose likelihood was last evaluated.
 ``max_iter=0`` (with ``n_init=1``) only initialises: the parameters are those estimated from the initial
 segmentation, no E-step runs and ``log_likelihood_`` is NaN — what a caller that only decodes needs (the weight
-calibration's objective, :mod:`core.calibration`).
+calibration's objective, :mod:`core.segmentation.calibration`).
 
 Initialisation.  From an initial segmentation of each demonstration into N consecutive pieces —
 ``init_boundaries`` (the caller builds them from keyframes, see

@@ -11,7 +11,7 @@ The package is split so that the weight calibration of Sec 2.2.4 can re-run only
    (:func:`core.keyframes.extract_keyframes`), initial boundaries from the keyframes, joint-EM HSMM (Eq 12–17)
    and Viterbi boundaries per demonstration.
 3. :func:`segment`: the whole chain, with model selection over N (:mod:`core.selection`) and optional weight
-   learning (:func:`core.calibration.calibrate_weights`).
+   learning (:func:`core.segmentation.calibration.calibrate_weights`).
 
 Observations o_t (Sec 2.3.1: "kinematic descriptors … and any available modalities (pose, …)"; our choice,
 configurable with ``observation=``). Available parts: ``"positions"`` (smoothed P̃, d columns), ``"motion"``

@@ -1,5 +1,6 @@
 """segment(): demonstrations → phases — inputs, model order (:mod:`core.selection`), optional weight calibration
-(:mod:`core.calibration`), the alignment at N*, and the documented boundary instants (:mod:`core.boundaries`).
+(:mod:`core.segmentation.calibration`), the alignment at N*, and the documented boundary instants
+(:mod:`core.boundaries`).
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ class Segmentation:
     model : HSMM
     inputs : SegmentationInputs
     alignment : Alignment
-    calibration : object or None              what :func:`core.calibration.calibrate_weights` returned
+    calibration : object or None              what :func:`core.segmentation.calibration.calibrate_weights` returned
     """
 
     n_phases: int
@@ -130,8 +131,8 @@ def segment(
     weights : array_like (4,), optional
         Saliency weights w; equal weights when None (ignored when ``learn_weights``).
     learn_weights : bool
-        Calibrate w by :func:`core.calibration.calibrate_weights` (with "auto": select N with equal weights,
-        learn w at N*, realign).
+        Calibrate w by :func:`core.segmentation.calibration.calibrate_weights` (with "auto": select N with equal
+        weights, learn w at N*, realign).
     random_state : int or None
         Seed of the HSMM restarts and of the calibration.
     executor : object with ``map(fn, items) -> list``, optional
