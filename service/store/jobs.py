@@ -160,11 +160,7 @@ class JobsMixin(StoreBase):
                     if closed
                     else None
                 )
-                conn.execute(
-                    sa.update(skills_table)
-                    .where(skills_table.c.id == row.skill_id)
-                    .values(status="training", status_reason=reason, updated_at=time.time())
-                )
+                self._set_skill(conn, row.skill_id, status="training", status_reason=reason)
             return Claim(row.id, int(row.attempt), row.skill_id, bool(closed))
         return None
 
@@ -217,16 +213,15 @@ class JobsMixin(StoreBase):
             if row is None:
                 return False
             self._close_attempt(conn, job_id, attempt, "released", now)
-            conn.execute(
-                sa.update(skills_table)
-                .where(skills_table.c.id == row.skill_id)
-                .values(
-                    status="queued",
-                    status_reason=f"training was interrupted when {worker} stopped, and has been re-queued",
-                    updated_at=time.time(),
-                )
-            )
+            reason = f"training was interrupted when {worker} stopped, and has been re-queued"
+            self._set_skill(conn, row.skill_id, status="queued", status_reason=reason)
         return True
+
+    @staticmethod
+    def _set_skill(conn: Any, skill_id: str, **values: Any) -> None:
+        """Update the skill's row (status, reason, result) inside the job's transaction, stamping ``updated_at``."""
+        update = sa.update(skills_table).where(skills_table.c.id == skill_id)
+        conn.execute(update.values(**values, updated_at=time.time()))
 
     @staticmethod
     def _close_attempt(conn: Any, job_id: str, attempt: int, outcome: str, now: Any) -> None:
@@ -273,16 +268,9 @@ class JobsMixin(StoreBase):
             if row is None:
                 return False
             self._close_attempt(conn, job_id, attempt, "done", now)
-            conn.execute(
-                sa.update(skills_table)
-                .where(skills_table.c.id == row.skill_id)
-                .values(
-                    status="ready",
-                    status_reason=None,
-                    skill_json=skill_json,
-                    summary=json.dumps(dict(summary)),
-                    updated_at=time.time(),
-                )
+            self._set_skill(
+                conn, row.skill_id, status="ready", status_reason=None, skill_json=skill_json,
+                summary=json.dumps(dict(summary)),
             )
         return True
 
@@ -310,9 +298,5 @@ class JobsMixin(StoreBase):
                 )
             )
             self._close_attempt(conn, job_id, attempt, "failed", now)
-            conn.execute(
-                sa.update(skills_table)
-                .where(skills_table.c.id == row.skill_id)
-                .values(status="failed", status_reason=error, updated_at=time.time())
-            )
+            self._set_skill(conn, row.skill_id, status="failed", status_reason=error)
         return True
