@@ -243,3 +243,6 @@ def terminate_pool(pool: ProcessPoolExecutor) -> None:
             proc.terminate()
     for proc in processes:
         proc.join(timeout=5)
+        if proc.is_alive():  # SIGTERM not honoured within 5 s (seen once on a loaded machine): SIGKILL
+            proc.kill()
+            proc.join(timeout=5)
