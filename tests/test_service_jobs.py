@@ -11,7 +11,7 @@ import pytest
 from _waiting import wait_until
 
 from core.demos import Demonstration
-from service.jobs import ProgressRecorder, _Abandoned, run_training_job, skill_summary
+from service.jobs import ProgressRecorder, _Abandoned, ping_worker, run_training_job, skill_summary
 from service.store import Store
 from service.worker import Worker
 
@@ -143,10 +143,16 @@ def test_delete_stops_a_running_job_within_one_heartbeat(store):
         assert store.delete_skill(skill_id)
         wait_until(lambda: not worker.running(), heartbeat + 5.0, "the worker to drop the job")
         stopped_after = time.monotonic() - deleted_at
-        wait_until(lambda: not _pid_alive(pid), 10, "the training child to exit")
         assert stopped_after <= heartbeat + 1.0, stopped_after  # one heartbeat, plus the terminate itself
+        # Two correct ways to stop: the worker's heartbeat finds the lease gone and terminates the child, or the
+        # child's own (throttled, 0.25 s) progress write is refused first and it returns "abandoned", staying on
+        # as the slot's idle child.  Either way nothing trains on: no orphan, and a live child answers at once.
+        if _pid_alive(pid):
+            slot = worker._slots[0]
+            assert slot.pid() == pid, "the old training child outlived its slot"
+            assert slot.pool.submit(ping_worker).result(timeout=5) == pid  # idle, not still training
         assert store.count_rows("jobs") == 0 and store.count_rows("job_attempts") == 0
-        # the slot has a new child and goes on with the next job
+        # the slot (new child or the same idle one) goes on with the next job
         next_skill, next_job = store.create_skill("next", {"n_phases": 2, "learn_weights": False}, _demos())
         worker.wake()
         wait_until(lambda: store.get_job(next_job).status == "done", 120, "the next job")
