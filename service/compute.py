@@ -48,6 +48,8 @@ __all__ = [
     "simulate_task",
     "raise_task_error",
     "build_plan_request",
+    "semantic_coordinates",
+    "orientation_along",
     "envelope_for",
     "score_for",
 ]
@@ -154,14 +156,95 @@ def dumps_strict(data: Any) -> str:
         return json.dumps(to_jsonable(data), allow_nan=False, separators=(",", ":"))
 
 
+def semantic_coordinates(
+    skill: Any, t: np.ndarray, phase: np.ndarray, duration_scale: float = 1.0, dt: float | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(phase, s, durations)`` of the samples of a planned trajectory ``(t, phase)`` on the skill's timeline.
+
+    When the plan kept the reference's time grid (``core.alignment.time_grid`` of the scaled mean durations at
+    ``dt``: no retiming), these are that grid's coordinates exactly, so what is generated on them equals
+    ``Skill.generate(duration_scale=, dt=)``.  A retimed plan is mapped back piecewise linearly: each phase's first
+    sample in the plan is pinned to where the phase starts on the reference timeline, the plan's end to its end;
+    ``durations`` are the phases' lengths in the plan's time, so rates derived with them are per plan second.
+    """
+    from core.alignment import time_grid
+
+    t = np.asarray(t, dtype=float).reshape(-1)
+    phase = np.asarray(phase, dtype=np.int64).reshape(-1)
+    ref_durations = np.asarray(skill.phase_durations, dtype=float) * float(duration_scale)
+    step = float(skill.dt) if dt is None else float(dt)
+    grid_t, grid_phase, grid_s = time_grid(ref_durations, step)
+    if (
+        grid_t.shape == t.shape
+        and np.array_equal(grid_phase, phase)
+        and np.allclose(grid_t, t, rtol=0.0, atol=1e-9 * max(1.0, float(grid_t[-1])))
+    ):
+        return grid_phase, grid_s, ref_durations
+    if t.size < 2 or np.any(np.diff(t) <= 0):
+        raise ConfigurationError("the planned trajectory's times are not strictly increasing")
+    offsets = np.concatenate([[0.0], np.cumsum(ref_durations)])
+    plan_knots, ref_knots = [], []
+    for k in range(ref_durations.size):
+        first = np.flatnonzero(phase == k)
+        if first.size and (not plan_knots or t[first[0]] > plan_knots[-1]):
+            plan_knots.append(float(t[first[0]]))
+            ref_knots.append(float(offsets[k]))
+    if not plan_knots or plan_knots[0] > t[0]:
+        plan_knots.insert(0, float(t[0]))
+        ref_knots.insert(0, 0.0)
+    plan_knots.append(float(t[-1]))
+    ref_knots.append(float(offsets[-1]))
+    if plan_knots[-1] <= plan_knots[-2]:  # the last phase starts at the last sample: pin the end instead
+        plan_knots.pop(-2)
+        ref_knots.pop(-2)
+    tau = np.interp(t, plan_knots, ref_knots)
+    k_of = np.clip(np.searchsorted(offsets, tau + 1e-12 * offsets[-1], side="right") - 1, 0, ref_durations.size - 1)
+    s = np.clip((tau - offsets[k_of]) / ref_durations[k_of], 0.0, 1.0)
+    durations = np.diff(np.interp(offsets, ref_knots, plan_knots))
+    return k_of.astype(np.int64), s, np.maximum(durations, 1e-9)
+
+
+def orientation_along(skill: Any, data: Mapping[str, Any], request: Mapping[str, Any]) -> dict[str, Any]:
+    """The skill's orientation along a planned trajectory (``data``: its ``to_dict()``), conditioned on the
+    request's ``goal_orientation``: ``orientations`` (T, 4) x y z w, ``angular_velocity`` (T, 3) rad/s in the world
+    frame and ``angular_std_deg`` (T, 3) about the body axes — the fields and meaning of ``Skill.generate``'s
+    ``GeneratedTrajectory``.  Empty for a skill without orientation.
+
+    The orientation model is ``Skill.orientation`` (``core.primitives.orientation.PhaseOrientationModel``) on the
+    plan's semantic coordinates (:func:`semantic_coordinates`); the planner itself works on positions.
+    """
+    model = getattr(skill, "orientation", None)
+    if model is None:
+        return {}
+    phase, s, durations = semantic_coordinates(
+        skill,
+        np.asarray(data["t"], float),
+        np.asarray(data["phase"]),
+        float(request.get("duration_scale", 1.0)),
+        request.get("dt"),
+    )
+    goal = request.get("goal_orientation")
+    rollout = model.generate(phase, s, durations, goal=None if goal is None else np.asarray(goal, dtype=float))
+    cov = np.asarray(rollout.covariance, dtype=float)
+    std_deg = np.degrees(np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None)))
+    return {
+        "orientations": np.asarray(rollout.quaternions, dtype=float).tolist(),
+        "angular_velocity": np.asarray(rollout.angular_velocity, dtype=float).tolist(),
+        "angular_std_deg": std_deg.tolist(),
+    }
+
+
 def _plan(ref: Mapping[str, Any], request: Mapping[str, Any], default_robot: str | None) -> dict[str, Any]:
     from planning import plan
 
     skill = _load_skill(ref)
     trajectory = plan(skill, build_plan_request(request, default_robot))
+    data = trajectory.to_dict()
+    if "orientations" not in data and trajectory.feasible:  # the planner does not carry orientations itself
+        data.update(orientation_along(skill, data, request))
     # The JSON text is made here, once: the server stores it and answers with it without re-encoding.
     return {
-        "json": dumps_strict(trajectory.to_dict()),
+        "json": dumps_strict(data),
         "feasible": bool(trajectory.feasible),
         "reasons": [str(r) for r in trajectory.reasons],
     }

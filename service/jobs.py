@@ -133,6 +133,7 @@ def skill_summary(skill: Any, demonstrations: Sequence[Any], selection: Any = No
     return {
         "n_phases": int(skill.n_phases),
         "n_dims": int(skill.n_dims),
+        "has_orientation": bool(getattr(skill, "orientation", None) is not None),
         "dt": dt,
         "primitive": str(getattr(skill, "primitive", "")),
         "durations": durations,

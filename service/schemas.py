@@ -8,10 +8,12 @@ caps on what one request may ask for; bodies are also capped in bytes (``CADENCE
 
 from __future__ import annotations
 
+import math
 import statistics
+from collections.abc import Sequence
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 MAX_DEMONSTRATIONS = 50
 MAX_SAMPLES = 20_000
@@ -31,6 +33,11 @@ NonNegativeFinite = Annotated[float, Field(allow_inf_nan=False, ge=0)]
 Vector = Annotated[list[Finite], Field(min_length=1, max_length=MAX_DIMS)]
 Row = Annotated[list[Finite | None], Field(min_length=1, max_length=MAX_DIMS)]
 ChannelRow = Annotated[list[Finite | None], Field(min_length=1, max_length=MAX_CHANNEL_WIDTH)]
+QuaternionRow = Annotated[list[Finite | None], Field(min_length=4, max_length=4)]
+Quaternion = Annotated[
+    list[Finite], Field(min_length=4, max_length=4, description="a rotation as a quaternion [x, y, z, w]")
+]
+MIN_QUATERNION_NORM = 1e-9  # the smallest norm accepted as a rotation (core.rotations.MIN_NORM)
 Robot = Literal["uav", "car", "panda", "none"]
 Identifier = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_-]+$")]
 
@@ -58,6 +65,32 @@ class ErrorPublic(BaseModel):
 # ================================================================================================= skills
 
 
+def _quaternion_norm(row: Sequence[float]) -> float:
+    return math.sqrt(sum(v * v for v in row))
+
+
+def check_quaternion_rows(rows: Sequence[Sequence[float | None]], n: int) -> None:
+    """One quaternion per position row; each either four nulls (a gap) or four numbers of non-zero norm."""
+    if len(rows) != n:
+        raise ValueError(f"{len(rows)} orientations for {n} position rows; give one quaternion [x, y, z, w] per row")
+    for i, row in enumerate(rows):
+        missing = sum(v is None for v in row)
+        if missing == 4:
+            continue
+        if missing:
+            raise ValueError(f"orientations[{i}] is partly null; a missing sample is a row of four nulls")
+        norm = _quaternion_norm(row)  # type: ignore[arg-type]
+        if norm < MIN_QUATERNION_NORM:
+            raise ValueError(f"orientations[{i}] = {list(row)} has norm {norm:.3g}, which is not a rotation")
+
+
+def check_quaternion(q: Sequence[float], what: str) -> None:
+    """A quaternion of non-zero norm."""
+    norm = _quaternion_norm(q)
+    if norm < MIN_QUATERNION_NORM:
+        raise ValueError(f"{what} = {list(q)} has norm {norm:.3g}, which is not a rotation; give [x, y, z, w]")
+
+
 class DemonstrationCreate(_Strict):
     positions: Annotated[list[Row], Field(min_length=2, max_length=MAX_SAMPLES)] = Field(
         description="(T, d) positions, time-major; null marks a missing sample"
@@ -70,7 +103,20 @@ class DemonstrationCreate(_Strict):
         Annotated[dict[str, Annotated[list[ChannelRow], Field(max_length=MAX_SAMPLES)]], Field(max_length=MAX_CHANNELS)]
         | None
     ) = Field(default=None, description="extra named channels, (T, k) each, same sampling as positions")
+    orientations: Annotated[list[QuaternionRow], Field(min_length=2, max_length=MAX_SAMPLES)] | None = Field(
+        default=None,
+        description="(T, 4) tool orientations as quaternions [x, y, z, w], one per position row (any norm but 0: "
+        "they are normalised; q and -q are the same rotation); a row of four nulls marks a missing sample",
+    )
     name: Annotated[str, Field(max_length=100)] | None = None
+
+    @field_validator("orientations")
+    @classmethod
+    def _rotations(cls, rows: list[list[float | None]] | None, info: ValidationInfo) -> list[list[float | None]] | None:
+        positions = info.data.get("positions")
+        if rows is not None and positions is not None:
+            check_quaternion_rows(rows, len(positions))
+        return rows
 
     @model_validator(mode="after")
     def _consistent(self) -> DemonstrationCreate:
@@ -179,6 +225,12 @@ class SkillCreate(_Strict):
         if len(dims) > 1:
             detail = ", ".join(f"[{i}]: d={len(d.positions[0])}" for i, d in enumerate(self.demonstrations))
             raise ValueError(f"demonstrations must all have the same dimension ({detail})")
+        with_q = [d.orientations is not None for d in self.demonstrations]
+        if any(with_q) and not all(with_q):
+            missing = ", ".join(f"[{i}]" for i, has in enumerate(with_q) if not has)
+            raise ValueError(
+                f"either every demonstration carries orientations or none does; missing in demonstrations {missing}"
+            )
         for i, demo in enumerate(self.demonstrations):
             if demo.dt is None and demo.timestamps is None and self.dt is None:
                 raise ValueError(
@@ -270,6 +322,11 @@ class SkillPublic(BaseModel):
     config: SkillConfig
     n_demonstrations: int
     n_dims: int
+    has_orientation: bool | None = Field(
+        default=None,
+        description="learned with orientations (trajectories then carry them, goal_orientation is accepted); "
+        "known once the skill is ready",
+    )
     job_id: str | None = None
     progress: ProgressPublic | None = None
     n_phases: int | None = None
@@ -374,6 +431,11 @@ class ViaPointIn(_Strict):
 class TrajectoryRequest(_Strict):
     start: Vector | None = None
     goal: Vector | None = None
+    goal_orientation: Quaternion | None = Field(
+        default=None,
+        description="orientation at the end, a quaternion [x, y, z, w] (normalised; q and -q are the same "
+        "rotation); needs a skill learned from demonstrations with orientations",
+    )
     via_points: Annotated[list[ViaPointIn], Field(max_length=MAX_VIA_POINTS)] = Field(default_factory=list)
     duration_scale: Annotated[float, Field(ge=0.1, le=10.0, allow_inf_nan=False)] = 1.0
     limits: LimitsIn | None = None
@@ -405,6 +467,13 @@ class TrajectoryRequest(_Strict):
             ]
         },
     )
+
+    @field_validator("goal_orientation")
+    @classmethod
+    def _rotation(cls, q: list[float] | None) -> list[float] | None:
+        if q is not None:
+            check_quaternion(q, "goal_orientation")
+        return q
 
     def dims_used(self) -> dict[str, int]:
         """Field name → dimension it was given with (for checking against the skill's d)."""
@@ -443,6 +512,15 @@ class TrajectoryPublic(BaseModel):
     phase: list[int]
     joints: list[list[float | None]] | None = None
     joint_velocities: list[list[float | None]] | None = None
+    orientations: list[list[float]] | None = Field(
+        default=None, description="(T, 4) tool orientation per sample, quaternions [x, y, z, w] (skills with one)"
+    )
+    angular_velocity: list[list[float]] | None = Field(
+        default=None, description="(T, 3) world-frame angular velocity per sample, rad/s (skills with orientation)"
+    )
+    angular_std_deg: list[list[float]] | None = Field(
+        default=None, description="(T, 3) learned standard deviation about each body axis, degrees"
+    )
     risk: dict[str, Any] | None = None
     feasible: bool
     reasons: list[str]

@@ -53,6 +53,7 @@ def skill_public(record: SkillRecord, job: JobRecord | None, view_url: str | Non
         config=SkillConfig(**record.config),
         n_demonstrations=record.n_demonstrations,
         n_dims=record.n_dims,
+        has_orientation=summary.get("has_orientation"),
         job_id=job.id if job is not None else None,
         progress=ProgressPublic(**{"stage": "queued", **job.progress}) if job is not None else None,
         n_phases=summary.get("n_phases"),

@@ -1,8 +1,9 @@
 """The array format of stored demonstrations: NumPy ``.npy`` bytes, channels as one ``.npz``; never pickle.
 
 ``positions`` (T, d) float64 with NaN for missing samples, ``timestamps`` (T,) float64 or NULL when the demonstration
-has a fixed ``dt``: ``.npy`` format version 1.0 written by ``numpy.save(..., allow_pickle=False)`` and read back with
-``numpy.load(..., allow_pickle=False)``.  Extra channels are one ``.npz`` archive (a zip of ``.npy`` members, one per
+has a fixed ``dt``, ``orientations`` (T, 4) float64 quaternions x y z w (NaN rows for gaps) or NULL: ``.npy`` format
+version 1.0 written by ``numpy.save(..., allow_pickle=False)`` and read back with ``numpy.load(...,
+allow_pickle=False)``.  Extra channels are one ``.npz`` archive (a zip of ``.npy`` members, one per
 channel name, each (T, k) float64).
 """
 

@@ -16,7 +16,7 @@ from typing import Any
 import sqlalchemy as sa
 from sqlalchemy.engine import Connection, Engine
 
-from service.store.schema import SCHEMA_VERSION, meta_table, metadata
+from service.store.schema import MIGRATIONS, SCHEMA_VERSION, meta_table, metadata
 
 __all__ = ["StoreError", "SchemaVersionError", "UnknownSkillError", "StoreBase", "new_id"]
 
@@ -111,6 +111,9 @@ class StoreBase:
                     return
                 except sa.exc.IntegrityError:  # another process recorded it at the same moment
                     row = self._version_row()
+            if row is not None and row.value != str(SCHEMA_VERSION) and row.value.isdigit():
+                self._migrate(int(row.value))
+                row = self._version_row()
             if row is not None and row.value != str(SCHEMA_VERSION):
                 raise SchemaVersionError(
                     f"the database has schema version {row.value} but this Cadence uses version "
@@ -118,6 +121,36 @@ class StoreBase:
                 )
         except sa.exc.OperationalError as exc:
             raise StoreError(f"cannot open the database: {exc.orig}") from None
+
+    def _migrate(self, found: int) -> None:
+        """Bring a database of an older, migratable version up to :data:`SCHEMA_VERSION`, one version per
+        transaction (PostgreSQL: under the creation lock; each step re-reads the version, so two processes
+        starting at once apply it once).  Versions without a migration are left alone (and then refused)."""
+        version = found
+        while version < SCHEMA_VERSION and version in MIGRATIONS:
+            try:
+                self._migrate_step(version)
+            except sa.exc.DBAPIError:
+                row = self._version_row()  # another process applied this step at the same moment (SQLite)
+                if row is None or row.value == str(version):
+                    raise
+            version += 1
+
+    def _migrate_step(self, version: int) -> None:
+        with self.engine.begin() as conn:
+            if self.dialect == "postgresql":
+                conn.execute(sa.text("SELECT pg_advisory_xact_lock(7243251517)"))
+            current = conn.execute(
+                sa.select(meta_table.c.value).where(meta_table.c.key == "schema_version")
+            ).scalar_one()
+            if current != str(version):
+                return
+            blob = "BYTEA" if self.dialect == "postgresql" else "BLOB"
+            for statement in MIGRATIONS[version]:
+                conn.execute(sa.text(statement.format(blob=blob)))
+            conn.execute(
+                sa.update(meta_table).where(meta_table.c.key == "schema_version").values(value=str(version + 1))
+            )
 
     def view_link_secret(self) -> bytes:
         """The random secret viewer links are signed with (:mod:`service.api.viewlinks`), made once per database."""

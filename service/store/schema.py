@@ -2,7 +2,7 @@
 
 Tables
 ------
-``cadence_meta``      key/value: ``schema_version``, checked at start-up.
+``cadence_meta``      key/value: ``schema_version``, checked at start-up (see *Versions* below).
 ``skills``            one row per skill: owner (the API key that created it), name, status (queued | training | ready |
                       failed), the failure reason, the training configuration (JSON), the learned skill
                       (``Skill.to_json()`` text) and its summary.
@@ -17,6 +17,14 @@ Tables
 ``simulations``       every simulation run: the request and the SimulationReport (both JSON).
 ``api_keys``          API keys per team: public id, name, SHA-256 of the secret (never the secret), created/revoked.
 ``idempotency_keys``  ``Idempotency-Key`` of ``POST /v1/skills`` per owner → the skill it created and the body's hash.
+
+Versions
+--------
+1. the single-process service (no owners, no leases): refused at start-up with a message, never misread.
+2. owners, job leases and attempts, API keys, idempotency keys.
+3. ``demonstrations.orientations`` (``.npy`` bytes of the (T, 4) quaternions, NULL without them).  A version-2
+   database is upgraded in place at start-up (:data:`MIGRATIONS`: one added nullable column, so version-2 rows read
+   as demonstrations without orientations); a version-2 process refuses the upgraded database.
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ import sqlalchemy as sa
 
 __all__ = [
     "SCHEMA_VERSION",
+    "MIGRATIONS",
     "SKILL_STATUSES",
     "JOB_STATUSES",
     "metadata",
@@ -39,7 +48,12 @@ __all__ = [
     "idempotency_table",
 ]
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
+
+# from-version → the statements that bring a database of that version to the next one (additive only)
+MIGRATIONS: dict[int, tuple[str, ...]] = {
+    2: ("ALTER TABLE demonstrations ADD COLUMN orientations {blob}",),
+}
 
 SKILL_STATUSES = ("queued", "training", "ready", "failed")
 JOB_STATUSES = ("queued", "running", "done", "failed")
@@ -84,6 +98,7 @@ demonstrations_table = sa.Table(
     sa.Column("positions", sa.LargeBinary, nullable=False),
     sa.Column("timestamps", sa.LargeBinary, nullable=True),
     sa.Column("channels", sa.LargeBinary, nullable=True),
+    sa.Column("orientations", sa.LargeBinary, nullable=True),
     sa.UniqueConstraint("skill_id", "idx", name="uq_demonstration_index"),
 )
 

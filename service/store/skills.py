@@ -160,6 +160,7 @@ class SkillsMixin(StoreBase):
                 "positions": encode_array(demo.positions),
                 "timestamps": None if demo.timestamps is None else encode_array(demo.timestamps),
                 "channels": encode_channels(demo.channels),
+                "orientations": None if demo.orientations is None else encode_array(demo.orientations),
             }
             for i, demo in enumerate(demonstrations)
         ]
@@ -256,7 +257,9 @@ class SkillsMixin(StoreBase):
         return result.rowcount > 0
 
     def load_demonstrations(self, skill_id: str) -> list[Demonstration]:
-        """The skill's demonstrations exactly as they were posted."""
+        """The skill's demonstrations exactly as they were posted (orientations as the normalised quaternions the
+        posted ``Demonstration`` held: ``Demonstration`` keeps unit rows bit for bit, so the arrays come back
+        byte-identical)."""
         with self.engine.connect() as conn:
             rows = conn.execute(
                 sa.select(demonstrations_table)
@@ -274,6 +277,7 @@ class SkillsMixin(StoreBase):
                     timestamps=timestamps,
                     channels=decode_channels(row.channels),
                     name=row.name,
+                    orientations=None if row.orientations is None else decode_array(row.orientations),
                 )
             )
         return demos

@@ -9,12 +9,13 @@ import logging
 import time
 from typing import Annotated
 
-from fastapi import APIRouter, Header, Query, Request, Response, status
+from fastapi import APIRouter, Header, HTTPException, Query, Request, Response, status
 from fastapi.responses import JSONResponse
 
 from core.demos import demonstrations_from_dict, prepare
 from service.api.deps import OwnerDep, SettingsDep, SkillDep, StateDep, view_url
 from service.api.errors import FieldProblem
+from service.api.routes.common import require_ready
 from service.api.views import skill_public
 from service.schemas import ErrorPublic, SkillCreate, SkillCreated, SkillList, SkillPublic
 from service.store import Cursor
@@ -134,6 +135,25 @@ def get_skill(record: SkillDep, state: StateDep, owner: OwnerDep, request: Reque
     """Status and progress; when ready, N*, phase durations, per-demo boundaries, weights, selection curves and the
     viewer's URL (signed when requests need a key, so a browser opens it)."""
     return skill_public(record, state.store.latest_job(record.id), view_url(request, state, record.id, owner))
+
+
+@router.get(
+    "/{skill_id}/model",
+    responses={
+        200: {"content": {"application/json": {}}, "description": "the Skill's versioned JSON (core.skill)"},
+        404: {"model": ErrorPublic},
+        409: {"model": ErrorPublic},
+    },
+    summary="the trained skill as the JSON file cadence learn writes",
+)
+def get_skill_model(record: SkillDep, state: StateDep) -> Response:
+    """The learned skill, ``Skill.to_json()`` text exactly as stored: ``core.skill.Skill.from_json`` reads it, and
+    it is the file ``cadence learn`` writes for the same demonstrations and options."""
+    require_ready(record)
+    stored = state.store.get_skill(record.id, include_model=True)
+    if stored is None or stored.skill_json is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no skill with id {record.id!r}")
+    return Response(stored.skill_json, media_type="application/json")
 
 
 @router.delete("/{skill_id}", status_code=status.HTTP_204_NO_CONTENT, responses={404: {"model": ErrorPublic}})
