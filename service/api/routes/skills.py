@@ -1,4 +1,5 @@
-"""Skills: post demonstrations (stored first, then trained by a worker), read, list by cursor, delete."""
+"""Skills: post demonstrations (JSON, or recording files as multipart) — stored first, then trained by a worker —
+read, list by cursor, fetch the trained model, delete."""
 
 from __future__ import annotations
 
@@ -7,15 +8,29 @@ import hashlib
 import json
 import logging
 import time
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Header, HTTPException, Query, Request, Response, status
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from pydantic import ValidationError
+from starlette.concurrency import run_in_threadpool
 
 from core.demos import demonstrations_from_dict, prepare
 from service.api.deps import OwnerDep, SettingsDep, SkillDep, StateDep, view_url
 from service.api.errors import FieldProblem
 from service.api.routes.common import require_ready
+from service.api.upload import (
+    MAX_FILES,
+    MAX_UNPACKED_FACTOR,
+    SkillUpload,
+    UploadedFile,
+    demonstrations_payload,
+    parse_form,
+    read_uploaded,
+    upload_digest,
+    validation_errors,
+)
 from service.api.views import skill_public
 from service.schemas import ErrorPublic, SkillCreate, SkillCreated, SkillList, SkillPublic
 from service.store import Cursor
@@ -40,6 +55,56 @@ def _decode_cursor(text: str) -> Cursor:
         raise FieldProblem("query.cursor", "is not a cursor of this API; give a page's next_cursor") from None
 
 
+_CREATE_BODY = {
+    "required": True,
+    "content": {
+        "application/json": {"schema": {"$ref": "#/components/schemas/SkillCreate"}},
+        "multipart/form-data": {"schema": {"$ref": "#/components/schemas/SkillUpload"}},
+    },
+}
+
+
+def openapi_components() -> dict[str, Any]:
+    """The schemas of ``POST /v1/skills``' two body types (the route reads its body itself, so FastAPI does not
+    collect them): merged into the app's OpenAPI components by :func:`service.app.create_app`."""
+    out: dict[str, Any] = {}
+    for model in (SkillCreate, SkillUpload):
+        schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+        out.update(schema.pop("$defs", {}))
+        out[model.__name__] = schema
+    return out
+
+
+def _invalid(exc: ValidationError) -> RequestValidationError:
+    return RequestValidationError(validation_errors(exc))
+
+
+async def _json_body(request: Request) -> SkillCreate:
+    raw = await request.body()
+    try:
+        return SkillCreate.model_validate_json(raw)
+    except ValidationError as exc:
+        raise _invalid(exc) from None
+
+
+def _body_from_upload(upload: SkillUpload, files: list[UploadedFile], settings: Any) -> SkillCreate:
+    """Read the uploaded files (blocking) and validate their demonstrations like a JSON body's."""
+    demos = read_uploaded(upload, files, unpacked_limit=MAX_UNPACKED_FACTOR * int(settings.max_body_bytes))
+    payload = {"name": upload.name, "dt": upload.dt, "demonstrations": demonstrations_payload(demos)}
+    config = upload.config_dict()
+    if config:
+        payload["config"] = config
+    try:
+        return SkillCreate.model_validate(payload)
+    except ValidationError as exc:
+        errors = validation_errors(exc)
+        for err in errors:  # say which file a demonstration came from
+            loc = err["loc"]
+            if len(loc) > 2 and loc[1] == "demonstrations" and isinstance(loc[2], int) and loc[2] < len(demos):
+                err["msg"] = f"{err['msg']} (demonstration {demos[loc[2]].name!r})"
+        raise RequestValidationError(errors) from None
+
+
 @router.post(
     "",
     status_code=status.HTTP_202_ACCEPTED,
@@ -50,10 +115,10 @@ def _decode_cursor(text: str) -> Cursor:
         413: {"model": ErrorPublic},
         422: {"model": ErrorPublic},
     },
-    summary="store demonstrations and train a skill",
+    openapi_extra={"requestBody": _CREATE_BODY},
+    summary="store demonstrations (JSON, or recording files as multipart/form-data) and train a skill",
 )
-def create_skill(
-    body: SkillCreate,
+async def create_skill(
     request: Request,
     state: StateDep,
     settings: SettingsDep,
@@ -70,11 +135,44 @@ def create_skill(
 ) -> JSONResponse:
     """Validate and store the demonstrations, then queue training.
 
-    The demonstrations are committed before the job is queued: a crash after this point loses nothing, and a worker
-    claims the job.  With ``?wait=true`` and at most ``CADENCE_INLINE_MAX_SAMPLES`` samples in total, the answer
-    waits for training (201 with the skill); bigger inputs are queued as usual (202).  With an ``Idempotency-Key``
-    a repeated request answers with the skill the first one created (header ``Idempotent-Replayed: true``).
+    The body is either JSON (``SkillCreate``: demonstrations as arrays) or ``multipart/form-data``
+    (``SkillUpload``: recording files — ROS bags, MCAP, robomimic HDF5, a LeRobot dataset as an archive — with the
+    import options as form fields; see :mod:`service.api.upload`).  The demonstrations are committed before the job
+    is queued: a crash after this point loses nothing, and a worker claims the job.  With ``?wait=true`` and at
+    most ``CADENCE_INLINE_MAX_SAMPLES`` samples in total, the answer waits for training (201 with the skill);
+    bigger inputs are queued as usual (202).  With an ``Idempotency-Key`` a repeated request answers with the
+    skill the first one created (header ``Idempotent-Replayed: true``).
     """
+    content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if content_type == "multipart/form-data":
+        form = await request.form(max_files=MAX_FILES + 1, max_fields=1000)  # malformed: starlette's 400
+        try:
+            try:
+                upload, files = parse_form(form)
+            except ValidationError as exc:
+                raise _invalid(exc) from None
+            digest = await run_in_threadpool(upload_digest, upload, files) if idempotency_key else None
+            body = await run_in_threadpool(_body_from_upload, upload, files, settings)
+        finally:
+            await form.close()
+    else:
+        body = await _json_body(request)
+        digest = None
+        if idempotency_key is not None:
+            digest = hashlib.sha256(json.dumps(body.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()
+    return await run_in_threadpool(_create, body, request, state, settings, owner, wait, idempotency_key, digest)
+
+
+def _create(
+    body: SkillCreate,
+    request: Request,
+    state: Any,
+    settings: Any,
+    owner: str,
+    wait: bool,
+    idempotency_key: str | None,
+    digest: str | None,
+) -> JSONResponse:
     store = state.store
     payload = {
         "dt": body.dt,
@@ -84,10 +182,9 @@ def create_skill(
     prepare(demos, min_demos=2)  # cheap pre-flight: resampling, gaps and smoothing window problems become 422 now
     config = body.config.model_dump()
     replayed = False
-    if idempotency_key is None:
+    if idempotency_key is None or digest is None:
         skill_id, job_id = store.create_skill(body.name, config, demos, owner=owner)
     else:
-        digest = hashlib.sha256(json.dumps(body.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()
         skill_id, job_id, replayed = store.create_skill_idempotent(
             body.name, config, demos, owner=owner, key=idempotency_key, body_sha256=digest
         )
