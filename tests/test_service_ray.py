@@ -209,3 +209,34 @@ def test_the_n_sweep_of_a_training_job_runs_on_the_ray_cluster(ray_address, tmp_
     assert ("fit_candidate", len(n_values)) in calls  # one map over all candidate N, sent to the cluster
     assert on_ray.summary["selection"] == serial.summary["selection"]
     assert on_ray.summary["n_phases"] == serial.summary["n_phases"] == serial.summary["selection"]["best"]
+
+
+def test_leave_one_out_folds_run_on_the_ray_cluster(ray_address, monkeypatch):
+    """core.skill.leave_one_out(fold_executor=ray://…): the folds are mapped on the cluster, same report as serial."""
+    from core.demos import demonstrations_from_dict
+    from core.skill import leave_one_out
+    from tools.loadtest import synthetic_skill_body
+
+    calls: list[tuple[str, int]] = []
+    original = RayExecutor.map
+
+    def recording_map(self, fn, items):
+        batch = list(items)
+        calls.append((getattr(fn, "__name__", repr(fn)), len(batch)))
+        return original(self, fn, batch)
+
+    monkeypatch.setattr(RayExecutor, "map", recording_map)
+    demos = demonstrations_from_dict(synthetic_skill_body("loo", n_demos=4))
+    kw = {"n_phases": 2, "random_state": 1, "n_init": 1}
+    serial = leave_one_out(demos, ("linear", "gmr", "promp"), **kw)
+    ex = make_executor(ray_address)
+    try:
+        on_ray = leave_one_out(demos, ("linear", "gmr", "promp"), fold_executor=ex, **kw)
+        refit_serial = leave_one_out(demos, ("promp",), mode="refit", **kw)
+        refit_ray = leave_one_out(demos, ("promp",), mode="refit", fold_executor=ex, **kw)
+    finally:
+        ex.shutdown()
+    assert calls.count(("_run_fold", 4)) == 2  # one map over the 4 folds per report
+    assert json.dumps(on_ray.to_dict(), sort_keys=True) == json.dumps(serial.to_dict(), sort_keys=True)
+    assert json.dumps(refit_ray.to_dict(), sort_keys=True) == json.dumps(refit_serial.to_dict(), sort_keys=True)
+    assert [b.tolist() for b in refit_ray.boundaries] == [b.tolist() for b in refit_serial.boundaries]

@@ -5,7 +5,8 @@ every generator (linear interpolation, DMP, GMR, ProMP); each demonstration in t
 fitted on the others, and the held-out demonstration, read at its own semantic coordinates, is compared with the
 prediction: GRE (RMSE), normalised jerk of the generated mean, and CR (per-dimension, segment-wise,
 length-weighted 2σ coverage, Sec 3.3).  ``mode="refit"`` instead re-learns the whole skill without the held-out
-demonstration and re-aligns it with :meth:`~core.skill.Skill.align` (no information from it is used).
+demonstration and re-aligns it with :meth:`~core.skill.Skill.align` (no information from it is used).  The folds
+are independent: ``fold_executor`` (:mod:`core.parallel`) runs them in a process pool or on a cluster.
 
 :func:`orientation_leave_one_out` does the same for the orientation model: the held-out orientation's body-frame
 deviation δ = log(R̂ᵀ R) from the predicted mean, against the predicted angular σ per axis — angular RMSE
@@ -122,6 +123,65 @@ def _evaluate_fold(
     return gre, jerk, cr
 
 
+@dataclass(frozen=True)
+class _FoldTask:
+    """Everything one leave-one-out fold needs (picklable: it may run in another process or on a cluster)."""
+
+    index: int
+    prepared: Sequence[PreparedDemonstration]
+    shared: Sequence[np.ndarray]
+    n_phases: int
+    dt: float
+    mode: str
+    methods: Sequence[str]
+    primitive_options: Mapping[str, Mapping[str, Any]]
+    learn_weights: bool
+    random_state: int
+    k: float
+    segment_options: Mapping[str, Any]
+    executor: Any = None  # the refit segmentation's executor; None (serial) when the folds themselves are spread
+
+
+def _run_fold(task: _FoldTask) -> tuple[np.ndarray, list[FoldResult]]:
+    """Hold out ``task.index``, fit every method on the others, score the held-out demonstration.
+
+    Returns the boundaries the held-out demonstration was read with and one :class:`FoldResult` per method, in the
+    order the methods were fitted (GMR before DMP: the DMP starts from the GMR's mean).
+    """
+    from core.segmentation import segment
+
+    i, m, prepared = task.index, len(task.prepared), task.prepared
+    positions = [d.positions for d in prepared]
+    train = [j for j in range(m) if j != i]
+    if task.mode == "shared":
+        tr_pos = [positions[j] for j in train]
+        tr_bnd = [np.asarray(task.shared[j], dtype=np.int64) for j in train]
+        held_bnd = np.asarray(task.shared[i], dtype=np.int64)
+    else:
+        sub = segment([prepared[j] for j in train], task.n_phases, learn_weights=task.learn_weights,
+                      random_state=task.random_state, executor=task.executor, **task.segment_options)
+        skill = learn_skill([prepared[j] for j in train], primitive="promp", segmentation=sub,
+                            random_state=task.random_state)
+        held_bnd = skill.align(prepared[i])
+        tr_pos = [d.positions for d in sub.inputs.demos]
+        tr_bnd = [np.asarray(b, dtype=np.int64) for b in sub.boundaries]
+    durations = duration_statistics([p.shape[0] for p in tr_pos], tr_bnd, task.dt).mean
+    gmr_cache: StitchedGMR | None = None
+    results: list[FoldResult] = []
+    for name in sorted(task.methods, key=lambda n: n == "dmp"):  # GMR before DMP: the DMP starts from its mean
+        opts = dict(task.primitive_options.get(name, {}))
+        if name == "dmp" and gmr_cache is not None and "gmr_options" not in opts:
+            opts.setdefault("random_state", task.random_state)
+            model: Any = StitchedDMP(**opts).fit(tr_pos, tr_bnd, durations, gmr=gmr_cache)
+        else:
+            model = fit_primitive(name, tr_pos, tr_bnd, durations, random_state=task.random_state, **opts)
+        if name == "gmr" and not opts:
+            gmr_cache = model
+        gre, jerk, cr = _evaluate_fold(model, durations, positions[i], held_bnd, task.dt, task.k)
+        results.append(FoldResult(i, prepared[i].name, gre, jerk, cr))
+    return held_bnd, results
+
+
 def leave_one_out(
     demos: Sequence[Demonstration] | Sequence[PreparedDemonstration],
     methods: Sequence[str] = ("linear", "dmp", "gmr", "promp"),
@@ -134,6 +194,7 @@ def leave_one_out(
     k: float = 2.0,
     primitive_options: Mapping[str, Mapping[str, Any]] | None = None,
     executor: Any = None,
+    fold_executor: Any = None,
     progress: Callable[..., Any] | None = None,
     **options: Any,
 ) -> LeaveOneOutReport:
@@ -156,6 +217,18 @@ def leave_one_out(
     k : float
         Band half-width in σ for CR.
     primitive_options : mapping of method → options, optional
+    executor : object with ``map(fn, items) -> list``, optional
+        Parallelises the segmentations' N sweeps and calibrations (the shared one, and with serial folds each
+        refit fold's); serial when None.
+    fold_executor : None, str or Executor (:mod:`core.parallel`)
+        Runs the M folds through ``fold_executor.map`` — a process pool (``"local"``, ``"local:4"``), a registered
+        cluster backend (``"ray://…"``) or an executor object — each fold's own segmentation then serial; a pool
+        built here from a spec is shut down on return.  None: the folds run one after the other in this process.
+        Every fold is seeded from ``random_state`` alone and results are collected in fold order, so the report
+        is the same whichever executor runs the folds.
+    progress : callable, optional
+        ``progress("loo", fold=i, method=name, gre=..., coverage=...)`` per fold and method, in fold order (with a
+        ``fold_executor``: once all folds are back), plus the shared segmentation's own stages.
     **options
         Passed to :func:`core.segmentation.segment`.
 
@@ -163,6 +236,7 @@ def leave_one_out(
     -------
     LeaveOneOutReport
     """
+    from core.parallel import executor_scope
     from core.segmentation import segment
 
     if mode not in ("shared", "refit"):
@@ -174,46 +248,36 @@ def leave_one_out(
     if seg is None:
         seg = segment(demos, n_phases, learn_weights=learn_weights, random_state=random_state, executor=executor,
                       progress=progress, **options)
-    prepared = seg.inputs.demos
+    prepared = list(seg.inputs.demos)
     m = len(prepared)
     if m < 3:
         raise DemonstrationError(f"leave-one-out needs at least 3 demonstrations, got {m}")
-    dt = seg.inputs.dt
-    positions = [d.positions for d in prepared]
     shared = [np.asarray(b, dtype=np.int64) for b in seg.boundaries]
     p_opts = {name: dict((primitive_options or {}).get(name, {})) for name in methods}
+    tasks = [
+        _FoldTask(index=i, prepared=prepared, shared=shared, n_phases=int(seg.n_phases), dt=float(seg.inputs.dt),
+                  mode=mode, methods=tuple(methods), primitive_options=p_opts, learn_weights=learn_weights,
+                  random_state=random_state, k=float(k), segment_options=dict(options),
+                  executor=executor if fold_executor is None else None)
+        for i in range(m)
+    ]
     folds: dict[str, list[FoldResult]] = {name: [] for name in methods}
     used: list[np.ndarray] = []
-    for i in range(m):
-        train = [j for j in range(m) if j != i]
-        if mode == "shared":
-            tr_pos = [positions[j] for j in train]
-            tr_bnd = [shared[j] for j in train]
-            held_bnd = shared[i]
-        else:
-            sub = segment([prepared[j] for j in train], seg.n_phases, learn_weights=learn_weights,
-                          random_state=random_state, executor=executor, **options)
-            skill = learn_skill([prepared[j] for j in train], primitive="promp", segmentation=sub,
-                                random_state=random_state)
-            held_bnd = skill.align(prepared[i])
-            tr_pos = [d.positions for d in sub.inputs.demos]
-            tr_bnd = [np.asarray(b, dtype=np.int64) for b in sub.boundaries]
+
+    def collect(held_bnd: np.ndarray, results: list[FoldResult]) -> None:
         used.append(held_bnd)
-        durations = duration_statistics([p.shape[0] for p in tr_pos], tr_bnd, dt).mean
-        gmr_cache: StitchedGMR | None = None
-        for name in sorted(methods, key=lambda n: n == "dmp"):  # GMR before DMP: the DMP starts from its mean
-            if name == "dmp" and gmr_cache is not None and "gmr_options" not in p_opts[name]:
-                dmp_opts = dict(p_opts[name])
-                dmp_opts.setdefault("random_state", random_state)
-                model: Any = StitchedDMP(**dmp_opts).fit(tr_pos, tr_bnd, durations, gmr=gmr_cache)
-            else:
-                model = fit_primitive(name, tr_pos, tr_bnd, durations, random_state=random_state, **p_opts[name])
-            if name == "gmr" and not p_opts[name]:
-                gmr_cache = model
-            gre, jerk, cr = _evaluate_fold(model, durations, positions[i], held_bnd, dt, k)
-            folds[name].append(FoldResult(i, prepared[i].name, gre, jerk, cr))
+        for name, result in zip(sorted(methods, key=lambda n: n == "dmp"), results):
+            folds[name].append(result)
             if progress is not None:
-                progress("loo", fold=i, method=name, gre=gre, coverage=cr)
+                progress("loo", fold=result.index, method=name, gre=result.gre, coverage=result.coverage)
+
+    if fold_executor is None:
+        for task in tasks:
+            collect(*_run_fold(task))
+    else:
+        with executor_scope(fold_executor) as ex:
+            for held_bnd, results in ex.map(_run_fold, tasks):
+                collect(held_bnd, results)
     return LeaveOneOutReport(
         methods={name: MethodReport(name, folds[name]) for name in methods},
         n_phases=int(seg.n_phases), mode=mode, k=float(k), boundaries=used,
