@@ -61,6 +61,7 @@ unchanged, never replaced by a guess.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
 from collections.abc import Sequence
@@ -75,6 +76,7 @@ from planning.ompl_budget import SolveOutcome, WorkBudget, reseed
 from planning.ompl_budget import solve as solve_with_budget
 from planning.reference import Box, Sphere
 from planning.risk import regularised_precision
+from robots.joint_spline import JointSpline
 
 __all__ = [
     "ArmCollisionChecker",
@@ -435,9 +437,14 @@ class ArmCollisionChecker:
         return np.maximum(1, np.ceil(sweep / self.resolution)).astype(int)
 
     def check_trajectory(
-        self, Q: np.ndarray, margin: float | np.ndarray = 0.0, spread: np.ndarray | None = None
+        self,
+        Q: np.ndarray,
+        margin: float | np.ndarray = 0.0,
+        spread: np.ndarray | None = None,
+        t: np.ndarray | None = None,
     ) -> CollisionReport:
-        """Dense check of a joint trajectory (linear interpolation between samples).
+        """Dense check of a joint trajectory (linear interpolation between samples, or with ``t`` the spline the
+        joint controller follows, :class:`robots.joint_spline.JointSpline`, at rest at both ends).
 
         Parameters
         ----------
@@ -447,6 +454,9 @@ class ArmCollisionChecker:
             keeps an extra ``resolution / 2`` (the most a point can move to the nearest checked configuration).
         spread : ndarray, shape (T, 3, 3), optional
             ``S_k = z_k²Σ_k`` (see :meth:`clearance`); a motion uses the larger margin of its two samples.
+        t : ndarray, shape (T,), optional
+            Knot times: check the spline between the knots (one more sub-step per motion than the linear
+            sweep needs) instead of the straight joint-space segments.
 
         Returns
         -------
@@ -460,10 +470,18 @@ class ArmCollisionChecker:
             zeros = np.zeros(T, dtype=int)
             return CollisionReport(inf, inf.copy(), zeros, zeros.copy(), 0)
         n = self.substeps(Q) if T > 1 else np.zeros(0, dtype=int)
+        if t is not None and T > 1:
+            n = n + 1
         owner = np.concatenate([[0], np.repeat(np.arange(1, T), n)])  # sample each configuration belongs to
         frac = np.concatenate([[1.0]] + [np.arange(1, k + 1) / k for k in n])
         prev = np.concatenate([[0], np.repeat(np.arange(0, T - 1), n)])
-        dense = Q[prev] + frac[:, None] * (Q[owner] - Q[prev])
+        if t is not None and T > 1:
+            from robots.joint_spline import JointSpline
+
+            tk = np.asarray(t, dtype=float)
+            dense = JointSpline(tk, Q).evaluate(tk[prev] + frac * (tk[owner] - tk[prev]))[0]
+        else:
+            dense = Q[prev] + frac[:, None] * (Q[owner] - Q[prev])
         need = np.maximum(m[owner], m[prev]) + 0.5 * self.resolution
         a, b = self.segments(dense)
         if spread is None:
@@ -859,7 +877,72 @@ def _retime(path: np.ndarray, original: np.ndarray) -> np.ndarray:
     return np.column_stack([np.interp(s, cum, path[:, i]) for i in range(path.shape[1])])
 
 
-def refine_arm_trajectory(
+def refine_arm_trajectory(t: np.ndarray, position: np.ndarray, joints: np.ndarray, obstacles, **kw) -> ArmPlanResult:
+    """:func:`plan_arm_trajectory`, then the joint limits made to hold in continuous time.
+
+    The joint controller follows the C² spline through the returned knots (:mod:`robots.joint_spline`); where
+    that spline breaks ``JOINT_LIMIT_SCALE`` of a joint velocity/acceleration/jerk limit or leaves the position
+    range, the knots are repaired (:func:`planning.joint_limits.repair_joint_limits`, the tool kept within
+    0.5 mm) and the spline is checked densely against the obstacles again; what cannot be repaired is a reason
+    (the plan is infeasible).  Parameters as :func:`plan_arm_trajectory`.
+    """
+    res = plan_arm_trajectory(t, position, joints, obstacles, **kw)
+    from robots.kinematics import ArmKinematics
+
+    arm = ArmKinematics.panda()
+    t = np.asarray(t, dtype=float).reshape(-1)
+    checker = ArmCollisionChecker(obstacles, resolution=kw.get("resolution", 0.005))
+    m, S = res.diagnostics.pop("_margins")
+    return continuous_joint_limits(res, t, arm, checker, m, S)
+
+
+def continuous_joint_limits(res: ArmPlanResult, t, arm, checker, m, S) -> ArmPlanResult:
+    """Repair ``res.joints`` so the spline the controller follows keeps the joint limits; check it densely."""
+    from planning.joint_limits import JOINT_LIMIT_SCALE, repair_joint_limits
+
+    diag = dict(res.diagnostics)
+    fix = repair_joint_limits(t, res.joints, res.position, arm)
+    diag["arm_joint_limit_use_before"] = max(fix.before.velocity, fix.before.acceleration, fix.before.jerk)
+    diag["arm_joint_limit_use"] = max(fix.after.velocity, fix.after.acceleration, fix.after.jerk)
+    diag["arm_joint_limit_repair"] = fix.status
+    reasons = list(res.reasons)
+    Q = fix.joints
+    if not fix.success:
+        reasons.extend(f"{r}; increase duration_scale" for r in fix.before.reasons(JOINT_LIMIT_SCALE))
+    report = checker.check_trajectory(Q, m, S, t=t)
+    diag["arm_min_clearance"] = report.min_clearance
+    if not report.collision_free and res.success:
+        k = int(np.argmin(report.clearance))
+        reasons.append(
+            f"obstacle {int(report.obstacle[k])} comes within the arm's margin "
+            f"({checker.capsules.names[int(report.shape[k])]}) at t = {t[k]:.2f} s on the interpolated joints"
+            + (" after the joint-limit repair" if fix.changed else "")
+        )
+    P, V, A = res.position, res.velocity, res.acceleration
+    if fix.changed:
+        P, V, A = _follow_fk(t, P, V, A, Q, arm)
+    return dataclasses.replace(
+        res, success=not reasons, changed=res.changed or fix.changed, joints=Q,
+        joint_velocities=JointSpline(t, Q).knot_velocities(), position=P, velocity=V, acceleration=A,
+        report=report, reasons=reasons, diagnostics=diag,
+    )  # fmt: skip
+
+
+def _follow_fk(t, P, V, A, Q, arm):
+    """The tool trajectory ``fk(Q)`` where it moved by more than 0.1 mm; finite differences around there."""
+    P_new, V_new, A_new = P.copy(), V.copy(), A.copy()
+    P_fk = arm.tool_positions(Q)
+    off = np.linalg.norm(P_fk - P, axis=1) > 1e-4
+    P_new[off] = P_fk[off]
+    V_fd = np.gradient(P_new, t, axis=0)
+    A_fd = np.gradient(V_fd, t, axis=0)
+    moved = np.any(np.abs(P_new - P) > 0, axis=1)
+    grown = np.convolve(moved.astype(float), np.ones(5), mode="same") > 0
+    V_new[grown], A_new[grown] = V_fd[grown], A_fd[grown]
+    return P_new, V_new, A_new
+
+
+def plan_arm_trajectory(
     t: np.ndarray,
     position: np.ndarray,
     joints: np.ndarray,
@@ -963,7 +1046,7 @@ def refine_arm_trajectory(
     m = np.full(T, float(clearance))
     arm = ArmKinematics.panda()
     checker = ArmCollisionChecker(obstacles, resolution=resolution)
-    diag: dict = {}
+    diag: dict = {"_margins": (m, S)}  # for refine_arm_trajectory's continuous-time check (popped there)
     t0 = time.perf_counter()
     report = checker.check_trajectory(Q, m, S)
     diag["time_arm_check"] = time.perf_counter() - t0

@@ -36,7 +36,7 @@ from planning.ompl_planner import (
     solve_detour,
     submit_detour,
 )
-from planning.reference import PlanRequest, Reference, Sphere
+from planning.reference import GROUND_TOLERANCE, PlanRequest, Reference, Sphere, ground_floor
 from planning.risk import envelope, risk_per_sample, z_quantile
 from planning.scoring import ARM_CLEARANCE, Score, score, tool_clearance
 
@@ -164,6 +164,12 @@ def reject_blocked_ends(state: PlanState) -> PlanState:
         for name, k in (("start", 0), ("goal", T - 1)):
             if np.any(ref.mean[k] < lo) or np.any(ref.mean[k] > hi):
                 reasons.append(f"the {name} lies outside the position limits")
+    ground = request.ground_height(d)
+    if ground is not None:
+        for name, k in (("start", 0), ("goal", T - 1)):
+            if ref.mean[k][2] < ground - GROUND_TOLERANCE:
+                reasons.append(f"the {name} lies {ground - ref.mean[k][2]:.3g} m below the ground (z = {ground:g} m); "
+                               f"move the {name} up or lower PlanRequest.ground")  # fmt: skip
     return state.reject(reasons, "rejected") if reasons else state
 
 
@@ -194,6 +200,9 @@ def _workspace(state: PlanState) -> tuple[np.ndarray, np.ndarray]:
     if state.request.limits is not None:
         plo, phi = state.request.limits.position_bounds(ref.n_dims)
         lo, hi = np.maximum(lo, plo), np.minimum(hi, phi)
+    floor = ground_floor(state.request.ground_height(ref.n_dims), ref.mean)
+    if floor is not None:  # the detours search above the ground
+        lo[2] = max(lo[2], floor)
     return lo, hi
 
 
@@ -255,15 +264,23 @@ def plan_detours(state: PlanState) -> PlanState:
 
 
 def _tightened_position_bounds(state: PlanState) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Position limits tightened by ``z_{1−ε}σ`` per axis (Eq. tighten_linear with ``a = ±e_i``); ``None`` without."""
-    limits, g = state.request.limits, state.grid
+    """Position limits tightened by ``z_{1−ε}σ`` per axis (Eq. tighten_linear with ``a = ±e_i``), and the ground
+    (``PlanRequest.ground``, untightened) on z for a UAV; ``None`` without either."""
+    limits, g, d = state.request.limits, state.grid, state.ref.n_dims
     assert g is not None
-    if limits is None or (limits.position_lower is None and limits.position_upper is None):
+    ground = ground_floor(state.request.ground_height(d), g.mean)
+    has_limits = limits is not None and (limits.position_lower is not None or limits.position_upper is not None)
+    if not has_limits and ground is None:
         return None, None
-    lo_b, hi_b = limits.position_bounds(state.ref.n_dims)
+    lo_b, hi_b = limits.position_bounds(d) if has_limits and limits is not None else (np.full(d, -np.inf),) * 2
+    if not has_limits:
+        hi_b = np.full(d, np.inf)
     std = np.sqrt(np.clip(np.diagonal(g.covariance, axis1=1, axis2=2), 0.0, None))
     z = np.asarray(z_quantile(g.eps))[:, None]
-    return lo_b + z * std, hi_b - z * std
+    lo, hi = lo_b + z * std, hi_b - z * std
+    if ground is not None:
+        lo[:, 2] = np.maximum(lo[:, 2], ground)
+    return lo, hi
 
 
 def _obstacle_halfspaces(state: PlanState, lin: np.ndarray, extra: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -330,12 +347,35 @@ def _dip_between_knots(state: PlanState, result: MPCResult) -> np.ndarray | None
     return need if np.any(need > 0) else None
 
 
+def _ground_dip(state: PlanState, result: MPCResult, plo: np.ndarray | None) -> np.ndarray | None:
+    """Raise of the ground bound per grid point where the exact solution dips below the floor between knots.
+
+    ``None`` without a ground or when every reference-grid sample of the solution keeps it; otherwise (N + 1,)
+    with the largest dip of each offending segment plus 1 mm at its two grid points (never at the start or the
+    goal, which are the request's)."""
+    ref, g = state.ref, state.grid
+    assert g is not None
+    floor = ground_floor(state.request.ground_height(ref.n_dims), g.mean)
+    if floor is None or plo is None:
+        return None
+    pos, _, _, seg = _sample_solution(result, g.t, ref.t, ref.n_dims, state.order)
+    short = floor - pos[:, 2]
+    need = np.zeros(g.t.size)
+    for i in np.nonzero(short > 1e-9)[0]:
+        k = seg[i]
+        need[k] = max(need[k], short[i] + 1e-3)
+        need[k + 1] = max(need[k + 1], short[i] + 1e-3)
+    need[0] = need[-1] = 0.0
+    return need if np.any(need > 0) else None
+
+
 def optimise(state: PlanState) -> PlanState:
     """The covariance-weighted tracking QP over the whole duration (:mod:`planning.mpc`).
 
     Tracks the *learned* mean; obstacle half-spaces linearised at the detour, re-linearised at the solution
     ``options.sqp_iterations`` times, then up to ``options.repair_iterations`` repair rounds where the exact
-    solution dips into a margin between grid points; limits scaled by ``options.limit_scale``; ends at rest.
+    solution dips into a margin (or below a UAV's ground, :func:`_ground_dip`) between grid points; limits
+    scaled by ``options.limit_scale``; ends at rest.
     Warm starts (primal and dual) come only from this plan's previous solve; qrqp is abandoned for the rest of
     the plan once it failed.  Options: ``solver``, ``weights``, ``limit_scale``, ``max_solver_violation``.
     """
@@ -374,16 +414,22 @@ def optimise(state: PlanState) -> PlanState:
         if not result.success and last_good is not None:
             result = last_good  # a repair round failed: keep the last solved trajectory (the check reports it)
             break
-        if not result.success or not obstacles:
+        if not result.success:
             break
-        lin = result.x[:, :d]
-        if solves < n_linearisations:
-            continue
-        need = _dip_between_knots(state, result)
-        if need is None or repairs >= opt.repair_iterations:
+        if obstacles:
+            lin = result.x[:, :d]
+            if solves < n_linearisations:
+                continue
+        need = _dip_between_knots(state, result) if obstacles else None
+        ground_need = _ground_dip(state, result, plo)
+        if (need is None and ground_need is None) or repairs >= opt.repair_iterations:
             break
         last_good = result
-        extra += need
+        if need is not None:
+            extra += need
+        if ground_need is not None and plo is not None:
+            plo = plo.copy()
+            plo[:, 2] += ground_need
         repairs += 1
     timings = state.timings
     timings.update(optimisation_solves=solves, optimisation_repairs=repairs,
@@ -471,34 +517,50 @@ def check_and_score(state: PlanState) -> PlanState:
 def arm(state: PlanState) -> PlanState:
     """``robot="panda"``: joints by IK; with obstacles the whole arm is checked and, where it collides, moved
     in the null space or around the obstacle in joint space (:func:`planning.arm_planning.refine_arm_trajectory`);
-    a changed tool path is scored again with the same function."""
+    in every case the joint limits are made to hold on the spline the joint controller follows
+    (:mod:`planning.joint_limits`: the knots repaired, or the plan infeasible); a changed tool path is scored
+    again with the same function."""
     if state.request.robot != "panda":
         return state
+    from planning.arm_planning import _follow_fk, refine_arm_trajectory
+    from planning.joint_limits import JOINT_LIMIT_SCALE, repair_joint_limits
+    from robots.joint_spline import JointSpline
     from robots.kinematics import ArmKinematics
 
     out, scored, request, opt = state.output, state.scored, state.request, state.options
     assert out is not None and scored is not None
-    jt = ArmKinematics.panda().cartesian_to_joint(out.t, out.position)
-    state.joints, state.joint_velocities = jt.q, jt.velocity
+    kin = ArmKinematics.panda()
+    jt = kin.cartesian_to_joint(out.t, out.position)
     if not jt.success:
         state.reasons.extend(jt.reasons())
-    if not request.obstacles:
-        return state
-    from planning.arm_planning import refine_arm_trajectory
-
-    arm_plan = refine_arm_trajectory(
-        out.t, out.position, jt.q, list(request.obstacles), clearance=opt.clearance + ARM_CLEARANCE,
-        risk=scored.eps, reference_mean=scored.reference_mean, covariance=scored.covariance,
-        velocity=out.velocity, acceleration=out.acceleration, planning_time=request.planning_time,
-        planner=opt.planner, deviation_weight=opt.deviation_weight, seed=request.seed, tool_limits=request.limits,
-    )  # fmt: skip
-    state.timings.update(arm_plan.diagnostics)
-    state.reasons.extend(arm_plan.reasons)
-    state.joints, state.joint_velocities = arm_plan.joints, arm_plan.joint_velocities
-    if arm_plan.changed:  # the tool follows fk(joints) where the arm changed: score it again
-        state.output = Sampled(out.t, arm_plan.position, arm_plan.velocity, arm_plan.acceleration)
-        rescored = score(state.ref, request, out.t, arm_plan.position, arm_plan.velocity, arm_plan.acceleration,
-                         clearance=opt.clearance, envelope_k=opt.envelope_k)  # fmt: skip
+    if request.obstacles:
+        arm_plan = refine_arm_trajectory(
+            out.t, out.position, jt.q, list(request.obstacles), clearance=opt.clearance + ARM_CLEARANCE,
+            risk=scored.eps, reference_mean=scored.reference_mean, covariance=scored.covariance,
+            velocity=out.velocity, acceleration=out.acceleration, planning_time=request.planning_time,
+            planner=opt.planner, deviation_weight=opt.deviation_weight, seed=request.seed,
+            tool_limits=request.limits,
+        )  # fmt: skip
+        state.timings.update(arm_plan.diagnostics)
+        state.reasons.extend(arm_plan.reasons)
+        state.joints, state.joint_velocities = arm_plan.joints, arm_plan.joint_velocities
+        changed, P, V, A = arm_plan.changed, arm_plan.position, arm_plan.velocity, arm_plan.acceleration
+    else:
+        fix = repair_joint_limits(out.t, jt.q, out.position, kin)
+        state.timings["arm_joint_limit_use_before"] = max(fix.before.velocity, fix.before.acceleration,
+                                                          fix.before.jerk)  # fmt: skip
+        state.timings["arm_joint_limit_use"] = max(fix.after.velocity, fix.after.acceleration, fix.after.jerk)
+        state.timings["arm_joint_limit_repair"] = fix.status
+        if not fix.success:
+            state.reasons.extend(f"{r}; increase duration_scale" for r in fix.before.reasons(JOINT_LIMIT_SCALE))
+        state.joints = fix.joints
+        state.joint_velocities = JointSpline(out.t, fix.joints).knot_velocities()
+        changed, P, V, A = fix.changed, out.position, out.velocity, out.acceleration
+        if changed:
+            P, V, A = _follow_fk(out.t, P, V, A, fix.joints, kin)
+    if changed:  # the tool follows fk(joints) where the arm changed: score it again
+        state.output = Sampled(out.t, P, V, A)
+        rescored = score(state.ref, request, out.t, P, V, A, clearance=opt.clearance, envelope_k=opt.envelope_k)
         state.scored = rescored
         state.reasons.extend(f"after the joint-space change: {r}" for r in rescored.reasons)
     return state

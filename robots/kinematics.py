@@ -72,6 +72,10 @@ class ArmSpec:
     acceleration_limit : tuple of float
         Joint acceleration limits in rad/s² (URDFs carry none: the Panda values are Franka's datasheet, the
         UR5 values a conservative choice).
+    jerk_limit : tuple of float
+        Joint jerk limits in rad/s³ (Franka's datasheet for the Panda; the UR5 publishes none: a conservative
+        choice).  The planner checks them on the interpolation the joint controller follows
+        (:mod:`robots.joint_spline`).
     locked_joints : tuple of str
         Joints removed with ``buildReducedModel`` (held at ``locked_positions``).
     locked_positions : tuple of float
@@ -83,6 +87,7 @@ class ArmSpec:
     tool_frame: str
     home: tuple[float, ...]
     acceleration_limit: tuple[float, ...]
+    jerk_limit: tuple[float, ...]
     locked_joints: tuple[str, ...] = ()
     locked_positions: tuple[float, ...] = ()
 
@@ -94,6 +99,7 @@ SPECS: dict[str, ArmSpec] = {
         tool_frame="panda_hand_tcp",
         home=(0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398),
         acceleration_limit=(15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0),
+        jerk_limit=(7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0),
         locked_joints=("panda_finger_joint1", "panda_finger_joint2"),
         locked_positions=(0.02, 0.02),
     ),
@@ -103,6 +109,7 @@ SPECS: dict[str, ArmSpec] = {
         tool_frame="tool0",
         home=(0.0, -1.570796, 1.570796, -1.570796, -1.570796, 0.0),
         acceleration_limit=(10.0, 10.0, 10.0, 15.0, 15.0, 15.0),
+        jerk_limit=(1000.0, 1000.0, 1000.0, 1500.0, 1500.0, 1500.0),
     ),
 }
 
@@ -359,6 +366,7 @@ class ArmKinematics:
         self.velocity_limit = np.array(self.model.velocityLimit, dtype=float)
         self.effort_limit = np.array(self.model.effortLimit, dtype=float)
         self.acceleration_limit = np.array(self.spec.acceleration_limit, dtype=float)
+        self.jerk_limit = np.array(self.spec.jerk_limit, dtype=float)
         self.home = np.array(self.spec.home, dtype=float)
         self.joint_names = [self.model.names[i] for i in range(1, self.model.njoints)]
 

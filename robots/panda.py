@@ -24,6 +24,7 @@ import pinocchio as pin
 
 from core.errors import ConfigurationError
 from robots.base import RobotModel, add_obstacles, normalize_obstacles, robot_geom
+from robots.joint_spline import JointSpline
 from robots.kinematics import ArmKinematics, arm_model
 
 __all__ = ["PandaModel", "JointTrackingController", "build_panda_spec"]
@@ -213,7 +214,9 @@ class JointTrackingController:
     q_ref : ndarray, shape (T, 7)
         Joint positions.
     qd_ref : ndarray, shape (T, 7), optional
-        Joint velocities (default: finite differences of ``q_ref``).
+        Joint velocities; only the first and last rows are used, as the end conditions of the C² cubic spline
+        through ``q_ref`` that the controller follows (:class:`robots.joint_spline.JointSpline`; default: at
+        rest at both ends).  Its interior velocities follow from the knots.
     mode : {"computed_torque", "pd_gravity"}
         Control law (see the module docstring).
     kp, kd : float or ndarray (7,)
@@ -245,12 +248,15 @@ class JointTrackingController:
             raise ConfigurationError(f"q_ref must have shape ({len(self.t)}, {self.model.nq}) with T ≥ 2")
         if np.any(np.diff(self.t) <= 0):
             raise ConfigurationError("reference times must be strictly increasing")
-        self.qd_ref = (
-            np.gradient(self.q_ref, self.t, axis=0)
-            if qd_ref is None
-            else np.asarray(qd_ref, dtype=float).copy()
-        )
-        self.qdd_ref = np.gradient(self.qd_ref, self.t, axis=0)
+        if qd_ref is None:
+            ends = np.zeros((2, self.model.nv))
+        else:
+            qd = np.asarray(qd_ref, dtype=float)
+            if qd.shape != self.q_ref.shape:
+                raise ConfigurationError(f"qd_ref must have shape {self.q_ref.shape}, got {qd.shape}")
+            ends = qd[[0, -1]]
+        # the continuous-time reference: the C² spline through the knots (what the planner checks the limits on)
+        self.spline = JointSpline(self.t, self.q_ref, ends[0], ends[1])
         self.mode = mode
         if mode == "computed_torque":
             kp = 400.0 if kp is None else kp
@@ -273,16 +279,12 @@ class JointTrackingController:
         """Stateless: nothing to reset."""
 
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Interpolated ``(q_r, q̇_r, q̈_r)`` at time t (held at the last sample, at rest, after the end)."""
+        """``(q_r, q̇_r, q̈_r)`` of the C² spline through the knots at time t (held at the last knot, at rest,
+        after the end; at the first before the start)."""
         if t >= self.t[-1]:
             return self.q_ref[-1], np.zeros(self.model.nv), np.zeros(self.model.nv)
-        t = max(t, self.t[0])
-        k = min(max(int(np.searchsorted(self.t, t, side="right")) - 1, 0), len(self.t) - 2)
-        w = (t - self.t[k]) / (self.t[k + 1] - self.t[k])
-        q = (1 - w) * self.q_ref[k] + w * self.q_ref[k + 1]
-        qd = (1 - w) * self.qd_ref[k] + w * self.qd_ref[k + 1]
-        qdd = (1 - w) * self.qdd_ref[k] + w * self.qdd_ref[k + 1]
-        return q, qd, qdd
+        q, qd, qdd = self.spline.evaluate(max(float(t), float(self.t[0])))
+        return np.asarray(q), np.asarray(qd), np.asarray(qdd)
 
     def control(self, t: float, state: np.ndarray) -> np.ndarray:
         """Joint torques (7,) for the state ``[q, q̇]`` (14,)."""

@@ -1,0 +1,212 @@
+"""Joint limits in continuous time: check the spline the controller follows, and repair its knots when it breaks one.
+
+The Panda's joint controller follows the C² cubic spline through the planned joint knots, at rest at both ends
+(:class:`robots.joint_spline.JointSpline`).  Finite differences of the knots can be well inside the limits while
+that spline is not (a joint braking hard against its position limit between two 10 Hz knots: the spline
+overshoots and its acceleration peaks at twice the limit).  :func:`check_joint_limits` evaluates the spline's
+exact extremes; :func:`repair_joint_limits` moves the knots as little as possible (least squares) so that the
+spline keeps ``scale`` of the velocity, acceleration and jerk limits and the position range, with the tool kept
+within ``tool_tolerance`` of its planned positions (the task Jacobian, linearised and re-linearised —
+sequential QP, OSQP).  The spline is linear in the knots (:func:`robots.joint_spline.spline_operators`), so the
+limits are linear constraints and the result is checked exactly afterwards; collision is the caller's check.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from robots.joint_spline import JointSpline, LimitExcess, spline_operators
+
+__all__ = ["JOINT_LIMIT_SCALE", "JointLimitRepair", "check_joint_limits", "repair_joint_limits"]
+
+#: fraction of the joint velocity/acceleration/jerk limits a plan may use on the interpolated spline: the rest is
+#: head-room for the joint controller in closed loop (computed torque at 200 Hz, zero-order hold: the executed
+#: acceleration overshoots the spline's by up to 8 % at its knots, measured on the README tour)
+JOINT_LIMIT_SCALE = 0.85
+
+#: rad the repair keeps inside the joint position range at the knots and quarter points (the spline's peak
+#: between quarter points of a 0.1 s segment overshoots them by ā·(h/8)²/2 ≈ 0.5 mrad)
+POSITION_MARGIN = 1e-3
+
+
+def check_joint_limits(t: np.ndarray, Q: np.ndarray, arm) -> LimitExcess:
+    """Exact limit use of the clamped-at-rest spline through ``(t, Q)`` for ``arm`` (an ``ArmKinematics``)."""
+    return JointSpline(t, Q).limit_excess(
+        arm.velocity_limit, arm.acceleration_limit, arm.jerk_limit, arm.lower, arm.upper
+    )
+
+
+@dataclass(frozen=True)
+class JointLimitRepair:
+    """Outcome of :func:`repair_joint_limits`.
+
+    Attributes
+    ----------
+    success : bool
+        The returned knots' spline is within ``scale`` of the limits and the tool within the tolerance.
+    joints : ndarray, shape (T, nq)
+        Repaired knots (the input when nothing needed repair or the repair failed).
+    before, after : LimitExcess
+    tool_error : float
+        Largest tool displacement (m) from the planned positions.
+    changed : bool
+    status : str
+    """
+
+    success: bool
+    joints: np.ndarray
+    before: LimitExcess
+    after: LimitExcess
+    tool_error: float
+    changed: bool
+    status: str
+
+
+def _window(bad_segments: np.ndarray, T: int, pad: int) -> np.ndarray:
+    free = np.zeros(T, dtype=bool)
+    for s in np.flatnonzero(bad_segments):
+        free[max(1, s - pad) : min(T - 1, s + pad + 2)] = True
+    return free
+
+
+def _bad_segments(t: np.ndarray, Q: np.ndarray, arm, scale: float) -> np.ndarray:
+    """Segments (T−1,) where the spline exceeds ``scale`` of a limit or leaves the position range."""
+    spline = JointSpline(t, Q)
+    c = spline._cs.c
+    h = np.diff(t)[:, None]
+    c0, c1, c2 = c[0], c[1], c[2]
+    acc = np.maximum(np.abs(2 * c1), np.abs(6 * c0 * h + 2 * c1)) / arm.acceleration_limit
+    jerk = np.abs(6 * c0) / arm.jerk_limit
+    taus = np.linspace(0.0, 1.0, 9)[:, None, None] * h
+    vel = np.abs(3 * c0 * taus**2 + 2 * c1 * taus + c2).max(axis=0) / arm.velocity_limit
+    pos = c0 * taus**3 + c1 * taus**2 + c2 * taus + c[3]
+    out = (pos < arm.lower - 1e-9) | (pos > arm.upper + 1e-9)
+    return np.any((acc > scale) | (jerk > scale) | (vel > scale), axis=1) | np.any(out, axis=(0, 2))
+
+
+def repair_joint_limits(
+    t: np.ndarray,
+    Q: np.ndarray,
+    position: np.ndarray,
+    arm,
+    *,
+    scale: float = JOINT_LIMIT_SCALE,
+    tool_tolerance: float = 5e-4,
+    pad: int = 12,
+    iterations: int = 4,
+) -> JointLimitRepair:
+    """Move the knots least so that the spline through them keeps ``scale`` of the joint limits.
+
+    Parameters
+    ----------
+    t : ndarray, shape (T,)
+        Knot times (s).
+    Q : ndarray, shape (T, nq)
+        Joint knots; the first and the last stay fixed (start and goal configurations).
+    position : ndarray, shape (T, 3)
+        Tool positions the knots must keep (within ``tool_tolerance``, m, per axis).
+    arm : robots.kinematics.ArmKinematics
+    scale : float
+        Fraction of the velocity/acceleration/jerk limits to keep; the repair aims 3 % below it.
+    pad : int
+        Knots freed on each side of an offending segment (the window grows by ``pad`` each unsuccessful round).
+    iterations : int
+        SQP rounds (re-linearising the tool Jacobian at the current knots).
+
+    Returns
+    -------
+    JointLimitRepair
+    """
+    import osqp
+
+    t = np.asarray(t, dtype=float).reshape(-1)
+    Q0 = np.asarray(Q, dtype=float)
+    P = np.asarray(position, dtype=float)
+    T, nq = Q0.shape
+    before = check_joint_limits(t, Q0, arm)
+    if before.within(scale):
+        return JointLimitRepair(True, Q0, before, before, 0.0, False, "within the limits")
+    if T < 4:
+        return JointLimitRepair(False, Q0, before, before, 0.0, False, "too few knots to repair")
+    ops = spline_operators(t)
+    target = 0.97 * scale
+    vmax, amax, jmax = (target * arm.velocity_limit, target * arm.acceleration_limit, target * arm.jerk_limit)
+    lo_q, hi_q = arm.lower + POSITION_MARGIN, arm.upper - POSITION_MARGIN
+    bad = _bad_segments(t, Q0, arm, scale)
+    free = _window(bad, T, pad)
+    Qc = Q0.copy()
+    status = "no solution"
+    for _ in range(iterations):
+        idx = np.flatnonzero(free)
+        n = idx.size
+        if n == 0:
+            break
+        near = np.convolve(free.astype(float), np.ones(2 * pad + 1), mode="same") > 0
+        rows = np.flatnonzero(near)
+        seg = rows[rows < T - 1]
+        inner = (3 * seg[:, None] + np.arange(3)).reshape(-1)
+        # variables x = δ (n knots × nq joints, joint-major blocks), Q' = Qc + scatter(δ)
+        blocks_A, lower_b, upper_b = [], [], []
+        for j in range(nq):
+            q = Qc[:, j]
+            for name, sel, lo_j, hi_j in (
+                ("velocity", rows, -vmax[j], vmax[j]),
+                ("inner_velocity", inner, -vmax[j], vmax[j]),
+                ("acceleration", rows, -amax[j], amax[j]),
+                ("jerk", seg, -jmax[j], jmax[j]),
+                ("inner_position", inner, lo_q[j], hi_q[j]),
+            ):
+                M = ops[name][sel]
+                base = M @ q
+                blocks_A.append(sp.hstack([sp.csr_matrix((sel.size, j * n)), M[:, idx],
+                                           sp.csr_matrix((sel.size, (nq - 1 - j) * n))]))  # fmt: skip
+                lower_b.append(lo_j - base)
+                upper_b.append(hi_j - base)
+        blocks_A.append(sp.identity(n * nq, format="csr"))  # knots inside the position range
+        lower_b.append((lo_q[None, :] - Qc[idx]).T.reshape(-1))
+        upper_b.append((hi_q[None, :] - Qc[idx]).T.reshape(-1))
+        # the tool within the tolerance of its planned position, linearised at the current knots
+        rr, cc, vv = [], [], []
+        for i, k in enumerate(idx):
+            J = arm.jacobian(Qc[k])[:3]
+            for j in range(nq):
+                rr.extend(3 * i + np.arange(3))
+                cc.extend([j * n + i] * 3)
+                vv.extend(J[:, j])
+        blocks_A.append(sp.csr_matrix((vv, (rr, cc)), shape=(3 * n, n * nq)))
+        off = (arm.tool_positions(Qc[idx]) - P[idx]).reshape(-1)
+        lower_b.append(-tool_tolerance - off)
+        upper_b.append(tool_tolerance - off)
+        A_all = sp.vstack(blocks_A, format="csc")
+        l_all, u_all = np.concatenate(lower_b), np.concatenate(upper_b)
+        # objective: ‖Qc + δ − Q0‖² over the free knots
+        d0 = (Qc[idx] - Q0[idx]).T.reshape(-1)
+        prob = osqp.OSQP()
+        prob.setup(sp.identity(n * nq, format="csc"), d0, A_all, l_all, u_all, verbose=False, polishing=True,
+                   eps_abs=1e-6, eps_rel=1e-6, max_iter=10000)  # fmt: skip
+        res = prob.solve(raise_error=False)
+        if res.info.status not in ("solved", "solved inaccurate") or res.x is None:
+            status = f"OSQP: {res.info.status}"
+            grown = _window(np.convolve(free[:-1].astype(float), np.ones(3), mode="same") > 0, T, pad)
+            if np.array_equal(grown | free, free):
+                break
+            free = grown | free
+            continue
+        delta = res.x.reshape(nq, n).T
+        Qc = Qc.copy()
+        Qc[idx] += delta
+        after = check_joint_limits(t, Qc, arm)
+        tool_err = float(np.abs(arm.tool_positions(Qc) - P).max())
+        status = "repaired"
+        if after.within(scale) and tool_err <= tool_tolerance * 1.5:
+            return JointLimitRepair(True, Qc, before, after, tool_err, True, status)
+        more = _bad_segments(t, Qc, arm, scale)
+        free = free | _window(more, T, pad)
+    after = check_joint_limits(t, Qc, arm)
+    tool_err = float(np.abs(arm.tool_positions(Qc) - P).max())
+    ok = after.within(scale) and tool_err <= tool_tolerance * 1.5
+    return JointLimitRepair(ok, Qc if ok else Q0, before, after if ok else before, tool_err if ok else 0.0, ok,
+                            status if ok else f"not repaired ({status}; tool off by {1000 * tool_err:.2f} mm)")
