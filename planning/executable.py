@@ -298,6 +298,7 @@ def plan_reference(
             planning_time=request.planning_time,
             duration_scale=request.duration_scale,
             seed=request.seed,
+            ground=request.ground,
         ),
         ref.n_dims,
     )

@@ -192,6 +192,14 @@ class PlanRequest:
         and ends at rest (and the demonstrations do), so the learned mean and band the plan is measured against
         are consistent with it.  Applied for ProMP skills (exact Eq 25 conditioning); other primitives cannot
         condition velocities and keep their unconditioned end velocities.
+    ground : float or None
+        Height (m) of the ground plane ``z = ground`` that a ``robot="uav"`` plan keeps its position above
+        (other robots ignore it; ``None``: no ground).  A hard, deterministic bound — not tightened by the
+        covariance, so a flight may take off from and land on the ground.  The floor of the plan is
+        ``min(ground, z_start, z_goal)`` (a recorded take-off sits at z ≈ 0 with millimetres of noise either
+        side; the plan never goes deeper than its own ends): the optimiser keeps its knots above it, the OMPL
+        detours search above it, and the plan is infeasible (with the time and the depth) when an output sample
+        goes below it; a start or goal more than :data:`GROUND_TOLERANCE` below the ground is rejected.
     """
 
     start: Sequence[float] | None = None
@@ -206,6 +214,23 @@ class PlanRequest:
     planning_time: float = 1.0
     seed: int = 0
     rest_at_ends: bool = True
+    ground: float | None = 0.0
+
+    def ground_height(self, n_dims: int) -> float | None:
+        """The ground this request's plan keeps above: ``ground`` for a 3-D UAV request, else ``None``."""
+        return None if self.robot != "uav" or n_dims != 3 or self.ground is None else float(self.ground)
+
+
+#: how far (m) a UAV request's start or goal may lie below ``PlanRequest.ground`` (recording noise at take-off
+#: and landing) before the request is rejected
+GROUND_TOLERANCE = 0.01
+
+
+def ground_floor(ground: float | None, position: np.ndarray) -> float | None:
+    """The height a trajectory ``position`` (T, 3) must keep: ``min(ground, z_0, z_T)`` (None without ground)."""
+    if ground is None:
+        return None
+    return float(min(ground, position[0, 2], position[-1, 2]))
 
 
 @dataclass(frozen=True)
@@ -355,6 +380,10 @@ def validate_request(
             problems.append(str(exc) if isinstance(exc, ConfigurationError) else f"{name} must be numbers")
             return None
 
+    if request.ground is not None and not (
+        isinstance(request.ground, int | float) and not isinstance(request.ground, bool) and np.isfinite(request.ground)
+    ):
+        problems.append(f"ground must be a finite height in metres or None, got {request.ground!r}")
     if request.start is not None:
         vec(request.start, "start")
     if request.goal is not None:

@@ -142,6 +142,7 @@ def score_trajectory(
     risk_level: float,
     limits: Limits | None = None,
     violations: list[dict[str, Any]] | None = None,
+    ground: float | None = None,
 ) -> tuple[RiskSummary, list[str]]:
     """Risk summary and checks of a trajectory against the learned distribution, its obstacles and its limits.
 
@@ -160,6 +161,9 @@ def score_trajectory(
     obstacles : sequence of Sphere or Box
     clearance, envelope_k, risk_level : float
     limits : Limits, optional
+    ground : float, optional
+        Height of the ground plane (m), a UAV's ``PlanRequest.ground``: every sample's z must be at or above
+        ``min(ground, z_0, z_T)`` (the plan never goes deeper than its own ends).
     violations : list, optional
         When given, one dict per violated check is appended (``constraint``, ``count`` of samples or axes,
         ``first_t``, ``max_probability`` for obstacles) — the same checks as ``reasons``, for ``/risk``.
@@ -180,6 +184,17 @@ def score_trajectory(
             reasons.append(text)
             if violations is not None:
                 violations.append({"constraint": text, "count": 1})
+    if ground is not None and position.shape[1] == 3:
+        ground = float(min(ground, position[0, 2], position[-1, 2]))  # planning.reference.ground_floor
+        below = position[:, 2] < ground - 1e-9
+        if below.any():
+            k = int(np.argmin(position[:, 2]))
+            text = (f"the trajectory goes {ground - position[k, 2]:.3g} m below the ground (z = {ground:g} m) at "
+                    f"t = {t[k]:.2f} s ({int(below.sum())} samples)")  # fmt: skip
+            reasons.append(text)
+            if violations is not None:
+                violations.append({"constraint": f"ground z >= {ground:g}", "count": int(below.sum()),
+                                   "first_t": float(t[below][0])})  # fmt: skip
     min_clear = np.inf
     p_viol = np.zeros(t.size)
     for j, ob in enumerate(obstacles):
@@ -316,7 +331,7 @@ def score(
     summary, reasons = score_trajectory(
         t, position, velocity, acceleration, mean, cov, phase, eps, list(request.obstacles),
         clearance=tool_clearance(request, clearance), envelope_k=envelope_k, risk_level=float(np.max(eps_ref)),
-        limits=request.limits, violations=violations,
+        limits=request.limits, violations=violations, ground=request.ground_height(position.shape[1]),
     )  # fmt: skip
     d = position.shape[1]
     std = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None))
