@@ -4,11 +4,10 @@ OMPL holds the GIL for a whole solve and training holds it for minutes, so nothi
 process: :class:`ComputePool` sends each request to a spawn-context ``ProcessPoolExecutor``.  The task functions
 below are module-level (importable by spawned workers) and take and return plain data only:
 
-- a skill is named by ``(database_url, skill_id, version)``; each worker loads ``Skill.from_json`` from the database
-  on first use and keeps the last few in memory, so a request ships a few bytes instead of the skill;
-- a task returns ``{"ok": ...}`` or ``{"error": kind, "message": ..., "reasons": [...]}``: exceptions carrying extra
-  fields (``InfeasibleRequestError.reasons``) do not survive pickling, so :func:`raise_task_error` rebuilds them in
-  the server process.
+- a skill is named by ``(database_url, skill_id, version)`` and loaded by :func:`service.tasks.load_skill` (cached
+  per worker process), so a request ships a few bytes instead of the skill;
+- a task returns :func:`service.tasks.run_guarded`'s ``{"ok": ...}`` or ``{"error": kind, ...}``, which
+  :func:`raise_task_error` turns back into the Cadence error in the server process.
 """
 
 from __future__ import annotations
@@ -19,8 +18,6 @@ import json
 import logging
 import multiprocessing
 import threading
-import traceback
-from collections import OrderedDict
 from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -29,15 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from core.errors import (
-    CadenceError,
-    ConfigurationError,
-    DemonstrationError,
-    InfeasibleRequestError,
-    NotFittedError,
-)
+from core.errors import ConfigurationError
 from service.jsonable import to_jsonable
-from service.store import UnknownSkillError
+from service.tasks import load_skill, raise_task_error, run_guarded, worker_store
 
 __all__ = [
     "ComputePool",
@@ -56,57 +47,11 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-_CACHE_SIZE = 8
-_SKILLS: OrderedDict[tuple[str, str, float], Any] = OrderedDict()
-_SKILLS_LOCK = threading.Lock()
-
-_ERROR_KINDS: dict[type[CadenceError], str] = {
-    InfeasibleRequestError: "infeasible",
-    DemonstrationError: "demonstration",
-    ConfigurationError: "configuration",
-    NotFittedError: "not_fitted",
-}
-
-
 class ComputeUnavailable(RuntimeError):
     """A worker process died or did not answer in time (answered with 503)."""
 
 
 # ------------------------------------------------------------------------------------------------ worker side
-
-
-def _load_skill(ref: Mapping[str, Any]) -> Any:
-    key = (str(ref["database_url"]), str(ref["skill_id"]), float(ref["version"]))
-    with _SKILLS_LOCK:
-        skill = _SKILLS.get(key)
-        if skill is not None:
-            _SKILLS.move_to_end(key)
-            return skill
-    from core.skill import Skill
-    from service.jobs import _worker_store
-
-    record = _worker_store(key[0]).get_skill(key[1], include_model=True)
-    if record is None or record.skill_json is None:
-        raise NotFittedError(f"skill {key[1]} is not trained (or was deleted)")
-    skill = Skill.from_json(record.skill_json)
-    with _SKILLS_LOCK:
-        _SKILLS[key] = skill
-        while len(_SKILLS) > _CACHE_SIZE:
-            _SKILLS.popitem(last=False)
-    return skill
-
-
-def _guard(fn: Callable[..., Any], *args: Any) -> dict[str, Any]:
-    try:
-        return {"ok": fn(*args)}
-    except UnknownSkillError as exc:
-        return {"error": "gone", "message": str(exc), "reasons": []}
-    except CadenceError as exc:
-        kind = next((k for cls, k in _ERROR_KINDS.items() if isinstance(exc, cls)), "configuration")
-        return {"error": kind, "message": str(exc), "reasons": list(getattr(exc, "reasons", []) or [])}
-    except Exception as exc:
-        log.error("compute task failed:\n%s", traceback.format_exc())
-        return {"error": "internal", "message": f"{type(exc).__name__}: {exc}", "reasons": []}
 
 
 def build_plan_request(request: Mapping[str, Any], default_robot: str | None) -> Any:
@@ -237,7 +182,7 @@ def orientation_along(skill: Any, data: Mapping[str, Any], request: Mapping[str,
 def _plan(ref: Mapping[str, Any], request: Mapping[str, Any], default_robot: str | None) -> dict[str, Any]:
     from planning import plan
 
-    skill = _load_skill(ref)
+    skill = load_skill(ref)
     trajectory = plan(skill, build_plan_request(request, default_robot))
     data = trajectory.to_dict()
     if "orientations" not in data and trajectory.feasible:  # the planner does not carry orientations itself
@@ -251,11 +196,9 @@ def _plan(ref: Mapping[str, Any], request: Mapping[str, Any], default_robot: str
 
 
 def _plan_and_store(ref: Mapping[str, Any], request: Mapping[str, Any], default_robot: str | None) -> dict[str, Any]:
-    from service.jobs import _worker_store
-
     out = _plan(ref, request, default_robot)
     if out["feasible"]:
-        out["id"], out["created_at"] = _worker_store(str(ref["database_url"])).save_trajectory(
+        out["id"], out["created_at"] = worker_store(str(ref["database_url"])).save_trajectory(
             str(ref["skill_id"]), request, out["json"]
         )
     return out
@@ -272,7 +215,7 @@ def plan_and_store_task(
     the row is committed before the answer is sent, so the trajectory can be read back as soon as the client has
     its id.  An infeasible plan is not stored (the server answers 422 with its reasons).
     """
-    return _guard(_plan_and_store, ref, request, default_robot)
+    return run_guarded(_plan_and_store, ref, request, default_robot)
 
 
 def _phase_summaries(t: np.ndarray, phase: np.ndarray, std: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> list:
@@ -328,12 +271,12 @@ def envelope_for(skill: Any, query: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _envelope(ref: Mapping[str, Any], query: Mapping[str, Any]) -> dict[str, Any]:
-    return envelope_for(_load_skill(ref), query)
+    return envelope_for(load_skill(ref), query)
 
 
 def envelope_task(ref: Mapping[str, Any], query: Mapping[str, Any]) -> dict[str, Any]:
     """The skill's k-σ envelope per sample and per phase."""
-    return _guard(_envelope, ref, query)
+    return run_guarded(_envelope, ref, query)
 
 
 def score_for(skill: Any, body: Mapping[str, Any]) -> dict[str, Any]:
@@ -382,12 +325,12 @@ def score_for(skill: Any, body: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _score(ref: Mapping[str, Any], body: Mapping[str, Any]) -> dict[str, Any]:
-    return score_for(_load_skill(ref), body)
+    return score_for(load_skill(ref), body)
 
 
 def score_task(ref: Mapping[str, Any], body: Mapping[str, Any]) -> dict[str, Any]:
     """Score a submitted trajectory against the skill's distribution and the given constraints."""
-    return _guard(_score, ref, body)
+    return run_guarded(_score, ref, body)
 
 
 def simulation_options(disturbances: Mapping[str, Any]) -> Any:
@@ -446,7 +389,7 @@ def _simulate(
     if trajectory is not None:
         executable = executable_from_dict(trajectory)
     else:
-        executable = plan(_load_skill(ref), build_plan_request(dict(request or {}), robot))
+        executable = plan(load_skill(ref), build_plan_request(dict(request or {}), robot))
     report = check(executable, robot, options=options)
     return to_jsonable(report.to_dict(include_states=True))
 
@@ -459,7 +402,7 @@ def simulate_task(
     disturbances: Mapping[str, Any],
 ) -> dict[str, Any]:
     """Run the closed-loop check of a stored or freshly planned trajectory."""
-    return _guard(_simulate, ref, trajectory, request, robot, disturbances)
+    return run_guarded(_simulate, ref, trajectory, request, robot, disturbances)
 
 
 def _warm() -> int:
@@ -470,25 +413,6 @@ def _warm() -> int:
 
 
 # ------------------------------------------------------------------------------------------------ server side
-
-
-def raise_task_error(result: Mapping[str, Any]) -> Any:
-    """The task's value, or the Cadence error it reported, re-raised in this process."""
-    if "ok" in result:
-        return result["ok"]
-    kind = result.get("error")
-    message = str(result.get("message", "the request failed"))
-    if kind == "infeasible":
-        raise InfeasibleRequestError(message, result.get("reasons") or None)
-    if kind == "demonstration":
-        raise DemonstrationError(message)
-    if kind == "not_fitted":
-        raise NotFittedError(message)
-    if kind == "gone":
-        raise UnknownSkillError(message)
-    if kind == "configuration":
-        raise ConfigurationError(message)
-    raise RuntimeError(message)
 
 
 class ComputePool:

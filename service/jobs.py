@@ -26,7 +26,7 @@ import numpy as np
 
 from core.errors import CadenceError
 from service.jsonable import to_jsonable
-from service.store import Store
+from service.tasks import worker_store
 
 __all__ = [
     "run_training_job",
@@ -39,17 +39,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-_STORES: dict[str, Store] = {}
-
-
-def _worker_store(url: str) -> Store:
-    """One Store (engine) per database URL per worker process."""
-    store = _STORES.get(url)
-    if store is None:
-        store = _STORES[url] = Store(url)
-    return store
-
 
 def ping_worker() -> int:
     """Trivial task proving a worker process answers; returns its pid."""
@@ -188,7 +177,7 @@ def run_training_job(
     and the skill.  Every write is fenced by ``attempt``: when the job was taken over or deleted meanwhile nothing is
     written and the result is ``"abandoned"`` or ``"skipped"``.
     """
-    store = _worker_store(database_url)
+    store = worker_store(database_url)
     job = store.get_job(job_id)
     if job is None or job.attempt != attempt or job.status != "running":
         return "skipped"

@@ -42,3 +42,22 @@ def test_service_and_tools_do_not_import_benchmarks_and_service_does_not_import_
     # and the one allowed hand-over is really there: `cadence bench` and `cadence demo` dispatch from main()
     cli = {(m, s) for m, s in _imports(ROOT / "service" / "cli.py")}
     assert ("benchmarks.profile", "main") in cli and ("tools.demo", "main") in cli
+
+
+def test_no_module_imports_another_modules_private_names():
+    """A helper one module needs from another is public there (service.tasks for the compute workers' shared
+    pieces), not an underscore name reached into."""
+    offenders = []
+    for folder in ("service", "tools"):
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            rel = path.relative_to(ROOT).as_posix()
+            own = rel[:-3].replace("/", ".").removesuffix(".__init__")
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in (
+                    "service",
+                    "tools",
+                ):
+                    private = [a.name for a in node.names if a.name.startswith("_") and not a.name.startswith("__")]
+                    if private and node.module != own:
+                        offenders.append(f"{rel} imports {private} from {node.module}")
+    assert offenders == []

@@ -189,11 +189,10 @@ def view_data(
 
 
 def _view(ref: Mapping[str, Any], record: Mapping[str, Any], trajectory: Any, simulation: Any, max_points: int) -> Any:
-    from service.compute import _load_skill
-    from service.jobs import _worker_store
+    from service.tasks import load_skill, worker_store
 
-    skill = _load_skill(ref)
-    demos = _worker_store(str(ref["database_url"])).load_demonstrations(str(ref["skill_id"]))
+    skill = load_skill(ref)
+    demos = worker_store(str(ref["database_url"])).load_demonstrations(str(ref["skill_id"]))
     return view_data(skill, demos, record, trajectory, simulation, max_points=max_points)
 
 
@@ -205,6 +204,6 @@ def viewer_task(
     max_points: int = DEFAULT_MAX_POINTS,
 ) -> dict[str, Any]:
     """Compute-pool entry point: :func:`view_data` of the stored skill ``ref``."""
-    from service.compute import _guard
+    from service.tasks import run_guarded
 
-    return _guard(_view, ref, record, trajectory, simulation, max_points)
+    return run_guarded(_view, ref, record, trajectory, simulation, max_points)
