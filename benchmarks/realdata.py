@@ -14,8 +14,10 @@ What we feed the pipeline (our choices):
   assume 100 Hz.  The 12 series form 3 groups of 4 near-identical ones, so they are not 12 independent
   demonstrations; they are segmented jointly as one set.
 - ``peeling`` — 2 demonstrations with 45 and 33 labelled segments: the phase counts differ, so each is segmented on
-  its own (M = 1, N = its segment count), positions = the first three columns (the active arm's position; the
-  layout is undocumented), 100 Hz.
+  its own (M = 1, N = its segment count), 100 Hz.  The 26 columns are the wiping layout twice (x y z, unit
+  quaternion, force, torque — for the active, then the passive arm; columns 3–6 and 16–19 have unit norm); as for
+  wiping we feed the active arm's position, its force as the ``force`` channel, and the passive arm's position and
+  force as the ``passive`` channel (fixed from the layout before any peeling score was seen with it).
 
 ``max_samples`` truncates every recording to its first samples (labels and N follow), for quick runs.
 """
@@ -34,6 +36,9 @@ from core.errors import ConfigurationError
 __all__ = ["DATASETS", "RealGroup", "label_boundaries", "load"]
 
 DATASETS = ("wiping_fender", "grating_robotframe", "peeling")
+#: Peeling columns 13–15 and 20–22: the passive arm's position and force (the recording is two copies of the
+#: wiping layout — x y z, a unit quaternion, force, torque — side by side; columns 3–6 and 16–19 have unit norm).
+PASSIVE_ARM = np.r_[13:16, 20:23]
 DEFAULT_DIR = Path(__file__).resolve().parent / "data"
 
 
@@ -133,7 +138,7 @@ def load(name: str, *, data_dir: Path | str | None = None, max_samples: int | No
         ]
     dt = float(dts[0]) if dts is not None and dts.size else 0.01
     return [
-        RealGroup(f"{name}[{i}]", (x[:, :3],), ({},), (b,), dt)
+        RealGroup(f"{name}[{i}]", (x[:, :3],), ({"force": x[:, 7:10], "passive": x[:, PASSIVE_ARM]},), (b,), dt)
         for i, (x, b) in enumerate(zip(xs, bounds))
         if b.size >= 1
     ]

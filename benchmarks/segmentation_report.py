@@ -14,8 +14,8 @@ For every family of :mod:`benchmarks.domains.phased` it scores, at the true N, b
 against the documented instant (a transport has covered 2 % / 98 % of its way) and the other one (0 % / 100 %).
 Dev seeds are ``DEV_SEEDS``; test seeds are drawn when the report runs (their entropy is written so the run can be
 repeated) and nothing in the pipeline was chosen on them.  The hand-labelled ICSC-HMM recordings
-(:mod:`benchmarks.realdata`: wiping, grating) are scored at δ = 0.2 s, never tuned on.  Peeling (M = 1,
-13 820 samples, 45 segments) is not run: KernelCPD's T × T Gram matrix would take 1.5 GB.
+(:mod:`benchmarks.realdata`: wiping, grating, and the two peeling recordings — one demonstration each, 45 and 33
+segments) are scored at δ = 0.2 s, never tuned on.
 
 Writes a JSON file with every figure; ``--markdown`` prints the README table generated from it and
 ``--readme README.md`` rewrites the README's block between ``<!-- segmentation-report:begin -->`` and
@@ -104,7 +104,7 @@ def _real_rows(log: Callable[[str], None]) -> list[dict[str, Any]]:
     from benchmarks.realdata import load
 
     rows = []
-    for name in ("wiping_fender", "grating_robotframe"):
+    for name in ("wiping_fender", "grating_robotframe", "peeling"):
         for group in load(name):
             data = group.as_domain()
             tol = int(np.ceil(0.2 / data.dt - 1e-9))
