@@ -48,3 +48,28 @@ def test_test_seeds_are_fresh_and_reproducible() -> None:
     seeds, entropy = draw_test_seeds(3)
     again, _ = draw_test_seeds(3, entropy=entropy)
     assert seeds == again and all(s >= 10_000 for s in seeds) and not set(seeds) & set(DEV_SEEDS)
+
+
+def test_channel_only_boundaries_of_the_gripper_and_orientation_families() -> None:
+    from scipy.spatial.transform import Rotation
+
+    suite = phased_suite("orientation-twist", 2)  # still, move, still with a turn in place in the last one
+    assert suite.info["split_at"] == 2
+    demo = prepare(list(suite.demos))[0]
+    b = suite.boundaries[0][-1]
+    rot = Rotation.from_quat(demo.orientations)
+    before = rot[b - 8]
+    turned = (rot * before.inv()).magnitude()
+    total = turned[-1]
+    assert np.radians(20) < total < np.radians(95)
+    assert np.all(turned[b - 8 : b - 2] < 0.05 * total + np.radians(2))  # sensor noise ~0.5° per axis
+    assert turned[b + 10] > 0.05 * total
+    assert np.ptp(demo.positions[b - 8 : b + 10], axis=0).max() < 0.02  # the tool turns in place
+    grip = phased_suite("gripper-toggle", 0)
+    demo = prepare(list(grip.demos))[0]
+    g = demo.channels["gripper"][:, 0]
+    k = grip.info["split_at"]
+    b = grip.boundaries[0][k]  # the phase split by the gripper is the k-th stationary one
+    start, end = np.median(g[: max(b - 3, 1)]), np.median(g[-10:])
+    assert abs(end - start) > 0.9
+    assert abs(g[b - 3] - start) < 0.1 and abs(g[b + 8] - start) > 0.1

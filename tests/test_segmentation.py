@@ -251,7 +251,7 @@ def test_orientations_enter_as_angular_velocity_and_quaternion_signs_do_not_matt
 
     demos = load_hammer(orientation="pose")[:3]
     inputs = build_inputs(demos)
-    assert inputs.observation == ("motion", "velocity", "angular")
+    assert inputs.observation == ("motion", "velocity", "angular", "orientation")
     flipped = [
         Demonstration(d.positions, timestamps=d.timestamps, dt=None if d.timestamps is not None else d.dt,
                       orientations=-np.asarray(d.orientations), name=d.name)
@@ -260,3 +260,35 @@ def test_orientations_enter_as_angular_velocity_and_quaternion_signs_do_not_matt
     for a, b in zip(inputs.observations(), build_inputs(flipped).observations()):
         np.testing.assert_allclose(a, b, atol=1e-9)
     assert build_inputs(load_hammer(orientation="none")[:3]).observation == ("motion", "velocity")
+
+
+def test_the_orientation_part_is_the_rotation_about_the_mean_orientation() -> None:
+    from core.demos import Demonstration, prepare
+    from core.features import kinematic_features
+    from core.rotations import rotation_exp
+    from core.segmentation.inputs import observation_columns
+
+    angle = np.linspace(-0.6, 0.6, 61)  # a turn about z, symmetric about 0: the mean orientation is the identity
+    q = rotation_exp(np.column_stack([np.zeros(61), np.zeros(61), angle]))
+    tilt = rotation_exp(np.array([0.3, 0.0, 0.0]))  # any base: the columns are relative to the mean
+    demo = prepare([Demonstration(np.zeros((61, 3)), dt=0.05, orientations=q)])[0]
+    cols = observation_columns("orientation", demo, kinematic_features(demo.positions, demo.dt))
+    np.testing.assert_allclose(cols, np.column_stack([np.zeros(61), np.zeros(61), angle]), atol=1e-9)
+    from scipy.spatial.transform import Rotation
+
+    turned = (Rotation.from_quat(tilt) * Rotation.from_quat(q)).as_quat()
+    demo2 = prepare([Demonstration(np.zeros((61, 3)), dt=0.05, orientations=-turned)])[0]
+    cols2 = observation_columns("orientation", demo2, kinematic_features(demo2.positions, demo2.dt))
+    np.testing.assert_allclose(np.linalg.norm(cols2, axis=1), np.abs(angle), atol=1e-6)
+
+
+def test_a_phase_only_the_orientation_shows_is_found() -> None:
+    from benchmarks.domains.phased import phased_suite
+    from benchmarks.evaluation import pooled_f1
+    from core.metrics import boundary_tolerance
+
+    suite = phased_suite("orientation-twist", 2)  # a dev seed: still, turn in place, move, still
+    seg = segment(list(suite.demos), n_phases=suite.n_phases)
+    assert pooled_f1(seg.boundaries, suite.boundaries, boundary_tolerance(suite.dt)) >= 0.95
+    without = segment(list(suite.demos), n_phases=suite.n_phases, observation=("motion", "velocity", "angular"))
+    assert pooled_f1(without.boundaries, suite.boundaries, boundary_tolerance(suite.dt)) < 0.9

@@ -26,6 +26,8 @@ import numpy as np
 from benchmarks.baselines.base import Detection, check_inputs, reduce_to
 from core.demos import PreparedDemonstration
 from core.errors import ConfigurationError
+from core.features import angular_velocity
+from core.rotations import karcher_mean, relative_rotvec
 
 __all__ = ["peer_signal", "optimal_partition", "kernelcpd_detector", "dynp_detector", "KERNELS", "MAX_RBF_SAMPLES"]
 
@@ -34,10 +36,15 @@ MAX_RBF_SAMPLES = 5000  # the rbf search holds a T × T Gram matrix: 200 MB at 5
 
 
 def peer_signal(demo: PreparedDemonstration) -> np.ndarray:
-    """(T, 1 + d + channels) z-scored columns [‖v‖, v, channels...] of one prepared demonstration."""
+    """(T, k) z-scored columns [‖v‖, v, channels..., ω, orientation] of one prepared demonstration; the last two
+    (angular velocity, rotation vectors about the mean orientation) when it carries orientations, so that a peer
+    sees what the segmentation sees."""
     v = np.asarray(demo.velocity, dtype=float)
     cols = [np.linalg.norm(v, axis=1)[:, None], v]
     cols += [np.asarray(demo.channels[k], dtype=float).reshape(v.shape[0], -1) for k in sorted(demo.channels)]
+    if demo.orientations is not None:
+        q = np.asarray(demo.orientations, dtype=float)
+        cols += [angular_velocity(q, demo.dt), relative_rotvec(karcher_mean(q), q)]
     X = np.concatenate(cols, axis=1)
     std = X.std(axis=0)
     return (X - X.mean(axis=0)) / np.where(std > 1e-12, std, 1.0)

@@ -3,7 +3,8 @@
 Each suite is one task demonstrated M = 8–16 times in 3-D: stationary phases — *still* (hold a pose) or *work*
 (an in-place periodic motion of a few cm, as wiping or stirring, optionally pressing with a force) — alternate with
 curved *transport* moves between them.  Some families also split a stationary phase by a channel alone (a press
-that only the force shows).  Everything a fitted model could latch onto is randomised per task, per demonstration
+that only the force shows, a gripper that closes or opens, a turn of the tool in place that only its orientation
+shows).  Everything a fitted model could latch onto is randomised per task, per demonstration
 or per move:
 
 - velocity profile of every move: minimum jerk, trapezoidal (constant-acceleration ramps over 10–35 % of the
@@ -32,9 +33,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from core.demos import Demonstration
 from core.errors import ConfigurationError
+from core.rotations import rotation_exp
 
 __all__ = ["FAMILIES", "DEV_SEEDS", "PhasedSuite", "phased_suite", "draw_test_seeds", "move_progress"]
 
@@ -42,7 +45,10 @@ PROFILES = ("minjerk", "trapezoid", "asymmetric", "abrupt")
 
 # family → generator settings.  "profiles": which velocity profiles moves draw from; "work": probability that a
 # stationary phase is in-place work; "channel": probability of one channel-only boundary; "rate": Hz range;
-# "drop": dropped-sample fraction range; "noise": white-noise σ range (m); "phases": range of N.
+# "drop": dropped-sample fraction range; "noise": white-noise σ range (m); "split_by": what alone shows the
+# channel-only boundary — "force" (a press, default), "gripper" (the gripper closes or opens, and stays so) or
+# "orientation" (the tool turns in place by 25–90° about a random axis; the demonstrations then carry
+# orientations, which also turn along every move).
 FAMILIES: dict[str, dict[str, Any]] = {
     "minjerk-still": dict(profiles=("minjerk",), work=0.0, channel=0.0, rate=(50, 50), drop=(0.0, 0.02)),
     "trapezoid-still": dict(profiles=("trapezoid",), work=0.0, channel=0.0, rate=(100, 100), drop=(0.0, 0.02)),
@@ -56,6 +62,12 @@ FAMILIES: dict[str, dict[str, Any]] = {
         profiles=("abrupt", "trapezoid"), work=0.5, channel=0.0, rate=(40, 60), drop=(0.06, 0.10), noise=(2e-3, 3e-3)
     ),
     "tempo-warp": dict(profiles=PROFILES, work=0.3, channel=0.0, rate=(30, 50), drop=(0.0, 0.03), warp=(0.7, 1.4)),
+    "gripper-toggle": dict(
+        profiles=PROFILES, work=0.2, channel=1.0, split_by="gripper", rate=(30, 60), drop=(0.0, 0.03)
+    ),
+    "orientation-twist": dict(
+        profiles=PROFILES, work=0.0, channel=1.0, split_by="orientation", rate=(40, 80), drop=(0.0, 0.03)
+    ),
 }
 DEV_SEEDS = (0, 1, 2)
 
@@ -115,6 +127,13 @@ def _bezier(a: np.ndarray, c: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.nd
     return np.stack([np.interp(u, arc, pts[:, j]) for j in range(pts.shape[1])], axis=1)
 
 
+def _compose(base: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """Rotation vectors of exp(delta) ∘ exp(base) (the turn applied in the world frame), row-wise."""
+    delta = np.atleast_2d(np.asarray(delta, dtype=float))
+    base = np.broadcast_to(np.asarray(base, dtype=float), delta.shape).copy()
+    return np.asarray((Rotation.from_rotvec(delta) * Rotation.from_rotvec(base)).as_rotvec())
+
+
 def _first_at_or_after(t_event: float, t_grid: np.ndarray) -> int:
     return int(np.searchsorted(t_grid, t_event - 1e-9))
 
@@ -157,7 +176,17 @@ def phased_suite(family: str, seed: int, *, settle: float = 0.02) -> PhasedSuite
     n_demos = int(rng.integers(8, 17))
     noise_range = cfg.get("noise", (3e-4, 2e-3))
     warp_range = cfg.get("warp", (0.85, 1.18))
-    use_force = cfg["channel"] > 0 or cfg["work"] > 0
+    split_by = cfg.get("split_by", "force")
+    use_force = (cfg["channel"] > 0 and split_by == "force") or cfg["work"] > 0
+    # orientation families: each stationary site has its own tool orientation (rotation vectors, rad)
+    site_rot = [rng.normal(size=3) * 0.6 for _ in range(n_stationary)] if split_by == "orientation" else []
+    twist_axis, twist_angle, grip_close = np.array([0.0, 0.0, 1.0]), 0.0, True  # (the older families draw none)
+    if split_by == "orientation":
+        twist_axis = rng.normal(size=3)
+        twist_axis /= np.linalg.norm(twist_axis)
+        twist_angle = float(rng.uniform(np.radians(25), np.radians(90)))
+    if split_by == "gripper":
+        grip_close = bool(rng.random() < 0.5)
 
     demos, bounds, onsets = [], [], []
     for m in range(n_demos):
@@ -184,6 +213,9 @@ def phased_suite(family: str, seed: int, *, settle: float = 0.02) -> PhasedSuite
         jitter = [s + offset + rng.normal(scale=0.03, size=3) for s in sites]
         pos = np.zeros((n, 3))
         force = np.zeros((n, 3))
+        rotvec = np.zeros((n, 3))  # tool orientation as a rotation vector (orientation families)
+        demo_rot = [r.copy() for r in site_rot]  # this demonstration's site orientations (the twist changes them)
+        gripper = np.full(n, 0.0 if grip_close else 1.0)
         normal = rng.normal(size=3)
         normal /= np.linalg.norm(normal)
         b_demo: list[float] = []
@@ -215,6 +247,9 @@ def phased_suite(family: str, seed: int, *, settle: float = 0.02) -> PhasedSuite
                     prog_grid = move_progress(warp_s / warp_s[-1], profile, shape)
                 progress = np.interp(s, grid_s, prog_grid)
                 pos[sel] = _bezier(a, ctrl, b, progress)
+                if demo_rot:  # the tool turns to the next site's orientation along the move
+                    ra, rb = demo_rot[site], demo_rot[site + 1]
+                    rotvec[sel] = ra + (rb - ra) * progress[:, None]
                 # the instants at which the move has covered settle / 1 − settle of its distance, and 0 / 1
                 s_start = float(np.interp(settle, prog_grid, grid_s))
                 s_end = float(np.interp(1.0 - settle, prog_grid, grid_s))
@@ -242,13 +277,25 @@ def phased_suite(family: str, seed: int, *, settle: float = 0.02) -> PhasedSuite
                     if use_force:
                         force[sel] = (force_level[i] * ramp)[:, None] * normal
                 pos[sel] = block
+                if demo_rot:
+                    rotvec[sel] = demo_rot[site]
                 if i == split_at:
-                    # a press inside this phase that only the force shows: a ramp of 0.05–0.2 s
+                    # a change inside this phase that only one channel shows: a smooth ramp of 0.05–0.2 s (a press,
+                    # a gripper) or 0.3–1.0 s (a turn of the tool)
                     t0 = lo + press_frac * (hi - lo)
-                    width = float(rng.uniform(0.05, 0.2))
+                    width = float(rng.uniform(0.3, 1.0) if split_by == "orientation" else rng.uniform(0.05, 0.2))
                     rise = np.clip((u[sel] - t0) / width, 0.0, 1.0)
                     rise = rise * rise * (3 - 2 * rise)
-                    force[sel] = force[sel] + (force_level[i] * rise)[:, None] * (-normal)
+                    if split_by == "force":
+                        force[sel] = force[sel] + (force_level[i] * rise)[:, None] * (-normal)
+                    elif split_by == "gripper":
+                        gripper[sel] = rise if grip_close else 1.0 - rise
+                        after = u >= hi
+                        gripper[after] = 1.0 if grip_close else 0.0
+                    else:  # the twist composes with the site's orientation and is kept for the rest of the task
+                        rotvec[sel] = _compose(demo_rot[site], twist_axis * twist_angle * rise[:, None])
+                        for j in range(site, n_stationary):
+                            demo_rot[j] = _compose(demo_rot[j], twist_axis[None, :] * twist_angle)[0]
                     frac = np.linspace(0, 1, 2001)
                     smooth = frac * frac * (3 - 2 * frac)
                     b_demo.append(float(to_phys(t0 + width * float(np.interp(settle, smooth, frac)))))
@@ -263,11 +310,16 @@ def phased_suite(family: str, seed: int, *, settle: float = 0.02) -> PhasedSuite
         channels = {}
         if use_force:
             channels["force"] = force + rng.normal(scale=0.3, size=(n, 3))
+        if split_by == "gripper":
+            channels["gripper"] = (gripper + rng.normal(scale=0.01, size=n))[:, None]
+        quats = None
+        if demo_rot:  # orientation sensor noise ~0.5°
+            quats = rotation_exp(rotvec + rng.normal(scale=np.radians(0.5), size=(n, 3)))
         drop = float(rng.uniform(*cfg["drop"]))
         lost = rng.random(n) < drop
         lost[0] = lost[-1] = False
         name = f"{family}-{seed}-{m}"
-        if rng.random() < 0.5:
+        if rng.random() < 0.5 and quats is None:  # NaN rows (orientations cannot be NaN: those drop samples)
             meas[lost] = np.nan
             for v in channels.values():
                 v[lost] = np.nan
@@ -276,7 +328,11 @@ def phased_suite(family: str, seed: int, *, settle: float = 0.02) -> PhasedSuite
             keep = ~lost
             demos.append(
                 Demonstration(
-                    meas[keep], timestamps=t[keep], channels={k: v[keep] for k, v in channels.items()}, name=name
+                    meas[keep],
+                    timestamps=t[keep],
+                    channels={k: v[keep] for k, v in channels.items()},
+                    orientations=None if quats is None else quats[keep],
+                    name=name,
                 )
             )
         bounds.append(b_idx)

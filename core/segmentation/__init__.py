@@ -19,13 +19,15 @@ configurable with ``observation=``). Available parts: ``"positions"`` (smoothed 
 transporting apart, whatever the velocity profile), ``"velocity"`` (the central-difference velocity of P̃, d
 columns: the heading that tells one transport from another), ``"angular"`` (the world-frame angular velocity of the
 demonstrations' orientations, when they have any — never raw quaternion components, so q and −q give the same
-columns), ``"features"`` (the four min–max-normalised descriptors speed, acceleration, curvature, DCR), ``"speed"``
+columns), ``"orientation"`` (the rotation vectors log(q̄⁻¹ q) of the orientations about each demonstration's
+Karcher mean q̄: a turn of the tool in place changes them for good, while the angular velocity only blips),
+``"features"`` (the four min–max-normalised descriptors speed, acceleration, curvature, DCR), ``"speed"``
 (only the first of them), ``"saliency"`` (the fused Score(t; w)) and ``"channels"`` (the demonstrations' extra
 channels, e.g. force). Every column is standardised with the mean and standard deviation pooled over all
 demonstrations (so demonstrations stay comparable; a constant column gets std 1); :func:`observation_columns` is the
-one place the raw columns are made. The default, ``("motion", "velocity", "angular", "channels")``, is
-translation-invariant (a demonstration done 15 cm further left is the same task), and a phase that only a channel
-shows (a press) is visible. Positions are not in the default because demonstrations of one task rarely happen at the
+one place the raw columns are made. The default, ``("motion", "velocity", "angular", "orientation", "channels")``,
+is translation-invariant (a demonstration done 15 cm further left is the same task), and a phase that only a
+channel or the orientation shows (a press, a gripper, a turn in place) is visible. Positions are not in the default because demonstrations of one task rarely happen at the
 same place; add them (``("positions", "velocity")``) when phases differ by place rather than by motion — continuous
 moves through waypoints with no dwell, where the motion columns split every move at its speed ramps. All four
 descriptors *and* the saliency would make the saliency an exact linear combination of other columns (a singular full

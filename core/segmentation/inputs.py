@@ -17,6 +17,7 @@ from scipy.ndimage import uniform_filter1d
 from core.demos import Demonstration, PreparedDemonstration, prepare
 from core.errors import ConfigurationError, DemonstrationError
 from core.features import FeatureStreams, angular_velocity, fuse, kinematic_features, validate_weights
+from core.rotations import karcher_mean, relative_rotvec
 
 __all__ = [
     "OBSERVATION_PARTS",
@@ -29,8 +30,10 @@ __all__ = [
     "build_inputs",
 ]
 
-OBSERVATION_PARTS = ("positions", "motion", "velocity", "angular", "features", "speed", "saliency", "channels")
-DEFAULT_OBSERVATION: tuple[str, ...] = ("motion", "velocity", "angular", "channels")
+OBSERVATION_PARTS = (
+    "positions", "motion", "velocity", "angular", "orientation", "features", "speed", "saliency", "channels"
+)
+DEFAULT_OBSERVATION: tuple[str, ...] = ("motion", "velocity", "angular", "orientation", "channels")
 EQUAL_WEIGHTS = np.full(4, 0.25)
 MOTION_WINDOW_S = 0.25
 
@@ -133,6 +136,9 @@ def observation_columns(
     if part == "angular":  # world-frame angular velocity of the orientations, independent of quaternion signs
         quats = demo.orientations
         return None if quats is None else angular_velocity(quats, demo.dt)
+    if part == "orientation":  # rotation vectors about the demonstration's mean orientation (sign-independent)
+        quats = demo.orientations
+        return None if quats is None else relative_rotvec(karcher_mean(quats), quats)
     if part == "features":
         return np.asarray(features.normalised, dtype=float)
     if part == "speed":
