@@ -229,7 +229,7 @@ def test_payload_cap_is_413(client):
         assert r.status_code == 422 and "demonstrations" in r.text
         assert client.get("/healthz").status_code == 200
     finally:
-        app.dependency_overrides[get_settings] = lambda: client.app_settings
+        app.dependency_overrides.pop(get_settings, None)
 
 
 def test_api_key_when_configured(client):
@@ -242,7 +242,7 @@ def test_api_key_when_configured(client):
         assert client.get("/v1/skills", headers={"X-API-Key": "s3cret-test-key"}).status_code == 200
         assert client.get("/healthz").status_code == 200  # probes stay open
     finally:
-        app.dependency_overrides[get_settings] = lambda: client.app_settings
+        app.dependency_overrides.pop(get_settings, None)
 
 
 def test_unknown_ids_are_404(client):

@@ -42,6 +42,7 @@ __all__ = [
     "OwnerDep",
     "KeyCache",
     "settings_for_app",
+    "app_settings",
     "get_owner",
     "view_url",
     "get_skill_or_404",
@@ -157,13 +158,22 @@ class ServiceState:
     skills: ReadySkillCache = field(default_factory=ReadySkillCache)
 
 
-SettingsDep = Annotated[Settings, Depends(get_settings)]
-
-
 def settings_for_app(app: FastAPI) -> Settings:
-    """The settings ``app`` runs with: ``app.dependency_overrides[get_settings]`` if set, else the environment's."""
-    factory = app.dependency_overrides.get(get_settings, get_settings)
-    return factory()
+    """The settings ``app`` runs with: ``app.dependency_overrides[get_settings]`` if set, else those given to
+    ``create_app`` (``app.state.settings``), else the environment's."""
+    factory = app.dependency_overrides.get(get_settings)
+    if factory is not None:
+        return factory()  # type: ignore[no-any-return]
+    given = getattr(app.state, "settings", None)
+    return given if isinstance(given, Settings) else get_settings()
+
+
+async def app_settings(request: Request) -> Settings:
+    """The settings dependency of the routes: :func:`settings_for_app` of the request's app."""
+    return settings_for_app(request.app)
+
+
+SettingsDep = Annotated[Settings, Depends(app_settings)]
 
 
 async def get_state(request: Request) -> ServiceState:

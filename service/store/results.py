@@ -47,11 +47,19 @@ class ResultsMixin(StoreBase):
         )
         return trajectory_id, created_at
 
+    _INSERTS: dict[str, Any] = {}
+
     def _insert_result(self, table: sa.Table, what: str, **values: Any) -> None:
-        """Insert a result row of a skill; a skill deleted meanwhile (foreign key) is :class:`UnknownSkillError`."""
+        """Insert a result row of a skill; a skill deleted meanwhile (foreign key) is :class:`UnknownSkillError`.
+
+        One prebuilt ``INSERT`` per table with the row as parameters (about half the CPU of building
+        ``insert().values(...)`` per row: this runs once per served trajectory)."""
+        statement = self._INSERTS.get(table.name)
+        if statement is None:
+            statement = self._INSERTS[table.name] = sa.insert(table)
         try:
             with self._tx() as conn:
-                conn.execute(sa.insert(table).values(**values))
+                conn.execute(statement, values)
         except sa.exc.IntegrityError:
             skill_id = values["skill_id"]
             raise UnknownSkillError(f"skill {skill_id} was deleted before its {what} could be stored") from None
