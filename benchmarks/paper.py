@@ -76,6 +76,7 @@ from core.segmentation import (
     keyframe_boundaries,
     refined_onsets,
 )
+from core.segmentation.pipeline import SELECTION_CORRELATION_S, SELECTION_COVARIANCE
 from core.selection import select_n_phases
 
 __all__ = ["main", "Profile", "PROFILES", "run"]
@@ -232,6 +233,10 @@ PAPER_TABLE7 = {
     "noise σ = 0.05 m": ("0.57", "0.40", "−30%"),
     "20% random drop": ("0.63", "0.41", "−35%"),
 }
+#: Table A1/A2 selectors: the paper's three (AE-only, BIC-only, Joint = argmin J(N)) and core.segment's default,
+#: the effective-sample BIC of a diagonal-covariance sweep (not in the paper).
+SELECTORS = ("AE-only", "BIC-only", "Joint", "BIC_eff")
+
 PAPER_TABLEA1 = {
     "UAV-Sim": {
         "AE-only": ("7", "0.33 ± 0.08", "0.091 ± 0.020 m", "93.8 ± 2.7"),
@@ -836,20 +841,25 @@ def selection_study(
     # the shortest phase and the least-squares keyframe initialisation of core.segmentation.segment
     d_min = max(1, min(boundary_tolerance(data.dt), min(inputs.lengths) // (2 * max(profile.n_values))))
     hsmm = dict(profile.hsmm, random_state=seed, min_duration=d_min)
-    res: dict[str, Any] = {"AE-only": [], "BIC-only": [], "Joint": [], "curves": [], "truth": []}
+    res: dict[str, Any] = {label: [] for label in SELECTORS}
+    res.update(curves=[], truth=[])
     for _, train, test in folds:
         true_bar = np.mean(np.stack([data.boundaries[i] for i in train]), axis=0)
         res["truth"] += [float(np.linalg.norm(data.boundaries[i] - true_bar)) * data.dt for i in test]
         tr_obs = [obs[i] for i in train]
-        sel = select_n_phases(
-            tr_obs,
-            profile.n_values,
-            dt=data.dt,
-            hsmm_options=hsmm,
-            init_boundaries=lambda n, train=train: [
+        def init(n: int, train: np.ndarray = train) -> list[np.ndarray]:
+            return [
                 keyframe_boundaries(keys[i], prepared[i].n_samples, n, inputs.base_observations[i], d_min)
                 for i in train
-            ],
+            ]
+
+        sel = select_n_phases(tr_obs, profile.n_values, dt=data.dt, hsmm_options=hsmm, init_boundaries=init,
+                              criterion="j")
+        # the default of core.segment: the same sweep with diagonal covariances, N* by BIC_eff (c = 2 s); the
+        # held-out figures then come from the full-covariance fit at that N, as segment() aligns at N*
+        sel_eff = select_n_phases(
+            tr_obs, profile.n_values, dt=data.dt, init_boundaries=init, criterion="effective-bic",
+            hsmm_options={**hsmm, "covariance": SELECTION_COVARIANCE}, correlation_time=SELECTION_CORRELATION_S,
         )
         res["curves"].append(
             {
@@ -859,7 +869,8 @@ def selection_study(
                 "j": sel.j.tolist(),
             }
         )
-        for label, n_sel in (("AE-only", sel.best_ae), ("BIC-only", sel.best_bic), ("Joint", sel.best)):
+        chosen = {"AE-only": sel.best_ae, "BIC-only": sel.best_bic, "Joint": sel.best_j, "BIC_eff": sel_eff.best}
+        for label, n_sel in chosen.items():
             cand = sel.candidate(n_sel)
             tau_bar = np.mean(np.stack(cand.boundaries), axis=0)
             tr_pos = [pos[i] for i in train]
@@ -888,7 +899,7 @@ def _selection_table(
         "|---|---|---|---|---|---|",
     ]
     out: dict[str, Any] = {}
-    for label in ("AE-only", "BIC-only", "Joint"):
+    for label in SELECTORS:
         rows = res[label]
         ae = np.array([r["ae"] for r in rows])
         gre = np.array([r["gre"] for r in rows])
@@ -904,7 +915,7 @@ def _selection_table(
     lines.append(f"| *Ground-truth boundaries (reference)* | true N | {_fmt(truth, 3, 1, n_boot, True)} | – | – | – |")
     out["truth"] = truth.tolist()
     tests = []
-    for other in ("AE-only", "BIC-only"):
+    for other in ("AE-only", "BIC-only", "BIC_eff"):
         a = np.array(out["Joint"]["ae"])
         b = np.array(out[other]["ae"])
         tests.append((other, stats.paired_test(a, b)))
@@ -932,10 +943,10 @@ def stress_study(family: str, profile: Profile, seed: int) -> tuple[str, dict]:
     res = selection_study(data, profile, seed, folds=[("split", train, test)])
     lines = ["| Selector | N | Test-AE (s) [BCa 95% CI] | truth N | paper N / AE |", "|---|---|---|---|---|"]
     out = {}
-    for label in ("AE-only", "BIC-only", "Joint"):
+    for label in SELECTORS:
         rows = res[label]
         ae = np.array([r["ae"] for r in rows])
-        paper = " / ".join(PAPER_TABLEA2[family][label])
+        paper = " / ".join(PAPER_TABLEA2[family].get(label, ("–",)))
         lines.append(
             f"| {label} | {rows[0]['N']} | {_fmt(ae, 3, 1, profile.bootstrap, True)} | {data.n_phases} | "
             f"{paper} |"
