@@ -2,8 +2,8 @@
 
 - ``hammer``: 6 demonstrations of a person hammering with a Kinova j2s6s300 arm, end-effector pose at ~10 Hz
   (PUMA repository of R. Pérez-Dattari, MIT licence, ``core/data/LICENSE-puma``).  Positions are x, y, z in metres;
-  the quaternion (qx, qy, qz, qw) is the extra channel ``orientation`` or, with ``orientation="pose"``, the
-  demonstration's ``orientations``.
+  the quaternion (qx, qy, qz, qw) is the demonstration's ``orientations`` (``orientation="pose"``, the default)
+  or the extra channel ``orientation``.
 - ``letters``: 2-D handwritten letters A–Z, 10–16 demonstrations each, 200 samples (pbdlib-python by E. Pignat and
   S. Calinon, MIT, ``core/data/LICENSE-pbdlib``).  The recordings carry no time base; we use dt = 0.01 s.
 """
@@ -28,15 +28,16 @@ def _open(name: str) -> Any:
         return np.load(path, allow_pickle=False)
 
 
-def load_hammer(*, orientation: str = "channel") -> list[Demonstration]:
+def load_hammer(*, orientation: str = "pose") -> list[Demonstration]:
     """The six hammering demonstrations (timestamped, ~10 Hz, positions in metres).
 
     Parameters
     ----------
-    orientation : {"channel", "pose", "none"}
-        Where the recorded quaternions go: the extra channel ``"orientation"`` (raw components, as before
-        orientation was part of a demonstration), ``Demonstration.orientations`` (``"pose"``: the full tool pose,
-        modelled by the skill in the tangent space), or nowhere.
+    orientation : {"pose", "channel", "none"}
+        Where the recorded quaternions go: ``Demonstration.orientations`` (``"pose"``, the default: the full
+        tool pose, modelled by the skill in the tangent space of each phase's mean rotation), the extra channel
+        ``"orientation"`` (raw components standardised one by one, as before orientation was part of a
+        demonstration — q and −q then differ), or nowhere.
     """
     if orientation not in ("channel", "pose", "none"):
         raise ConfigurationError(f'orientation must be "channel", "pose" or "none", got {orientation!r}')

@@ -893,15 +893,15 @@ def refine_arm_trajectory(t: np.ndarray, position: np.ndarray, joints: np.ndarra
     t = np.asarray(t, dtype=float).reshape(-1)
     checker = ArmCollisionChecker(obstacles, resolution=kw.get("resolution", 0.005))
     m, S = res.diagnostics.pop("_margins")
-    return continuous_joint_limits(res, t, arm, checker, m, S)
+    return continuous_joint_limits(res, t, arm, checker, m, S, rotations=kw.get("rotations"))
 
 
-def continuous_joint_limits(res: ArmPlanResult, t, arm, checker, m, S) -> ArmPlanResult:
+def continuous_joint_limits(res: ArmPlanResult, t, arm, checker, m, S, rotations=None) -> ArmPlanResult:
     """Repair ``res.joints`` so the spline the controller follows keeps the joint limits; check it densely."""
     from planning.joint_limits import JOINT_LIMIT_SCALE, repair_joint_limits
 
     diag = dict(res.diagnostics)
-    fix = repair_joint_limits(t, res.joints, res.position, arm)
+    fix = repair_joint_limits(t, res.joints, res.position, arm, rotations=rotations)
     diag["arm_joint_limit_use_before"] = max(fix.before.velocity, fix.before.acceleration, fix.before.jerk)
     diag["arm_joint_limit_use"] = max(fix.after.velocity, fix.after.acceleration, fix.after.jerk)
     diag["arm_joint_limit_repair"] = fix.status
@@ -966,6 +966,7 @@ def plan_arm_trajectory(
     stall_iterations: int | None = 300,
     attempts: int = 3,
     tool_limits=None,
+    rotations: np.ndarray | None = None,
 ) -> ArmPlanResult:
     """Check a Panda joint trajectory against the obstacles with the whole arm; detour in joint space.
 
@@ -1016,6 +1017,9 @@ def plan_arm_trajectory(
     attempts : int
         Searches per window (seeds ``seed, seed + 1, …``; the last one with ``RRTConnect``) while the detour
         cannot be re-timed within the joint limits or smoothed clear of the margin.
+    rotations : ndarray, shape (T, 3, 3), optional
+        Planned tool orientations: the null-space posture keeps them too (a 1-D self-motion instead of 4-D);
+        the joint-space detours do not, and the caller checks the orientation of the result.
 
     Returns
     -------
@@ -1061,11 +1065,17 @@ def plan_arm_trajectory(
 
     # 1. null-space posture: the tool stays on its path, the links move away (7 joints, 3 tool coordinates)
     t_ns = time.perf_counter()
-    Q_ns = nullspace_clearance_sweep(t, P, Q, checker, m, S, arm, target=buffer + checker.resolution)
+    Q_ns = nullspace_clearance_sweep(t, P, Q, checker, m, S, arm, target=buffer + checker.resolution,
+                                     rotations=rotations)  # fmt: skip
     report_ns = checker.check_trajectory(Q_ns, m, S)
     diag["time_arm_nullspace"] = time.perf_counter() - t_ns
     diag["arm_min_clearance_nullspace"] = report_ns.min_clearance
     tool_err = float(np.linalg.norm(arm.tool_positions(Q_ns) - P, axis=1).max())
+    if rotations is not None:  # an orientation error counts like 1 mm per 0.5°
+        rot_err = float(np.degrees(np.max([np.linalg.norm(pin.log3(arm.fk(q).rotation @ Rk.T))
+                                           for q, Rk in zip(Q_ns, rotations)])))  # fmt: skip
+        diag["arm_nullspace_orientation_error_deg"] = rot_err
+        tool_err = max(tool_err, 2e-3 * rot_err)
     diag["arm_nullspace_tool_error"] = tool_err
     ve, ae = joint_limit_violations(t, Q_ns, arm.velocity_limit, arm.acceleration_limit)
     ns_ok_limits = ve <= 1e-6 and ae <= 1e-6 and arm.within_limits(Q_ns)
@@ -1352,8 +1362,12 @@ def nullspace_clearance_sweep(
     rate_scale: float = 0.9,
     acceleration_scale: float = 0.8,
     damping: float = 1e-6,
+    rotations: np.ndarray | None = None,
 ) -> np.ndarray:
     """Re-solve the IK sample by sample with whole-arm clearance as a secondary task in the Jacobian's null space.
+
+    With ``rotations`` (T, 3, 3) the task is the full tool pose (position and the log3 orientation error, 1 m
+    per rad, :meth:`robots.kinematics.ArmKinematics._error`): 6 task coordinates, a 1-D self-motion.
 
     The Panda has 7 joints and the tool position 3 coordinates: a 4-D self-motion moves the links without
     moving the tool.  Sample ``k`` starts from ``q_{k−1} + (Q_k − Q_{k−1})`` (the original increment) and
@@ -1417,6 +1431,8 @@ def nullspace_clearance_sweep(
 
     c_orig = checker.clearance(Q, margin, spread)
     qd_prev = np.zeros(nq)
+
+
     moved = 0.0  # self-motion (max-norm, rad) of the previous sample
     for k in range(T):
         on_original = k == 0 or bool(np.all(out[k - 1] == Q[k - 1]))
@@ -1450,9 +1466,9 @@ def nullspace_clearance_sweep(
         budget = 8.0 * cap if k == 0 else min(cap, moved + ramp * float(amax.min()) * dt_k**2)
         moved_k = 0.0
         for _ in range(n_it):
-            e, J, _, _ = arm._error(q, position[k], None, 0.0)
-            JJ = J @ J.T + damping * np.eye(3)
-            Jp = J.T @ np.linalg.solve(JJ, np.eye(3))
+            e, J, _, _ = arm._error(q, position[k], None if rotations is None else rotations[k], 1.0)
+            JJ = J @ J.T + damping * np.eye(J.shape[0])
+            Jp = J.T @ np.linalg.solve(JJ, np.eye(J.shape[0]))
             N = eye - Jp @ J
             dq = arm._bounded_step(q, e, J, lo, hi, damping)
             c, g = clearance_and_gradient(q, k)
@@ -1477,8 +1493,8 @@ def nullspace_clearance_sweep(
             q = np.clip(q + dq, lo, hi)
         moved = moved_k
         for _ in range(iterations):  # the tool back on its path within the step's bounds
-            e, J, err, _ = arm._error(q, position[k], None, 0.0)
-            if err <= 1e-6:
+            e, J, err, err_r = arm._error(q, position[k], None if rotations is None else rotations[k], 1.0)
+            if err <= 1e-6 and err_r <= 1e-6:
                 break
             q = np.clip(q + arm._bounded_step(q, e, J, lo, hi, damping), lo, hi)
         if k > 0 and c_orig[k] >= want and float(np.abs(q - Q[k]).max()) < 1e-6:

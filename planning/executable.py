@@ -175,6 +175,12 @@ class ExecutableTrajectory:
         OMPL detours that were used (empty when no obstacle blocked the mean).
     diagnostics : dict
         Solver statuses and timings per stage.
+    orientations : ndarray, shape (T, 4) or None
+        Tool orientation ``[x, y, z, w]`` per sample (skills learned with orientations; goal-conditioned by
+        ``PlanRequest.goal_orientation``).  Not in :meth:`to_dict`: the service adds the orientation fields
+        itself (``service.compute.orientation_along``).
+    angular_velocity : ndarray, shape (T, 3) or None
+        World-frame, rad/s.
     """
 
     t: np.ndarray
@@ -194,6 +200,8 @@ class ExecutableTrajectory:
     reference_mean: np.ndarray
     detour_paths: list[np.ndarray] = field(default_factory=list)
     diagnostics: dict[str, Any] = field(default_factory=dict)
+    orientations: np.ndarray | None = None
+    angular_velocity: np.ndarray | None = None
 
     @property
     def duration(self) -> float:
@@ -299,6 +307,9 @@ def plan_reference(
             duration_scale=request.duration_scale,
             seed=request.seed,
             ground=request.ground,
+            goal_orientation=request.goal_orientation,
+            orientation_limits=request.orientation_limits,
+            orientation_tolerance=request.orientation_tolerance,
         ),
         ref.n_dims,
     )
@@ -346,6 +357,8 @@ def plan_reference(
         reference_mean=scored.reference_mean,
         detour_paths=state.detours,
         diagnostics=timings,
+        orientations=state.orientations,
+        angular_velocity=state.angular_velocity,
     )
 
 

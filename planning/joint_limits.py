@@ -6,9 +6,10 @@ that spline is not (a joint braking hard against its position limit between two 
 overshoots and its acceleration peaks at twice the limit).  :func:`check_joint_limits` evaluates the spline's
 exact extremes; :func:`repair_joint_limits` moves the knots as little as possible (least squares) so that the
 spline keeps ``scale`` of the velocity, acceleration and jerk limits and the position range, with the tool kept
-within ``tool_tolerance`` of its planned positions (the task Jacobian, linearised and re-linearised —
-sequential QP, OSQP).  The spline is linear in the knots (:func:`robots.joint_spline.spline_operators`), so the
-limits are linear constraints and the result is checked exactly afterwards; collision is the caller's check.
+within ``tool_tolerance`` of its planned positions (and orientations, when given; the task Jacobian, linearised
+and re-linearised — sequential QP, OSQP).  The spline is linear in the knots
+(:func:`robots.joint_spline.spline_operators`), so the limits are linear constraints and the result is checked
+exactly afterwards; collision is the caller's check.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 import scipy.sparse as sp
 
 from robots.joint_spline import JointSpline, LimitExcess, spline_operators
@@ -97,6 +99,8 @@ def repair_joint_limits(
     tool_tolerance: float = 5e-4,
     pad: int = 12,
     iterations: int = 4,
+    rotations: np.ndarray | None = None,
+    orientation_tolerance: float = np.radians(0.5),
 ) -> JointLimitRepair:
     """Move the knots least so that the spline through them keeps ``scale`` of the joint limits.
 
@@ -115,6 +119,9 @@ def repair_joint_limits(
         Knots freed on each side of an offending segment (the window grows by ``pad`` each unsuccessful round).
     iterations : int
         SQP rounds (re-linearising the tool Jacobian at the current knots).
+    rotations : ndarray, shape (T, 3, 3), optional
+        Planned tool orientations the knots must keep too, within ``orientation_tolerance`` (rad, per
+        world axis of ``log3(R(q)R*ᵀ)``, linearised with the angular Jacobian).
 
     Returns
     -------
@@ -131,6 +138,12 @@ def repair_joint_limits(
         return JointLimitRepair(True, Q0, before, before, 0.0, False, "within the limits")
     if T < 4:
         return JointLimitRepair(False, Q0, before, before, 0.0, False, "too few knots to repair")
+    def rot_ok(Qn: np.ndarray) -> bool:
+        if rotations is None:
+            return True
+        worst = max(float(np.abs(pin.log3(arm.fk(q).rotation @ R.T)).max()) for q, R in zip(Qn, rotations))
+        return worst <= 1.5 * orientation_tolerance
+
     ops = spline_operators(t)
     target = 0.97 * scale
     vmax, amax, jmax = (target * arm.velocity_limit, target * arm.acceleration_limit, target * arm.jerk_limit)
@@ -180,6 +193,19 @@ def repair_joint_limits(
         off = (arm.tool_positions(Qc[idx]) - P[idx]).reshape(-1)
         lower_b.append(-tool_tolerance - off)
         upper_b.append(tool_tolerance - off)
+        if rotations is not None:
+            rr, cc, vv, e_rot = [], [], [], []
+            for i, k in enumerate(idx):
+                Jw = arm.jacobian(Qc[k])[3:]
+                e_rot.append(pin.log3(arm.fk(Qc[k]).rotation @ rotations[k].T))
+                for j in range(nq):
+                    rr.extend(3 * i + np.arange(3))
+                    cc.extend([j * n + i] * 3)
+                    vv.extend(Jw[:, j])
+            blocks_A.append(sp.csr_matrix((vv, (rr, cc)), shape=(3 * n, n * nq)))
+            e_all = np.concatenate(e_rot)
+            lower_b.append(-orientation_tolerance - e_all)
+            upper_b.append(orientation_tolerance - e_all)
         A_all = sp.vstack(blocks_A, format="csc")
         l_all, u_all = np.concatenate(lower_b), np.concatenate(upper_b)
         # objective: ‖Qc + δ − Q0‖² over the free knots
@@ -201,12 +227,12 @@ def repair_joint_limits(
         after = check_joint_limits(t, Qc, arm)
         tool_err = float(np.abs(arm.tool_positions(Qc) - P).max())
         status = "repaired"
-        if after.within(scale) and tool_err <= tool_tolerance * 1.5:
+        if after.within(scale) and tool_err <= tool_tolerance * 1.5 and rot_ok(Qc):
             return JointLimitRepair(True, Qc, before, after, tool_err, True, status)
         more = _bad_segments(t, Qc, arm, scale)
         free = free | _window(more, T, pad)
     after = check_joint_limits(t, Qc, arm)
     tool_err = float(np.abs(arm.tool_positions(Qc) - P).max())
-    ok = after.within(scale) and tool_err <= tool_tolerance * 1.5
+    ok = after.within(scale) and tool_err <= tool_tolerance * 1.5 and rot_ok(Qc)
     return JointLimitRepair(ok, Qc if ok else Q0, before, after if ok else before, tool_err if ok else 0.0, ok,
                             status if ok else f"not repaired ({status}; tool off by {1000 * tool_err:.2f} mm)")

@@ -192,6 +192,17 @@ class PlanRequest:
         and ends at rest (and the demonstrations do), so the learned mean and band the plan is measured against
         are consistent with it.  Applied for ProMP skills (exact Eq 25 conditioning); other primitives cannot
         condition velocities and keep their unconditioned end velocities.
+    goal_orientation : sequence of 4 float, optional
+        Tool orientation at the goal, a quaternion ``[x, y, z, w]`` (normalised; q and −q are one rotation);
+        needs a skill learned with orientations.  The plan's orientation is the skill's, conditioned on it
+        (:mod:`planning.orientation`); the Panda follows the full pose.
+    orientation_limits : Limits, optional
+        Angular velocity / acceleration / jerk limits of the tool (rad/s, rad/s², rad/s³ per world axis),
+        checked on the plan's orientation; ``None`` for none.
+    orientation_tolerance : float
+        Degrees the Panda's tool orientation (``fk(joints)``) may deviate from the planned one anywhere along
+        the plan (the joint-space detours around obstacles move the tool freely); beyond it the plan is
+        infeasible, naming the time and the angle.
     ground : float or None
         Height (m) of the ground plane ``z = ground`` that a ``robot="uav"`` plan keeps its position above
         (other robots ignore it; ``None``: no ground).  A hard, deterministic bound — not tightened by the
@@ -215,6 +226,9 @@ class PlanRequest:
     seed: int = 0
     rest_at_ends: bool = True
     ground: float | None = 0.0
+    goal_orientation: Sequence[float] | None = None
+    orientation_limits: Limits | None = None
+    orientation_tolerance: float = 5.0
 
     def ground_height(self, n_dims: int) -> float | None:
         """The ground this request's plan keeps above: ``ground`` for a 3-D UAV request, else ``None``."""
@@ -247,6 +261,10 @@ class Reference:
     dt : float
     phase_times : ndarray, shape (N + 1,)
         Start time of each phase and the end time.
+    orientations : ndarray, shape (T, 4), optional
+        Tool orientation ``[x, y, z, w]`` (skills learned with orientations).
+    angular_velocity : ndarray, shape (T, 3), optional
+        World-frame, rad/s.
     """
 
     t: np.ndarray
@@ -257,6 +275,8 @@ class Reference:
     phase: np.ndarray
     dt: float
     phase_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    orientations: np.ndarray | None = None
+    angular_velocity: np.ndarray | None = None
 
     @property
     def n_dims(self) -> int:
@@ -276,8 +296,10 @@ def reference_from_arrays(
     phase: np.ndarray | None = None,
     velocity: np.ndarray | None = None,
     acceleration: np.ndarray | None = None,
+    orientations: np.ndarray | None = None,
 ) -> Reference:
-    """Validate plain arrays and wrap them as a :class:`Reference` (derivatives by finite differences)."""
+    """Validate plain arrays and wrap them as a :class:`Reference` (derivatives by finite differences;
+    ``orientations`` (T, 4) quaternions ``[x, y, z, w]``, normalised, with their angular velocity)."""
     t = np.array(t, dtype=float)
     mean = np.array(mean, dtype=float)
     cov = np.array(covariance, dtype=float)
@@ -307,6 +329,18 @@ def reference_from_arrays(
         raise ConfigurationError(f"phase must have shape ({T},), got {ph.shape}")
     starts = [0] + list(np.nonzero(np.diff(ph))[0] + 1)
     phase_times = np.append(t[starts], t[-1])
+    quats = omega = None
+    if orientations is not None:
+        from planning.orientation import angular_velocity
+
+        quats = np.array(orientations, dtype=float)
+        if quats.shape != (T, 4) or not np.all(np.isfinite(quats)):
+            raise ConfigurationError(f"orientations must be finite with shape ({T}, 4), got {quats.shape}")
+        norms = np.linalg.norm(quats, axis=1)
+        if np.any(norms < 1e-9):
+            raise ConfigurationError(f"orientations[{int(np.argmin(norms))}] has norm 0, which is not a rotation")
+        quats = quats / norms[:, None]
+        omega = angular_velocity(t, quats)
     return Reference(
         t=t,
         mean=mean,
@@ -316,6 +350,8 @@ def reference_from_arrays(
         phase=ph,
         dt=dt,
         phase_times=phase_times,
+        orientations=quats,
+        angular_velocity=omega,
     )
 
 
@@ -345,9 +381,10 @@ class PlannableSkill(Protocol):
         via_points: Sequence[Mapping[str, Any]] = ...,
         duration_scale: float = ...,
         dt: float | None = ...,
+        goal_orientation: np.ndarray | None = ...,
     ) -> Any:
         """A trajectory distribution with ``t``, ``mean``, ``velocity``, ``acceleration``, ``covariance``,
-        ``phase`` (per sample)."""
+        ``phase`` (per sample), and ``orientations`` (None for a skill without orientation)."""
         ...
 
 
@@ -384,6 +421,24 @@ def validate_request(
         isinstance(request.ground, int | float) and not isinstance(request.ground, bool) and np.isfinite(request.ground)
     ):
         problems.append(f"ground must be a finite height in metres or None, got {request.ground!r}")
+    if request.goal_orientation is not None:
+        from planning.orientation import check_quaternion
+
+        try:
+            check_quaternion(request.goal_orientation)
+        except ConfigurationError as exc:
+            problems.append(str(exc))
+    if request.orientation_limits is not None:
+        if not isinstance(request.orientation_limits, Limits):
+            problems.append("orientation_limits must be a Limits (rad/s, rad/s², rad/s³) or None")
+        else:
+            try:
+                request.orientation_limits.arrays(3)
+            except ConfigurationError as exc:
+                problems.append(f"orientation_limits: {exc}")
+    tol = request.orientation_tolerance
+    if not (isinstance(tol, int | float) and np.isfinite(tol) and tol > 0):
+        problems.append(f"orientation_tolerance must be a positive number of degrees, got {tol!r}")
     if request.start is not None:
         vec(request.start, "start")
     if request.goal is not None:
@@ -483,6 +538,9 @@ def build_reference(skill: PlannableSkill, request: PlanRequest) -> Reference:
         n_phases = int(skill.n_phases)
         rest = [0.0] * n_dims
         via = [{"phase": 0, "s": 0.0, "velocity": rest}, *via, {"phase": n_phases - 1, "s": 1.0, "velocity": rest}]
+    # goal_orientation only when asked for: a skill without orientation need not take the argument
+    goal_q = request.goal_orientation
+    extra = {} if goal_q is None else {"goal_orientation": np.asarray(goal_q, dtype=float)}
     try:
         gen = skill.generate(
             start=None if request.start is None else np.asarray(request.start, dtype=float),
@@ -490,10 +548,12 @@ def build_reference(skill: PlannableSkill, request: PlanRequest) -> Reference:
             via_points=via,
             duration_scale=float(request.duration_scale),
             dt=request.dt,
+            **extra,
         )
     except InfeasibleRequestError:
         raise
     ref = reference_from_arrays(
-        gen.t, gen.mean, gen.covariance, phase=gen.phase, velocity=gen.velocity, acceleration=gen.acceleration
-    )
+        gen.t, gen.mean, gen.covariance, phase=gen.phase, velocity=gen.velocity, acceleration=gen.acceleration,
+        orientations=getattr(gen, "orientations", None),
+    )  # fmt: skip
     return ref

@@ -3,7 +3,8 @@
 ``plan()`` reads top to bottom as :data:`STAGES`::
 
     reject blocked ends ─▶ optimisation grid ─▶ detours (OMPL) ─▶ optimise (CasADi/OSQP QP, tightened)
-      ─▶ limits (Ruckig certify) ─▶ check + score (planning.scoring) ─▶ arm (whole-arm check, null space, joints)
+      ─▶ limits (Ruckig certify) ─▶ orientation (the skill's, on the output) ─▶ check + score (planning.scoring)
+      ─▶ arm (whole-arm check, null space, joints on the full pose, joint limits in continuous time)
 
 A stage that finds the request infeasible calls :meth:`PlanState.reject` (reasons, the stage's name) and the
 pipeline stops there; a produced trajectory that violates something carries on with the reasons attached.
@@ -88,8 +89,10 @@ class PlanState:
     reasons : list of str
     rejected : bool
         A stage found the request infeasible; the pipeline stops.
-    grid, linearisation, detours, solution, order, output, scored, joints, joint_velocities
-        Added by the stages, in that order.
+    grid, linearisation, detours, solution, order, output, orientations, angular_velocity, scored, joints,
+    joint_velocities
+        Added by the stages, in that order (orientations (T, 4) and angular velocity (T, 3) on the output's
+        samples for a skill with orientation).
     """
 
     ref: Reference
@@ -109,6 +112,8 @@ class PlanState:
     scored: Score | None = None
     joints: np.ndarray | None = None
     joint_velocities: np.ndarray | None = None
+    orientations: np.ndarray | None = None
+    angular_velocity: np.ndarray | None = None
     checks_started: float = 0.0
 
     @classmethod
@@ -503,6 +508,22 @@ def apply_limits(state: PlanState) -> PlanState:
     return state
 
 
+def orient(state: PlanState) -> PlanState:
+    """The skill's (goal-conditioned) orientation on the output's samples and ``request.orientation_limits``
+    checked on it (:mod:`planning.orientation`); nothing for a skill without orientation."""
+    out, ref = state.output, state.ref
+    assert out is not None
+    if ref.orientations is None:
+        if state.request.goal_orientation is not None:
+            return state.reject(["goal_orientation needs a skill learned with orientations"], "rejected")
+        return state
+    from planning.orientation import orientation_limit_violations, orientation_on
+
+    state.orientations, state.angular_velocity = orientation_on(out.t, ref.t, ref.orientations)
+    state.reasons.extend(orientation_limit_violations(out.t, state.angular_velocity, state.request.orientation_limits))
+    return state
+
+
 def check_and_score(state: PlanState) -> PlanState:
     """:func:`planning.scoring.score` — the one scoring function, also behind ``/risk`` (``options.envelope_k``)."""
     out = state.output
@@ -530,7 +551,12 @@ def arm(state: PlanState) -> PlanState:
     out, scored, request, opt = state.output, state.scored, state.request, state.options
     assert out is not None and scored is not None
     kin = ArmKinematics.panda()
-    jt = kin.cartesian_to_joint(out.t, out.position)
+    R = None
+    if state.orientations is not None:  # the full pose: position and orientation tasks
+        from scipy.spatial.transform import Rotation
+
+        R = Rotation.from_quat(state.orientations).as_matrix()
+    jt = kin.cartesian_to_joint(out.t, out.position, rotations=R)
     if not jt.success:
         state.reasons.extend(jt.reasons())
     if request.obstacles:
@@ -539,14 +565,14 @@ def arm(state: PlanState) -> PlanState:
             risk=scored.eps, reference_mean=scored.reference_mean, covariance=scored.covariance,
             velocity=out.velocity, acceleration=out.acceleration, planning_time=request.planning_time,
             planner=opt.planner, deviation_weight=opt.deviation_weight, seed=request.seed,
-            tool_limits=request.limits,
+            tool_limits=request.limits, rotations=R,
         )  # fmt: skip
         state.timings.update(arm_plan.diagnostics)
         state.reasons.extend(arm_plan.reasons)
         state.joints, state.joint_velocities = arm_plan.joints, arm_plan.joint_velocities
         changed, P, V, A = arm_plan.changed, arm_plan.position, arm_plan.velocity, arm_plan.acceleration
     else:
-        fix = repair_joint_limits(out.t, jt.q, out.position, kin)
+        fix = repair_joint_limits(out.t, jt.q, out.position, kin, rotations=R)
         state.timings["arm_joint_limit_use_before"] = max(fix.before.velocity, fix.before.acceleration,
                                                           fix.before.jerk)  # fmt: skip
         state.timings["arm_joint_limit_use"] = max(fix.after.velocity, fix.after.acceleration, fix.after.jerk)
@@ -558,6 +584,18 @@ def arm(state: PlanState) -> PlanState:
         changed, P, V, A = fix.changed, out.position, out.velocity, out.acceleration
         if changed:
             P, V, A = _follow_fk(out.t, P, V, A, fix.joints, kin)
+    if R is not None:  # the tool's orientation as the joints put it, against the planned one
+        from planning.orientation import angle_between_deg
+
+        err = angle_between_deg(np.array([kin.fk(q).rotation for q in state.joints]), R)
+        k = int(np.argmax(err))
+        state.timings["arm_orientation_error_deg"] = float(err[k])
+        state.timings["arm_goal_orientation_error_deg"] = float(err[-1])
+        if err[k] > request.orientation_tolerance:
+            state.reasons.append(
+                f"the arm turns the tool {err[k]:.1f}° away from the planned orientation at t = {out.t[k]:.2f} s "
+                f"(tolerance {request.orientation_tolerance:g}°)"
+            )
     if changed:  # the tool follows fk(joints) where the arm changed: score it again
         state.output = Sampled(out.t, P, V, A)
         rescored = score(state.ref, request, out.t, P, V, A, clearance=opt.clearance, envelope_k=opt.envelope_k)
@@ -573,6 +611,7 @@ STAGES: tuple[Callable[[PlanState], PlanState], ...] = (
     plan_detours,
     optimise,
     apply_limits,
+    orient,
     check_and_score,
     arm,
 )

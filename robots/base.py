@@ -226,6 +226,11 @@ class RobotModel:
         """Point compared with the reference position, shape (task_dim,)."""
         raise NotImplementedError
 
+    def task_orientation(self) -> np.ndarray | None:
+        """Orientation compared with a reference orientation, a quaternion ``[x, y, z, w]``; None (the default)
+        for a robot judged on its position alone."""
+        return None
+
     def rates(self) -> np.ndarray:
         """Velocities whose limits are checked (same shape as ``velocity_limit``)."""
         raise NotImplementedError

@@ -189,6 +189,12 @@ class PandaModel(RobotModel):
         """Tool-centre point in the world (3,)."""
         return self.data.site_xpos[self._tcp].copy()
 
+    def task_orientation(self) -> np.ndarray:
+        """Orientation of the tool-centre frame in the world, quaternion ``[x, y, z, w]``."""
+        q = np.empty(4)
+        mujoco.mju_mat2Quat(q, self.data.site_xmat[self._tcp])  # w x y z
+        return np.array([q[1], q[2], q[3], q[0]])
+
     def rates(self) -> np.ndarray:
         """Joint velocities (7,)."""
         return self.data.qvel.copy()

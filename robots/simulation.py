@@ -78,6 +78,9 @@ class Reference:
     joint_velocities : ndarray, shape (T, nq) or None
     obstacles : tuple
         Obstacles carried by the trajectory (spheres/boxes).
+    orientations : ndarray, shape (T, 4) or None
+        Tool orientation ``[x, y, z, w]`` per sample (normalised): a robot that reports its task orientation
+        (the Panda) is then judged on it too.
     """
 
     t: np.ndarray
@@ -87,6 +90,7 @@ class Reference:
     joints: np.ndarray | None = None
     joint_velocities: np.ndarray | None = None
     obstacles: tuple = ()
+    orientations: np.ndarray | None = None
 
     @classmethod
     def from_any(cls, obj) -> Reference:
@@ -118,6 +122,15 @@ class Reference:
         qd = get("joint_velocities")
         qd = None if qd is None else np.asarray(qd, dtype=float)
         obstacles = tuple(get("obstacles") or ())
+        quats = get("orientations")
+        if quats is not None:
+            quats = np.array(quats, dtype=float)
+            if quats.shape != (t.size, 4) or not np.all(np.isfinite(quats)):
+                raise ConfigurationError(f"reference orientations must be finite with shape ({t.size}, 4)")
+            norms = np.linalg.norm(quats, axis=1)
+            if np.any(norms < 1e-9):
+                raise ConfigurationError(f"reference orientations[{int(np.argmin(norms))}] has norm 0")
+            quats = quats / norms[:, None]
         return cls(
             t=t.copy(),
             position=position.copy(),
@@ -126,7 +139,17 @@ class Reference:
             joints=None if joints is None else joints.copy(),
             joint_velocities=None if qd is None else qd.copy(),
             obstacles=obstacles,
+            orientations=quats,
         )
+
+    def sample_orientation(self, t: np.ndarray) -> np.ndarray | None:
+        """Slerp of :attr:`orientations` at ``t`` (held at the ends), shape (n, 4); None without orientations."""
+        if self.orientations is None:
+            return None
+        from scipy.spatial.transform import Rotation, Slerp
+
+        tq = np.clip(np.asarray(t, dtype=float), self.t[0], self.t[-1])
+        return Slerp(self.t, Rotation.from_quat(self.orientations))(tq).as_quat()
 
     @property
     def duration(self) -> float:
@@ -176,6 +199,9 @@ class SimulationOptions:
         Model mismatch: the plant's masses and inertias are multiplied by it (the controller is not told).
     seed : int
         Seed of the sensor noise.
+    goal_orientation_tolerance : float
+        Degrees the final tool orientation may differ from the reference's last one (robots that report their
+        task orientation, with a reference carrying orientations).
     goal_tolerance : float or None
         Goal distance (m); default the model's (UAV 0.1, car 0.5, Panda 0.01).
     envelope_sigma, envelope_floor : float
@@ -197,6 +223,7 @@ class SimulationOptions:
     mass_scale: float = 1.0
     seed: int = 0
     goal_tolerance: float | None = None
+    goal_orientation_tolerance: float = 2.0
     envelope_sigma: float = 2.0
     envelope_floor: float = 0.0
     min_inside_envelope: float = 0.9
@@ -270,6 +297,10 @@ class SimulationReport:
     rates : ndarray, shape (N, r)
     commands : ndarray, shape (N, m)
     joints : ndarray, shape (N, nq) or None
+    orientation_rmse_deg, max_orientation_deviation_deg, goal_orientation_error_deg : float or None
+        With a reference orientation and a robot reporting its task orientation (the Panda): the angle (°)
+        between the tool's and the reference's orientation — RMS and maximum over the reference span, and at the
+        end (``goal_reached`` then also needs it within ``SimulationOptions.goal_orientation_tolerance``).
     """
 
     robot: str
@@ -302,6 +333,9 @@ class SimulationReport:
     joints: np.ndarray | None = field(default=None, repr=False)
     envelope_sigma: float = 2.0
     controller_fallbacks: int = 0
+    orientation_rmse_deg: float | None = None
+    max_orientation_deviation_deg: float | None = None
+    goal_orientation_error_deg: float | None = None
 
     @classmethod
     def not_executed(cls, robot: str, reasons: list[str]) -> SimulationReport:
@@ -358,6 +392,9 @@ class SimulationReport:
             "recovery_time": _json_float(self.recovery_time),
             "controller_failures": int(self.controller_failures),
             "controller_fallbacks": int(self.controller_fallbacks),
+            "orientation_rmse_deg": _json_float(self.orientation_rmse_deg),
+            "max_orientation_deviation_deg": _json_float(self.max_orientation_deviation_deg),
+            "goal_orientation_error_deg": _json_float(self.goal_orientation_error_deg),
             "wall_time": _json_float(self.wall_time),
             "simulated_time": _json_float(self.simulated_time),
             "real_time_factor": _json_float(self.real_time_factor),
@@ -469,6 +506,8 @@ def simulate(
     R = np.empty((n_steps + 1, model.rates().size))
     U = np.full((n_steps + 1, model.data.ctrl.size), np.nan)
     J = None if model.joints() is None else np.empty((n_steps + 1, model.joints().size))
+    track_orientation = ref.orientations is not None and model.task_orientation() is not None
+    O = np.empty((n_steps + 1, 4)) if track_orientation else None
     saturations = 0
     collisions = 0
     first_collision = None
@@ -487,6 +526,8 @@ def simulate(
         R[k] = model.rates()
         if J is not None:
             J[k] = model.joints()
+        if O is not None:
+            O[k] = model.task_orientation()
         if k == n_steps:
             break
         state = model.state()
@@ -542,6 +583,21 @@ def simulate(
     a_viol = int(np.sum(np.any(np.abs(acc) > alim * (1 + 1e-3) + tol, axis=1)))
     goal_error = float(np.linalg.norm(X[-1] - ref.position[-1, :d]))
     goal_reached = failures == 0 and goal_error <= goal_tol
+    o_rmse = o_max = o_goal = None
+    if O is not None:
+        from scipy.spatial.transform import Rotation
+
+        ref_q = ref.sample_orientation(T)
+        O = O[:n]
+        ang = np.degrees(np.linalg.norm((Rotation.from_quat(O) * Rotation.from_quat(ref_q).inv()).as_rotvec(), axis=1))
+        o_rmse = float(np.sqrt(np.mean(ang[span] ** 2))) if span.any() else float("nan")
+        o_max = float(np.max(ang[span])) if span.any() else float("nan")
+        final = Rotation.from_quat(O[-1]) * Rotation.from_quat(ref.orientations[-1]).inv()
+        o_goal = float(np.degrees(np.linalg.norm(final.as_rotvec())))
+        if o_goal > options.goal_orientation_tolerance:
+            goal_reached = False
+            tol_deg = options.goal_orientation_tolerance
+            reasons.append(f"goal orientation missed by {o_goal:.2f}° (tolerance {tol_deg:g}°)")
     push_dev = recovery = None
     if options.push_time is not None:
         after = T >= options.push_time
@@ -598,6 +654,9 @@ def simulate(
         commands=U,
         joints=J,
         envelope_sigma=options.envelope_sigma,
+        orientation_rmse_deg=o_rmse,
+        max_orientation_deviation_deg=o_max,
+        goal_orientation_error_deg=o_goal,
     )
 
 

@@ -186,7 +186,7 @@ def test_hammer_reproduction_never_feasible_and_colliding():
     from core.skill import learn_skill
     from planning import Limits, plan
 
-    sk = learn_skill(load_hammer(), n_phases="auto", learn_weights=False, random_state=SEED)
+    sk = learn_skill(load_hammer(orientation="none"), n_phases="auto", learn_weights=False, random_state=SEED)
     env = sk.envelope()
     c = env.mean[len(env.t) // 2]
     goal = env.mean[-1] + np.array([0.05, -0.04, 0.03])

@@ -4,8 +4,10 @@ Stages (each prints what it found and writes its figure into the output folder):
 
 1. front-end (Sec 2.2): the six hammering demonstrations → saliency and keyframes per demo (Fig. 2/10 style);
 2. segmentation (Sec 2.3, 3.10): joint HSMM, the chosen N and the boundaries per demo (Fig. 11, Fig. 13);
-3. skill (Sec 2.4): a ProMP skill, generated to a new goal (Fig. 6 style);
-4. planning and closed-loop check: the trajectory planned around an obstacle and executed in MuJoCo;
+3. skill (Sec 2.4): a ProMP skill with the tool's orientation (the demonstrations' full poses), generated to a
+   new goal (Fig. 6 style);
+4. planning and closed-loop check: the trajectory planned around an obstacle and executed in MuJoCo (the Panda
+   on the full pose: orientation RMSE and goal orientation reported);
 5. the service: the same story over HTTP against a server started on loopback.
 """
 
@@ -156,6 +158,10 @@ def _execute(out: Path, name: str, skill: Any, request: Any, push: tuple[float, 
         f"collisions {report.collisions}, goal reached {report.goal_reached}, "
         f"controller fallbacks {report.controller_fallbacks}, {report.real_time_factor:.1f}× real time"
     )
+    if report.orientation_rmse_deg is not None:
+        _say(f"    {name}: full pose: orientation RMSE {report.orientation_rmse_deg:.2f}°, max deviation "
+             f"{report.max_orientation_deviation_deg:.2f}°, goal {report.goal_error * 1000:.1f} mm and "
+             f"{report.goal_orientation_error_deg:.2f}° off")
     result.update({"closed_loop": report.to_dict(), "figure_closed_loop": str(fig_sim)})
     return result
 
@@ -171,14 +177,22 @@ def _tight_point(skill: Any, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
     return np.asarray(gen.mean[lo + int(np.argmin(spread))], dtype=float)
 
 
+#: where the demo's sphere sits relative to the tight point of the path (m): below it.  The hammer skill carries
+#: the tool's orientation and the Panda holds it (the full pose); with the pose held, the hand and the wrist
+#: (link 7) cannot get around a sphere on the tool path itself — planning reports that infeasible, naming the
+#: link — so the demo's sphere is beside the path, where the whole arm is checked against it.
+SPHERE_OFFSET = (0.0, 0.0, -0.08)
+
+
 def panda_request(hammer_skill: Any) -> Any:
-    """The demo's Panda request: the hammer skill to a goal 7 cm off the learned one, a 3 cm sphere on the path
-    where the demonstrations agree most (tested in tests/test_arm_planning.py)."""
+    """The demo's Panda request: the hammer skill to a goal 7 cm off the learned one, a 3 cm sphere 8 cm below
+    the path where the demonstrations agree most (:data:`SPHERE_OFFSET`; tested in tests/test_arm_planning.py).
+    The skill's orientation comes with the plan (the full pose)."""
     from planning import Limits, PlanRequest, Sphere
 
     env = hammer_skill.envelope()
     arm_goal = env.mean[-1] + np.array([0.05, -0.04, 0.03])
-    centre = _tight_point(hammer_skill, env.mean[0], arm_goal)
+    centre = _tight_point(hammer_skill, env.mean[0], arm_goal) + np.asarray(SPHERE_OFFSET)
     return PlanRequest(
         start=env.mean[0], goal=arm_goal, obstacles=(Sphere(center=tuple(centre), radius=0.03),),
         limits=Limits(velocity=0.5, acceleration=2.0, jerk=20.0), robot="panda", dt=0.05, planning_time=2.0,
