@@ -180,7 +180,8 @@ def profile_panda_sphere(n_positions: int = 100, radius: float = 0.03) -> dict[s
     from core.datasets import load_hammer
     from tools.demo import panda_request
 
-    skill = learn_skill(load_hammer(), n_phases="auto", primitive="promp", learn_weights=True, random_state=0)
+    demos = load_hammer(orientation="channel")
+    skill = learn_skill(demos, n_phases="auto", primitive="promp", learn_weights=True, random_state=0)
     base = panda_request(skill)
     gen = skill.generate(start=base.start, goal=base.goal)
     mean = np.asarray(gen.mean, dtype=float)

@@ -222,7 +222,7 @@ def test_unknown_format(tmp_path) -> None:
 
 
 def test_bundled_datasets_load_and_prepare() -> None:
-    hammer = prepare(load_hammer(), min_demos=2)
+    hammer = prepare(load_hammer(orientation="channel"), min_demos=2)
     assert len(hammer) == 6
     assert all(p.n_dims == 3 and p.channels["orientation"].shape[1] == 4 for p in hammer)
     assert all(abs(p.dt - 0.1) < 1e-3 for p in hammer)

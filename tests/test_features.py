@@ -88,7 +88,7 @@ def test_features_match_slow_reference(d: int) -> None:
 
 
 def test_velocity_and_acceleration_agree_with_preprocess() -> None:
-    prepared = preprocess(load_hammer()[0])
+    prepared = preprocess(load_hammer(orientation="channel")[0])
     streams = kinematic_features(prepared.positions, prepared.dt)
     np.testing.assert_allclose(streams.raw[:, 0], np.linalg.norm(prepared.velocity, axis=1), rtol=1e-12)
     np.testing.assert_allclose(streams.raw[:, 1], np.linalg.norm(prepared.acceleration, axis=1), rtol=1e-12)
@@ -267,7 +267,7 @@ def test_fuse_hand_worked() -> None:
 
 
 def test_saliency_accepts_demo_prepared_and_array_consistently() -> None:
-    demo = load_hammer()[1]
+    demo = load_hammer(orientation="channel")[1]
     prepared = preprocess(demo, window=9)
     s_demo = saliency(demo, window=9)
     s_prep = saliency(prepared)
@@ -282,7 +282,7 @@ def test_saliency_accepts_demo_prepared_and_array_consistently() -> None:
 
 
 def test_saliency_option_errors() -> None:
-    prepared = preprocess(load_hammer()[0])
+    prepared = preprocess(load_hammer(orientation="channel")[0])
     with pytest.raises(ConfigurationError, match="dt"):
         saliency(prepared.positions)
     with pytest.raises(ConfigurationError, match="already pre-processed"):

@@ -493,7 +493,7 @@ def test_tiny_noise_adds_no_keyframes_in_flat_regions(seed: int, sigma: float) -
 
 
 def test_hammer_demonstrations_give_sensible_keyframes() -> None:
-    prepared = prepare(load_hammer())
+    prepared = prepare(load_hammer(orientation="channel"))
     for demo in prepared:
         score = saliency(demo)
         kf = extract_keyframes(score, demo.positions)

@@ -71,7 +71,7 @@ def test_build_inputs_standardises_pooled_columns_once() -> None:
 
 
 def test_channels_and_features_are_optional_observation_parts() -> None:
-    demos = load_hammer()[:2]
+    demos = load_hammer(orientation="channel")[:2]
     inputs = build_inputs(demos, observation=("positions", "features", "channels"))
     assert inputs.observation == ("positions", "features", "channels")
     assert inputs.observations()[0].shape[1] == 3 + 4 + 4  # xyz, four descriptors, quaternion
@@ -116,7 +116,7 @@ def test_segment_recovers_the_phases_of_a_known_hsmm() -> None:
 
 
 def test_segment_on_the_hammer_demonstrations() -> None:
-    demos = load_hammer()
+    demos = load_hammer(orientation="channel")
     seg = segment(demos, n_phases="auto", random_state=0, n_values=(2, 3, 4, 5, 6))
     # no labels exist for these recordings: reach, the strikes and the retreat make at least three phases
     assert seg.n_phases >= 3, f"J = {seg.selection.j}"

@@ -17,7 +17,7 @@ _ENV = {"CADENCE_EXECUTOR": "serial", "CADENCE_COMPUTE_WORKERS": "1"}
 def _hammer_body():
     return {
         "name": "hammer",
-        "demonstrations": [d.to_dict() for d in load_hammer()],
+        "demonstrations": [d.to_dict() for d in load_hammer(orientation="channel")],
         "config": {"n_phases": 3, "learn_weights": True, "seed": 0},
     }
 
@@ -53,7 +53,7 @@ def test_sigkill_during_training_loses_nothing_and_the_job_finishes_after_restar
     assert record.status == "training"  # as the crash left it
     demos = store.load_demonstrations(sid)
     assert len(demos) == len(body["demonstrations"])
-    for got, sent in zip(demos, load_hammer()):
+    for got, sent in zip(demos, load_hammer(orientation="channel")):
         assert got.positions.shape == sent.positions.shape
         assert (got.positions == sent.positions).all() and (got.timestamps == sent.timestamps).all()
         assert (got.channels["orientation"] == sent.channels["orientation"]).all()

@@ -162,7 +162,8 @@ def _check_calibration(report, name: str) -> None:  # type: ignore[no-untyped-de
 
 
 def test_leave_one_out_on_hammer() -> None:
-    report = leave_one_out(load_hammer(), ("linear", "gmr", "promp"), n_phases=4, random_state=0, n_init=1)
+    demos = load_hammer(orientation="channel")
+    report = leave_one_out(demos, ("linear", "gmr", "promp"), n_phases=4, random_state=0, n_init=1)
     _check_calibration(report, "hammer")
 
 

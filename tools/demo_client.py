@@ -61,7 +61,7 @@ def uav_demonstrations(
 def hammer_body() -> dict[str, Any]:
     from core.datasets import load_hammer
 
-    demos = [d.to_dict() for d in load_hammer()]
+    demos = [d.to_dict() for d in load_hammer(orientation="channel")]
     return {"name": "hammer", "demonstrations": demos, "config": {"n_phases": "auto", "learn_weights": True}}
 
 
