@@ -901,7 +901,9 @@ def continuous_joint_limits(res: ArmPlanResult, t, arm, checker, m, S, rotations
     from planning.joint_limits import JOINT_LIMIT_SCALE, repair_joint_limits
 
     diag = dict(res.diagnostics)
+    started = time.perf_counter()
     fix = repair_joint_limits(t, res.joints, res.position, arm, rotations=rotations)
+    diag["time_arm_joint_limits"] = time.perf_counter() - started
     diag["arm_joint_limit_use_before"] = max(fix.before.velocity, fix.before.acceleration, fix.before.jerk)
     diag["arm_joint_limit_use"] = max(fix.after.velocity, fix.after.acceleration, fix.after.jerk)
     diag["arm_joint_limit_repair"] = fix.status

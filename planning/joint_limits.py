@@ -76,8 +76,7 @@ def _window(bad_segments: np.ndarray, T: int, pad: int) -> np.ndarray:
 
 def _bad_segments(t: np.ndarray, Q: np.ndarray, arm, scale: float) -> np.ndarray:
     """Segments (T−1,) where the spline exceeds ``scale`` of a limit or leaves the position range."""
-    spline = JointSpline(t, Q)
-    c = spline._cs.c
+    c = JointSpline(t, Q).coefficients
     h = np.diff(t)[:, None]
     c0, c1, c2 = c[0], c[1], c[2]
     acc = np.maximum(np.abs(2 * c1), np.abs(6 * c0 * h + 2 * c1)) / arm.acceleration_limit

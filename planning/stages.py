@@ -572,7 +572,9 @@ def arm(state: PlanState) -> PlanState:
         state.joints, state.joint_velocities = arm_plan.joints, arm_plan.joint_velocities
         changed, P, V, A = arm_plan.changed, arm_plan.position, arm_plan.velocity, arm_plan.acceleration
     else:
+        started = time.perf_counter()
         fix = repair_joint_limits(out.t, jt.q, out.position, kin, rotations=R)
+        state.timings["time_arm_joint_limits"] = time.perf_counter() - started
         state.timings["arm_joint_limit_use_before"] = max(fix.before.velocity, fix.before.acceleration,
                                                           fix.before.jerk)  # fmt: skip
         state.timings["arm_joint_limit_use"] = max(fix.after.velocity, fix.after.acceleration, fix.after.jerk)

@@ -125,6 +125,11 @@ class JointSpline:
             qd, qdd = np.where(outside[..., None], 0.0, qd), np.where(outside[..., None], 0.0, qdd)
         return q, qd, qdd
 
+    @property
+    def coefficients(self) -> np.ndarray:
+        """``(4, T−1, nq)``: ``c₀…c₃`` of ``q(τ) = c₀τ³ + c₁τ² + c₂τ + c₃`` on every segment."""
+        return np.asarray(self._cs.c)
+
     def knot_velocities(self) -> np.ndarray:
         """``q̇`` at the knots, shape (T, nq)."""
         return np.asarray(self._cs(self.t, 1))

@@ -17,6 +17,10 @@ def test_readme_tour_runs() -> None:
     assert executable.feasible, executable.reasons
     assert report.success, report.reasons
     assert report.collisions == 0
+    # the sphere a third of the way along once made the arm's joint 2 brake between knots at 1.15x its
+    # acceleration limit in MuJoCo while the plan said feasible: the executed joints keep every limit
+    assert report.limit_violations == {"velocity": 0, "acceleration": 0, "torque": 0}
+    assert executable.diagnostics["arm_joint_limit_use"] <= 0.85 + 1e-9
 
 
 def test_readme_segmentation_figures_come_from_the_report_json() -> None:
