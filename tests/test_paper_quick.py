@@ -111,3 +111,30 @@ def test_report_tables_are_the_json_figures(report: Path) -> None:
             assert cells[8].split(" ± ")[0] == f"{np.mean(m['F1']):.3f}", (suite, method)
             assert cells[9].split(" ± ")[0] == f"{np.mean(m['F1 (N−1)']):.3f}", (suite, method)
     assert res["Table 2"]["peak_rss_mb"] > 0
+
+
+def test_the_committed_paper_report_shows_the_selections_of_its_json() -> None:
+    """docs/paper/REPORT.md and results.json come from one run of ``python -m benchmarks.paper``: the N chosen per
+    held-out demonstration in Table A1 must be the same in both (an edit of one alone fails here)."""
+    import json
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "docs" / "paper"
+    results = json.loads((root / "results.json").read_text())["Table A1"]
+    text = (root / "REPORT.md").read_text()
+    section = text[text.index("## Table A1") : text.index("## Table A2")]
+    for suite, table in results.items():
+        block = section[section.index(f"### {suite} ") :]
+        for label in ("AE-only", "BIC-only", "Joint", "BIC_eff"):
+            row = re.search(rf"^\| {re.escape(label)} \| ([0-9, ]+) \|", block, flags=re.M)
+            assert row is not None, (suite, label)
+            assert [int(n) for n in row.group(1).split(",")] == table[label]["N"], (suite, label)
+    # the README's one-line summary of Table A1 is this JSON's
+    def span(label: str) -> str:
+        ns = [n for table in results.values() for n in table[label]["N"]]
+        return f"{min(ns)}–{max(ns)}" if min(ns) != max(ns) else str(min(ns))
+
+    readme = " ".join((root.parents[1] / "README.md").read_text().split())
+    summary = f"J(N) picks {span('Joint')}, BIC_eff {span('BIC_eff')} and Eq (20) alone {span('BIC-only')}"
+    assert summary in readme, summary
