@@ -76,7 +76,18 @@ def build_plan_request(request: Mapping[str, Any], default_robot: str | None) ->
     robot = request.get("robot") or default_robot
     if robot == "none":
         robot = None
+    angular = request.get("orientation_limits")
+    orientation: dict[str, Any] = {}
+    if request.get("goal_orientation") is not None:
+        orientation["goal_orientation"] = tuple(float(v) for v in request["goal_orientation"])
+    if angular:
+        orientation["orientation_limits"] = Limits(
+            velocity=angular.get("velocity"), acceleration=angular.get("acceleration"), jerk=angular.get("jerk")
+        )
+    if request.get("orientation_tolerance") is not None:
+        orientation["orientation_tolerance"] = float(request["orientation_tolerance"])
     return PlanRequest(
+        **orientation,
         start=None if request.get("start") is None else np.asarray(request["start"], float),
         goal=None if request.get("goal") is None else np.asarray(request["goal"], float),
         via_points=tuple(via_points),
@@ -152,13 +163,15 @@ def semantic_coordinates(
 
 
 def orientation_along(skill: Any, data: Mapping[str, Any], request: Mapping[str, Any]) -> dict[str, Any]:
-    """The skill's orientation along a planned trajectory (``data``: its ``to_dict()``), conditioned on the
+    """The skill's orientation model along a planned trajectory (``data``: its ``to_dict()``), conditioned on the
     request's ``goal_orientation``: ``orientations`` (T, 4) x y z w, ``angular_velocity`` (T, 3) rad/s in the world
     frame and ``angular_std_deg`` (T, 3) about the body axes — the fields and meaning of ``Skill.generate``'s
     ``GeneratedTrajectory``.  Empty for a skill without orientation.
 
-    The orientation model is ``Skill.orientation`` (``core.primitives.orientation.PhaseOrientationModel``) on the
-    plan's semantic coordinates (:func:`semantic_coordinates`); the planner itself works on positions.
+    The model is ``Skill.orientation`` (``core.primitives.orientation.PhaseOrientationModel``) on the plan's
+    semantic coordinates (:func:`semantic_coordinates`).  The served orientation is the planner's own
+    (``ExecutableTrajectory.orientations``: this model's, eased to rest at both ends, what the Panda follows);
+    this gives the learned σ along the plan, and the orientation itself when a planner returns none.
     """
     model = getattr(skill, "orientation", None)
     if model is None:
@@ -187,8 +200,14 @@ def _plan(ref: Mapping[str, Any], request: Mapping[str, Any], default_robot: str
     skill = load_skill(ref)
     trajectory = plan(skill, build_plan_request(request, default_robot))
     data = trajectory.to_dict()
-    if "orientations" not in data and trajectory.feasible:  # the planner does not carry orientations itself
-        data.update(orientation_along(skill, data, request))
+    if trajectory.feasible and getattr(skill, "orientation", None) is not None:
+        along = orientation_along(skill, data, request)
+        planned = getattr(trajectory, "orientations", None)
+        if planned is not None:  # the planner's orientation (what the Panda follows), with the learned σ along it
+            along["orientations"] = np.asarray(planned, dtype=float).tolist()
+            rate = getattr(trajectory, "angular_velocity", None)
+            along["angular_velocity"] = None if rate is None else np.asarray(rate, dtype=float).tolist()
+        data.update(along)
     # The JSON text is made here, once: the server stores it and answers with it without re-encoding.
     return {
         "json": dumps_strict(data),

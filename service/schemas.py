@@ -385,6 +385,17 @@ class LimitsIn(_Strict):
     jerk: AxisLimit | None = None
 
 
+AngularLimit = PositiveFinite | Annotated[list[PositiveFinite], Field(min_length=3, max_length=3)]
+
+
+class OrientationLimitsIn(_Strict):
+    """Angular limits per world axis (x, y, z): one value for all three or three values."""
+
+    velocity: AngularLimit | None = Field(default=None, description="rad/s")
+    acceleration: AngularLimit | None = Field(default=None, description="rad/s²")
+    jerk: AngularLimit | None = Field(default=None, description="rad/s³")
+
+
 class SphereIn(_Strict):
     type: Literal["sphere"] = "sphere"
     center: Vector
@@ -439,6 +450,12 @@ class TrajectoryRequest(_Strict):
     via_points: Annotated[list[ViaPointIn], Field(max_length=MAX_VIA_POINTS)] = Field(default_factory=list)
     duration_scale: Annotated[float, Field(ge=0.1, le=10.0, allow_inf_nan=False)] = 1.0
     limits: LimitsIn | None = None
+    orientation_limits: OrientationLimitsIn | None = Field(
+        default=None, description="angular limits of the tool (skills with orientation), checked on the plan"
+    )
+    orientation_tolerance: Annotated[float, Field(gt=0.0, le=180.0, allow_inf_nan=False)] = Field(
+        default=5.0, description="degrees the Panda's tool orientation may deviate from the planned one"
+    )
     obstacles: Annotated[list[Obstacle], Field(max_length=MAX_OBSTACLES)] = Field(default_factory=list)
     risk: Annotated[float, Field(gt=0.0, lt=0.5, allow_inf_nan=False)] = Field(
         default=0.05, description="risk level ε: admitted probability of violating a constraint"
@@ -513,7 +530,9 @@ class TrajectoryPublic(BaseModel):
     joints: list[list[float | None]] | None = None
     joint_velocities: list[list[float | None]] | None = None
     orientations: list[list[float]] | None = Field(
-        default=None, description="(T, 4) tool orientation per sample, quaternions [x, y, z, w] (skills with one)"
+        default=None,
+        description="(T, 4) planned tool orientation per sample, quaternions [x, y, z, w] (skills with one; "
+        "what the Panda follows and the simulation tracks)",
     )
     angular_velocity: list[list[float]] | None = Field(
         default=None, description="(T, 3) world-frame angular velocity per sample, rad/s (skills with orientation)"

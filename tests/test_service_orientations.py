@@ -209,34 +209,54 @@ def test_model_of_a_skill_not_ready_is_409(tmp_path) -> None:
 # ------------------------------------------------------------------------------------------------ trajectories
 
 
+def _in_process_plan(model_json: str, request: dict):  # type: ignore[no-untyped-def]
+    from planning import plan
+    from service.compute import build_plan_request
+
+    return plan(Skill.from_json(model_json), build_plan_request(request, None))
+
+
 @pytest.mark.parametrize("duration_scale", [1.0, 1.5])
-def test_trajectory_to_a_goal_orientation_equals_skill_generate(client, trained, duration_scale) -> None:  # type: ignore[no-untyped-def]
+def test_trajectory_to_a_goal_orientation_equals_the_in_process_plan(client, trained, duration_scale) -> None:  # type: ignore[no-untyped-def]
     _, skill, model_json = trained
     learned = Skill.from_json(model_json)
     goal_q = Rotation.from_rotvec([0.05, -0.1, 1.1]).as_quat() * -2.0  # another sign and norm: the same rotation
-    r = client.post(
-        f"/v1/skills/{skill['id']}/trajectories",
-        json={"goal_orientation": goal_q.tolist(), "duration_scale": duration_scale},
-    )
+    request = {"goal_orientation": goal_q.tolist(), "duration_scale": duration_scale}
+    r = client.post(f"/v1/skills/{skill['id']}/trajectories", json=request)
     assert r.status_code == 201, r.text
     tr = r.json()
-    gen = learned.generate(goal_orientation=goal_q, duration_scale=duration_scale)
-    np.testing.assert_allclose(tr["t"], gen.t, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(tr["orientations"], gen.orientations, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(tr["angular_velocity"], gen.angular_velocity, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(tr["angular_std_deg"], gen.angular_std_deg, rtol=0, atol=1e-12)
+    local = _in_process_plan(model_json, request)
+    assert local.feasible and local.orientations is not None
+    np.testing.assert_array_equal(tr["t"], local.t)
+    np.testing.assert_array_equal(tr["orientations"], local.orientations)
+    np.testing.assert_array_equal(tr["angular_velocity"], local.angular_velocity)
     q = np.asarray(tr["orientations"])
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)
     assert _angle_deg(q[-1], goal_q) < 0.5
+    # the learned sigma along the plan is the skill's own on its time grid (the plan keeps the reference's grid)
+    gen = learned.generate(goal_orientation=goal_q, duration_scale=duration_scale)
+    np.testing.assert_allclose(tr["t"], gen.t, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(tr["angular_std_deg"], gen.angular_std_deg, rtol=0, atol=1e-12)
     stored = client.get(f"/v1/skills/{skill['id']}/trajectories/{tr['id']}").json()
     assert stored["orientations"] == tr["orientations"]
 
 
-def test_without_a_goal_orientation_the_trajectory_follows_the_mean_orientation(client, trained) -> None:  # type: ignore[no-untyped-def]
+def test_without_a_goal_orientation_the_trajectory_carries_the_planned_orientation(client, trained) -> None:  # type: ignore[no-untyped-def]
     _, skill, model_json = trained
     tr = client.post(f"/v1/skills/{skill['id']}/trajectories", json={}).json()
-    gen = Skill.from_json(model_json).generate()
-    np.testing.assert_allclose(tr["orientations"], gen.orientations, rtol=0, atol=1e-12)
+    local = _in_process_plan(model_json, {})
+    np.testing.assert_array_equal(tr["orientations"], local.orientations)
+
+
+def test_orientation_limits_reach_the_planner(client, trained) -> None:  # type: ignore[no-untyped-def]
+    _, skill, _ = trained
+    url = f"/v1/skills/{skill['id']}/trajectories"
+    assert client.post(url, json={"orientation_limits": {"velocity": 50.0}}).status_code == 201
+    r = client.post(url, json={"orientation_limits": {"velocity": 1e-3}})
+    assert r.status_code == 422 and r.json()["reasons"], r.text
+    assert "orientation_limits" in " ".join(r.json()["reasons"])
+    r = client.post(url, json={"orientation_limits": {"velocity": [1.0, 2.0]}})
+    assert r.status_code == 422 and r.json()["errors"][0]["field"].startswith("body.orientation_limits.velocity")
 
 
 def test_goal_orientation_errors(client, trained) -> None:  # type: ignore[no-untyped-def]
@@ -252,6 +272,8 @@ def test_goal_orientation_errors(client, trained) -> None:  # type: ignore[no-un
     r = client.post(f"/v1/skills/{plain['id']}/trajectories", json={"goal_orientation": [0, 0, 0, 1]})
     assert r.status_code == 422 and r.json()["errors"][0]["field"] == "body.goal_orientation"
     assert "without orientations" in r.json()["detail"]
+    r = client.post(f"/v1/skills/{plain['id']}/trajectories", json={"orientation_limits": {"velocity": 1.0}})
+    assert r.status_code == 422 and r.json()["errors"][0]["field"] == "body.orientation_limits"
     r = client.post(f"/v1/skills/{plain['id']}/trajectories", json={})
     assert r.status_code == 201 and r.json().get("orientations") is None
 
@@ -313,3 +335,15 @@ def test_orientation_along_a_retimed_plan_reaches_the_goal_and_its_rate_is_the_d
     np.testing.assert_allclose(slow["orientations"], gen.orientations, rtol=0, atol=1e-9)
     np.testing.assert_allclose(slow["angular_velocity"], 0.5 * gen.angular_velocity, rtol=0, atol=1e-9)
     assert math.isfinite(float(np.asarray(out["angular_std_deg"]).max()))
+
+
+def test_a_simulation_plans_its_trajectory_request_for_the_robot_that_executes_it(client, trained) -> None:  # type: ignore[no-untyped-def]
+    _, skill, model_json = trained
+    request = {"goal_orientation": Rotation.from_rotvec([0.0, 0.0, 0.6]).as_quat().tolist()}
+    r = client.post(f"/v1/skills/{skill['id']}/simulations", json={"trajectory_request": request, "robot": "panda"})
+    local = _in_process_plan(model_json, {**request, "robot": "panda"})
+    if local.feasible:
+        assert r.status_code == 201, r.text
+        assert r.json()["robot"] == "panda" and r.json()["orientation_rmse_deg"] is not None
+    else:  # the Panda plan of this request is infeasible: the same reasons as POST /trajectories, nothing run
+        assert r.status_code == 422 and r.json()["reasons"] == local.reasons

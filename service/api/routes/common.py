@@ -38,12 +38,14 @@ def check_trajectory_request(record: SkillRecord, body: TrajectoryRequest, prefi
             raise FieldProblem(
                 f"{prefix}.via_points.{i}.phase", f"is {vp.phase} but the skill has phases 0..{n_phases - 1}"
             )
-    if body.goal_orientation is not None and not (record.summary or {}).get("has_orientation"):
-        raise FieldProblem(
-            f"{prefix}.goal_orientation",
-            "the skill was learned from demonstrations without orientations; post demonstrations with "
-            "orientations to plan to a goal orientation",
-        )
+    if not (record.summary or {}).get("has_orientation"):
+        for name in ("goal_orientation", "orientation_limits"):
+            if getattr(body, name) is not None:
+                raise FieldProblem(
+                    f"{prefix}.{name}",
+                    "the skill was learned from demonstrations without orientations; post demonstrations with "
+                    "orientations to plan its orientation",
+                )
     check_sample_count(record, body.dt, body.duration_scale, f"{prefix}.dt")
 
 

@@ -61,7 +61,10 @@ def create_simulation(record: SkillDep, body: SimulationRequest, store: StoreDep
         trajectory: dict[str, Any] = {**stored.result, "request": stored.request}
         trajectory_id = stored.id
     elif body.trajectory_request is not None:
-        planned = plan_and_store(record, body.trajectory_request, store, compute)
+        request = body.trajectory_request
+        if request.robot is None and body.robot is not None:  # plan for the robot that will execute it
+            request = request.model_copy(update={"robot": body.robot})
+        planned = plan_and_store(record, request, store, compute)
         trajectory_id = planned.id
         trajectory = {**planned.as_dict(), "request": planned.request}
     else:  # excluded by SimulationRequest's validator; kept so the branches are exhaustive
