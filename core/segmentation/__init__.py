@@ -27,9 +27,10 @@ channels, e.g. force). Every column is standardised with the mean and standard d
 demonstrations (so demonstrations stay comparable; a constant column gets std 1); :func:`observation_columns` is the
 one place the raw columns are made. The default, ``("motion", "velocity", "angular", "orientation", "channels")``,
 is translation-invariant (a demonstration done 15 cm further left is the same task), and a phase that only a
-channel or the orientation shows (a press, a gripper, a turn in place) is visible. Positions are not in the default because demonstrations of one task rarely happen at the
-same place; add them (``("positions", "velocity")``) when phases differ by place rather than by motion — continuous
-moves through waypoints with no dwell, where the motion columns split every move at its speed ramps. All four
+channel or the orientation shows (a press, a gripper, a turn in place) is visible. Positions are not in the
+default because demonstrations of one task rarely happen at the same place; add them (``("positions", "velocity")``)
+when phases differ by place rather than by motion — continuous moves through waypoints with no dwell, where the motion
+columns split every move at its speed ramps. All four
 descriptors *and* the saliency would make the saliency an exact linear combination of other columns (a singular full
 covariance held up only by the δI floor), so if you add "features", leave out "saliency" or use
 ``covariance="diag"``. Without "saliency" among the observations the weights w act only through the keyframe
