@@ -175,6 +175,17 @@ def _format(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def figures(quick: bool = False) -> dict[str, Any]:
+    """The part's figures for ``cadence bench profile --out`` (:func:`profile_calibration`, default options)."""
+    return profile_calibration(quick)
+
+
+def print_table(res: dict[str, Any]) -> int:
+    """Print the part's table from :func:`figures`' dict; 0."""
+    print(_format(res))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="small problem (M=6, T=600, N=4)")
@@ -186,7 +197,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     res = profile_calibration(args.quick, repeats=args.repeats, executor=args.executor, seed=args.seed,
                               calibrate=not args.no_calibrate)
-    print(_format(res))
+    print_table(res)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(res, fh, indent=2, default=float)

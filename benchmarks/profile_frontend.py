@@ -21,7 +21,7 @@ from core.demos import Demonstration, PreparedDemonstration, preprocess
 from core.features import saliency
 from core.keyframes import extract_keyframes
 
-__all__ = ["uav_flight", "profile_frontend", "main"]
+__all__ = ["uav_flight", "profile_frontend", "figures", "print_table", "main"]
 
 GOAL_MS = 3.4
 PAPER_MS = 34.0
@@ -120,13 +120,13 @@ def profile_frontend(repeats: int = 50, *, n_samples: int = 2900, seed: int = 0)
     }
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=50)
-    parser.add_argument("--samples", type=int, default=2900)
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args(argv)
-    r = profile_frontend(args.repeats, n_samples=args.samples, seed=args.seed)
+def figures(quick: bool = False) -> dict:
+    """The part's figures for ``cadence bench profile --out`` (``quick`` is ignored: the front end takes a second)."""
+    return profile_frontend()
+
+
+def print_table(r: dict) -> int:
+    """Print the part's table from :func:`figures`' dict; 0."""
     verdict = "meets" if r["median_ms"] <= GOAL_MS else "MISSES"
     print(f"saliency + keyframes, T = {r['n_samples']}, d = 3, {r['repeats']} repeats, {r['n_keyframes']} keyframes")
     print(f"  median {r['median_ms']:.3f} ms  [P25 {r['p25_ms']:.3f}, P75 {r['p75_ms']:.3f}]  "
@@ -134,6 +134,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"  of which saliency {r['saliency_median_ms']:.3f} ms, keyframes {r['keyframes_median_ms']:.3f} ms; "
           f"pre-processing (not included) {r['preprocess_median_ms']:.3f} ms")
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=50)
+    parser.add_argument("--samples", type=int, default=2900)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    return print_table(profile_frontend(args.repeats, n_samples=args.samples, seed=args.seed))
 
 
 if __name__ == "__main__":

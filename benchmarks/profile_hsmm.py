@@ -352,13 +352,24 @@ def _table(res: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
+def figures(quick: bool = False) -> dict[str, Any]:
+    """The part's figures for ``cadence bench profile --out`` (:func:`profile_hsmm`)."""
+    return profile_hsmm(quick=quick)
+
+
+def print_table(res: dict[str, Any]) -> int:
+    """Print the part's table from :func:`figures`' dict; 0."""
+    print(_table(res))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller problem, fewer repeats")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON too")
     args = parser.parse_args(argv)
-    res = profile_hsmm(quick=args.quick)
-    print(_table(res))
+    res = figures(quick=args.quick)
+    print_table(res)
     if args.json:
         print(json.dumps(res, indent=2))
     return 0

@@ -13,12 +13,16 @@ import json
 import os
 import subprocess
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from benchmarks.evaluation import cpu_model
+
+PAPER = {"learn_s": 75.0}
+GOAL = {"learn_s": 7.5, "peak_rss_mb": 300.0}
 
 _CHILD = r"""
 import json, resource, sys, time, warnings
@@ -36,27 +40,46 @@ print(json.dumps(dict(segment_s=t_seg, learn_s=t_all, n_star=int(skill.n_phases)
 """
 
 
+def profile_learn(quick: bool = False, repeats: int = 3, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Run ``repeats`` fresh-process repeats (``log`` gets one line per repeat) and return every run, the medians
+    (``segment_s``, ``learn_s``, ``peak_rss_mb``), the goals, the paper's figure, the CPU model and the load
+    average at the end."""
+    root = Path(__file__).resolve().parents[1]
+    runs = []
+    for i in range(max(1, repeats)):
+        out = subprocess.run([sys.executable, "-c", _CHILD, "1" if quick else "0"], cwd=root, check=True,
+                             capture_output=True, text=True, env=dict(os.environ, PYTHONWARNINGS="ignore"))
+        run = json.loads(out.stdout.strip().splitlines()[-1])
+        runs.append(run)
+        log(f"repeat {i + 1}: segment(auto) {run['segment_s']:.2f} s, learn_skill(auto) {run['learn_s']:.2f} s, "
+            f"N* = {run['n_star']} (true {run['n_true']}), peak RSS {run['peak_rss_mb']:.0f} MB "
+            f"(M = {run['n_demos']}, T ≈ {run['n_samples']})")
+    med = {k: float(np.median([r[k] for r in runs])) for k in ("segment_s", "learn_s", "peak_rss_mb")}
+    return {"runs": runs, "median": med, "goal": dict(GOAL), "paper": dict(PAPER), "cpu": cpu_model(),
+            "load_average": list(os.getloadavg())}
+
+
+def figures(quick: bool = False) -> dict[str, Any]:
+    """The part's figures for ``cadence bench profile --out`` (:func:`profile_learn`, 3 repeats)."""
+    return profile_learn(quick, log=lambda line: print(line, flush=True))
+
+
+def print_table(res: dict[str, Any]) -> int:
+    """Print the part's summary line from :func:`figures`' dict (the per-repeat lines are printed as they run); 0."""
+    med = res["median"]
+    print(f"median: segment(auto) {med['segment_s']:.2f} s, learn_skill(auto) {med['learn_s']:.2f} s "
+          f"(goal ≤ {res['goal']['learn_s']:g} s; paper {res['paper']['learn_s']:g} s), peak RSS "
+          f"{med['peak_rss_mb']:.0f} MB (goal ≤ {res['goal']['peak_rss_mb']:g} MB); "
+          f"{res['cpu']}, load average {res['load_average'][0]:.1f}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="M = 6 instead of 24")
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(list(argv) if argv is not None else None)
-    root = Path(__file__).resolve().parents[1]
-    runs = []
-    for i in range(max(1, args.repeats)):
-        out = subprocess.run([sys.executable, "-c", _CHILD, "1" if args.quick else "0"], cwd=root, check=True,
-                             capture_output=True, text=True, env=dict(os.environ, PYTHONWARNINGS="ignore"))
-        run = json.loads(out.stdout.strip().splitlines()[-1])
-        runs.append(run)
-        print(f"repeat {i + 1}: segment(auto) {run['segment_s']:.2f} s, learn_skill(auto) {run['learn_s']:.2f} s, "
-              f"N* = {run['n_star']} (true {run['n_true']}), peak RSS {run['peak_rss_mb']:.0f} MB "
-              f"(M = {run['n_demos']}, T ≈ {run['n_samples']})", flush=True)
-    med = {k: float(np.median([r[k] for r in runs])) for k in ("segment_s", "learn_s", "peak_rss_mb")}
-    load = os.getloadavg()
-    print(f"median: segment(auto) {med['segment_s']:.2f} s, learn_skill(auto) {med['learn_s']:.2f} s "
-          f"(goal ≤ 7.5 s; paper 75 s), peak RSS {med['peak_rss_mb']:.0f} MB (goal ≤ 300 MB); "
-          f"{cpu_model()}, load average {load[0]:.1f}")
-    return 0
+    return print_table(profile_learn(args.quick, args.repeats, log=lambda line: print(line, flush=True)))
 
 
 if __name__ == "__main__":

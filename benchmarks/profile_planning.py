@@ -224,20 +224,18 @@ def cpu_model() -> str:
     return "unknown CPU"
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer repeats")
-    parser.add_argument("--json", action="store_true", help="print the raw dict as JSON")
-    parser.add_argument("--skill", default=None, help="a saved Skill JSON instead of learning one")
-    parser.add_argument("--panda-positions", type=int, default=None, help="sphere positions of the Panda case")
-    args = parser.parse_args(argv)
-    res = profile_planning(quick=args.quick, skill_json=args.skill)
-    n_pos = args.panda_positions if args.panda_positions is not None else (20 if args.quick else 100)
+def figures(quick: bool = False, skill_json: str | None = None, panda_positions: int | None = None) -> dict[str, Any]:
+    """The part's figures for ``cadence bench profile --out``: :func:`profile_planning`, the Panda sphere case
+    (``panda_positions``, default 20 quick / 100 full) and the CPU model."""
+    res = profile_planning(quick=quick, skill_json=skill_json)
+    n_pos = panda_positions if panda_positions is not None else (20 if quick else 100)
     res["panda_sphere"] = profile_panda_sphere(n_pos)
     res["cpu"] = cpu_model()
-    if args.json:
-        print(json.dumps(res, indent=2))
-        return 0
+    return res
+
+
+def print_table(res: dict[str, Any]) -> int:
+    """Print the part's table from :func:`figures`' dict; 0."""
     print(f"CPU: {res['cpu']}")
     print(
         f"skill: {res['skill']} (learned in {res['learn_time_s']:.1f} s); "
@@ -272,6 +270,20 @@ def main(argv: list[str] | None = None) -> int:
     for line in pa["failures"]:
         print(f"    infeasible: {line}")
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repeats")
+    parser.add_argument("--json", action="store_true", help="print the raw dict as JSON")
+    parser.add_argument("--skill", default=None, help="a saved Skill JSON instead of learning one")
+    parser.add_argument("--panda-positions", type=int, default=None, help="sphere positions of the Panda case")
+    args = parser.parse_args(argv)
+    res = figures(quick=args.quick, skill_json=args.skill, panda_positions=args.panda_positions)
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return 0
+    return print_table(res)
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ from robots.kinematics import ArmKinematics
 from robots.models import make_robot
 from robots.simulation import Reference, SimulationOptions, plot_report
 
-__all__ = ["profile_simulation", "main", "uav_reference", "car_reference", "panda_reference"]
+__all__ = ["profile_simulation", "figures", "print_table", "main", "uav_reference", "car_reference", "panda_reference"]
 
 
 def _min_jerk(s: np.ndarray) -> np.ndarray:
@@ -167,15 +167,14 @@ def profile_simulation(quick: bool = False, figures: str | Path | None = None) -
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command-line entry: print the profile (and optionally save JSON / figures); 0 when targets are met."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="3 s runs instead of 10 s")
-    parser.add_argument("--json", type=Path, help="write the result as JSON")
-    parser.add_argument("--figures", type=Path, help="directory for trajectory/envelope PNGs")
-    args = parser.parse_args(argv)
+def figures(quick: bool = False) -> dict:
+    """The part's figures for ``cadence bench profile --out`` (:func:`profile_simulation`, no PNGs)."""
     logging.basicConfig(level=logging.ERROR)
-    result = profile_simulation(quick=args.quick, figures=args.figures)
+    return profile_simulation(quick=quick)
+
+
+def print_table(result: dict) -> int:
+    """Print the part's table from :func:`figures`' dict; 0 when the speed targets are met, else 1."""
     for name in ("uav", "car", "panda"):
         r = result[name]
         print(
@@ -192,9 +191,22 @@ def main(argv: list[str] | None = None) -> int:
             )
     for target, ok in result["targets"].items():
         print(f"{target}: {'yes' if ok else 'NO'}")
+    return 0 if all(result["targets"].values()) else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry: print the profile (and optionally save JSON / figures); 0 when targets are met."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="3 s runs instead of 10 s")
+    parser.add_argument("--json", type=Path, help="write the result as JSON")
+    parser.add_argument("--figures", type=Path, help="directory for trajectory/envelope PNGs")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.ERROR)
+    result = profile_simulation(quick=args.quick, figures=args.figures)
+    code = print_table(result)
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
-    return 0 if all(result["targets"].values()) else 1
+    return code
 
 
 if __name__ == "__main__":
