@@ -13,7 +13,7 @@ Each part is its own module with a ``main(argv)`` that prints its table (and can
 
 Each module also has ``figures(quick) -> dict`` (what its table shows) and ``print_table(dict)``.
 
-Usage: ``cadence bench profile [--quick] [--only frontend,hsmm,...] [--out docs/performance.json]``: ``--out``
+Usage: ``cadence bench profile [--quick] [--only frontend,hsmm,...] [--panda-positions N] [--out F.json]``: ``--out``
 writes every figure as JSON, with the CPU model, the Python version, the date and the load average before and
 after each part.  ``cadence bench profile --readme README.md [--out docs/performance.json]`` runs nothing and
 rewrites the README's block between ``<!-- performance:begin -->`` and ``<!-- performance:end -->`` from the JSON
@@ -51,14 +51,17 @@ def _now() -> str:
     return dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
-def run(parts: Sequence[str], quick: bool = False, out: Path | None = None) -> tuple[int, dict[str, Any]]:
+def run(parts: Sequence[str], quick: bool = False, out: Path | None = None,
+        panda_positions: int | None = None) -> tuple[int, dict[str, Any]]:
     """Run ``parts`` one after the other, printing each table; the exit code and the report (written to ``out``
-    after every part, so an interrupted run keeps what it measured)."""
+    after every part, so an interrupted run keeps what it measured).  ``panda_positions`` is passed to the
+    planning part (sphere positions of its Panda case; ``None``: its default, 0: skip it)."""
     from benchmarks.evaluation import cpu_model
 
     report: dict[str, Any] = {
         "cpu": cpu_model(), "cpu_count": os.cpu_count(), "python": platform.python_version(),
-        "machine": platform.machine(), "quick": bool(quick), "started": _now(), "finished": None, "parts": {},
+        "machine": platform.machine(), "quick": bool(quick), "panda_positions": panda_positions, "started": _now(),
+        "finished": None, "parts": {},
     }
     code = 0
     for part in parts:
@@ -66,7 +69,8 @@ def run(parts: Sequence[str], quick: bool = False, out: Path | None = None) -> t
         print(f"\n=== {part} ===", flush=True)
         entry: dict[str, Any] = {"started": _now(), "load_average_before": _load()}
         started = time.perf_counter()
-        figures = module.figures(quick=quick)
+        options = {"panda_positions": panda_positions} if part == "planning" else {}
+        figures = module.figures(quick=quick, **options)
         entry["seconds"] = round(time.perf_counter() - started, 1)
         entry["load_average_after"] = _load()
         entry["figures"] = figures
@@ -91,6 +95,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--readme", type=Path, default=None,
                         help="run nothing: rewrite this README's performance block from --out "
                              "(default docs/performance.json)")
+    parser.add_argument("--panda-positions", type=int, default=None,
+                        help="sphere positions of the planning part's Panda case (default 20 quick / 100; 0 skips it)")
     args = parser.parse_args(list(argv) if argv is not None else None)
     if args.readme is not None:
         from benchmarks.profile_readme import rewrite_readme
@@ -101,7 +107,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     unknown = sorted(set(parts) - set(PARTS))
     if unknown:
         parser.error(f"unknown part(s) {', '.join(unknown)}; choose from {', '.join(PARTS)}")
-    return run(parts, quick=args.quick, out=args.out)[0]
+    return run(parts, quick=args.quick, out=args.out, panda_positions=args.panda_positions)[0]
 
 
 if __name__ == "__main__":

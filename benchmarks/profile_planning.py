@@ -226,10 +226,10 @@ def cpu_model() -> str:
 
 def figures(quick: bool = False, skill_json: str | None = None, panda_positions: int | None = None) -> dict[str, Any]:
     """The part's figures for ``cadence bench profile --out``: :func:`profile_planning`, the Panda sphere case
-    (``panda_positions``, default 20 quick / 100 full) and the CPU model."""
+    (``panda_positions``, default 20 quick / 100 full; 0 skips it) and the CPU model."""
     res = profile_planning(quick=quick, skill_json=skill_json)
     n_pos = panda_positions if panda_positions is not None else (20 if quick else 100)
-    res["panda_sphere"] = profile_panda_sphere(n_pos)
+    res["panda_sphere"] = profile_panda_sphere(n_pos) if n_pos > 0 else None  # 0: skip the Panda case
     res["cpu"] = cpu_model()
     return res
 
@@ -262,6 +262,9 @@ def print_table(res: dict[str, Any]) -> int:
         f"  solver {m['solver_median_ms']:.2f} ms  failures {m['failures']}"
     )
     pa = res["panda_sphere"]
+    if pa is None:
+        print(f"{'panda_sphere':20s} skipped (--panda-positions 0)")
+        return 0
     print(
         f"{'panda_sphere':20s} median {pa['median_ms']:7.1f} ms  p95 {pa['p95_ms']:7.1f} ms  "
         f"feasible {pa['success_rate']:.0%} of {pa['n_positions']} sphere positions (target ≥ 95 %)"
@@ -277,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="fewer repeats")
     parser.add_argument("--json", action="store_true", help="print the raw dict as JSON")
     parser.add_argument("--skill", default=None, help="a saved Skill JSON instead of learning one")
-    parser.add_argument("--panda-positions", type=int, default=None, help="sphere positions of the Panda case")
+    parser.add_argument("--panda-positions", type=int, default=None, help="Panda case sphere positions (0: skip)")
     args = parser.parse_args(argv)
     res = figures(quick=args.quick, skill_json=args.skill, panda_positions=args.panda_positions)
     if args.json:

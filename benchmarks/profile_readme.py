@@ -178,6 +178,9 @@ def _sentences(parts: dict[str, Any]) -> list[str]:
                      "result, so its cost follows how concentrated the posterior is rather than N·D_max; the worst "
                      "case stays O(N·T·D_max)")
         out.append(text + ".")
+    if "planning" in parts and parts["planning"]["figures"].get("panda_sphere") is None:
+        out.append("The planning part's Panda case (one sphere moved along the hammer skill's path) was left out of "
+                   "this run (`--panda-positions 0`).")
     if "calibration" in parts:
         from benchmarks.profile_calibration import GOAL_SECONDS_PER_CALL
 
