@@ -902,14 +902,15 @@ def continuous_joint_limits(res: ArmPlanResult, t, arm, checker, m, S, rotations
 
     diag = dict(res.diagnostics)
     started = time.perf_counter()
-    fix = repair_joint_limits(t, res.joints, res.position, arm, rotations=rotations)
+    # an arm plan that already failed is infeasible whatever its limits: checked (reported), not repaired
+    fix = repair_joint_limits(t, res.joints, res.position, arm, rotations=rotations, repair=not res.reasons)
     diag["time_arm_joint_limits"] = time.perf_counter() - started
     diag["arm_joint_limit_use_before"] = max(fix.before.velocity, fix.before.acceleration, fix.before.jerk)
     diag["arm_joint_limit_use"] = max(fix.after.velocity, fix.after.acceleration, fix.after.jerk)
     diag["arm_joint_limit_repair"] = fix.status
     reasons = list(res.reasons)
     Q = fix.joints
-    if not fix.success:
+    if not fix.success and not res.reasons:
         reasons.extend(f"{r}; increase duration_scale" for r in fix.before.reasons(JOINT_LIMIT_SCALE))
     report = checker.check_trajectory(Q, m, S, t=t)
     diag["arm_min_clearance"] = report.min_clearance

@@ -100,6 +100,7 @@ def repair_joint_limits(
     iterations: int = 4,
     rotations: np.ndarray | None = None,
     orientation_tolerance: float = np.radians(0.5),
+    repair: bool = True,
 ) -> JointLimitRepair:
     """Move the knots least so that the spline through them keeps ``scale`` of the joint limits.
 
@@ -121,6 +122,8 @@ def repair_joint_limits(
     rotations : ndarray, shape (T, 3, 3), optional
         Planned tool orientations the knots must keep too, within ``orientation_tolerance`` (rad, per
         world axis of ``log3(R(q)R*ᵀ)``, linearised with the angular Jacobian).
+    repair : bool
+        False: only check (a knot set outside the limits is returned unchanged, ``success=False``).
 
     Returns
     -------
@@ -135,8 +138,9 @@ def repair_joint_limits(
     before = check_joint_limits(t, Q0, arm)
     if before.within(scale):
         return JointLimitRepair(True, Q0, before, before, 0.0, False, "within the limits")
-    if T < 4:
-        return JointLimitRepair(False, Q0, before, before, 0.0, False, "too few knots to repair")
+    if T < 4 or not repair:
+        why = "too few knots to repair" if repair else "not repaired (the arm plan failed already)"
+        return JointLimitRepair(False, Q0, before, before, 0.0, False, why)
     def rot_ok(Qn: np.ndarray) -> bool:
         if rotations is None:
             return True
@@ -211,7 +215,7 @@ def repair_joint_limits(
         d0 = (Qc[idx] - Q0[idx]).T.reshape(-1)
         prob = osqp.OSQP()
         prob.setup(sp.identity(n * nq, format="csc"), d0, A_all, l_all, u_all, verbose=False, polishing=True,
-                   eps_abs=1e-6, eps_rel=1e-6, max_iter=10000)  # fmt: skip
+                   eps_abs=1e-5, eps_rel=1e-5, max_iter=4000)  # fmt: skip
         res = prob.solve(raise_error=False)
         if res.info.status not in ("solved", "solved inaccurate") or res.x is None:
             status = f"OSQP: {res.info.status}"
