@@ -898,7 +898,7 @@ def refine_arm_trajectory(t: np.ndarray, position: np.ndarray, joints: np.ndarra
 
 def continuous_joint_limits(res: ArmPlanResult, t, arm, checker, m, S, rotations=None) -> ArmPlanResult:
     """Repair ``res.joints`` so the spline the controller follows keeps the joint limits; check it densely."""
-    from planning.joint_limits import JOINT_LIMIT_SCALE, repair_joint_limits
+    from planning.joint_limits import JOINT_LIMIT_SCALE, JOINT_VELOCITY_SCALE, repair_joint_limits
 
     diag = dict(res.diagnostics)
     started = time.perf_counter()
@@ -911,7 +911,8 @@ def continuous_joint_limits(res: ArmPlanResult, t, arm, checker, m, S, rotations
     reasons = list(res.reasons)
     Q = fix.joints
     if not fix.success and not res.reasons:
-        reasons.extend(f"{r}; increase duration_scale" for r in fix.before.reasons(JOINT_LIMIT_SCALE))
+        broken = fix.before.reasons(JOINT_LIMIT_SCALE, velocity_scale=JOINT_VELOCITY_SCALE)
+        reasons.extend(f"{r}; increase duration_scale" for r in broken)
     report = checker.check_trajectory(Q, m, S, t=t)
     diag["arm_min_clearance"] = report.min_clearance
     if not report.collision_free and res.success:

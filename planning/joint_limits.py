@@ -22,12 +22,16 @@ import scipy.sparse as sp
 
 from robots.joint_spline import JointSpline, LimitExcess, spline_operators
 
-__all__ = ["JOINT_LIMIT_SCALE", "JointLimitRepair", "check_joint_limits", "repair_joint_limits"]
+__all__ = ["JOINT_LIMIT_SCALE", "JOINT_VELOCITY_SCALE", "JointLimitRepair", "check_joint_limits", "repair_joint_limits"]
 
 #: fraction of the joint velocity/acceleration/jerk limits a plan may use on the interpolated spline: the rest is
 #: head-room for the joint controller in closed loop (computed torque at 200 Hz, zero-order hold: the executed
 #: acceleration overshoots the spline's by up to 8 % at its knots, measured on the README tour)
 JOINT_LIMIT_SCALE = 0.85
+
+#: the same for the joint velocities: the executed velocity integrates the acceleration's overshoot over one
+#: 5 ms control step, so it needs far less head-room
+JOINT_VELOCITY_SCALE = 0.95
 
 #: rad the repair keeps inside the joint position range at the knots and quarter points (the spline's peak
 #: between quarter points of a 0.1 s segment overshoots them by ā·(h/8)²/2 ≈ 0.5 mrad)
@@ -74,7 +78,7 @@ def _window(bad_segments: np.ndarray, T: int, pad: int) -> np.ndarray:
     return free
 
 
-def _bad_segments(t: np.ndarray, Q: np.ndarray, arm, scale: float) -> np.ndarray:
+def _bad_segments(t: np.ndarray, Q: np.ndarray, arm, scale: float, vscale: float) -> np.ndarray:
     """Segments (T−1,) where the spline exceeds ``scale`` of a limit or leaves the position range."""
     c = JointSpline(t, Q).coefficients
     h = np.diff(t)[:, None]
@@ -85,7 +89,7 @@ def _bad_segments(t: np.ndarray, Q: np.ndarray, arm, scale: float) -> np.ndarray
     vel = np.abs(3 * c0 * taus**2 + 2 * c1 * taus + c2).max(axis=0) / arm.velocity_limit
     pos = c0 * taus**3 + c1 * taus**2 + c2 * taus + c[3]
     out = (pos < arm.lower - 1e-9) | (pos > arm.upper + 1e-9)
-    return np.any((acc > scale) | (jerk > scale) | (vel > scale), axis=1) | np.any(out, axis=(0, 2))
+    return np.any((acc > scale) | (jerk > scale) | (vel > vscale), axis=1) | np.any(out, axis=(0, 2))
 
 
 def repair_joint_limits(
@@ -95,6 +99,7 @@ def repair_joint_limits(
     arm,
     *,
     scale: float = JOINT_LIMIT_SCALE,
+    velocity_scale: float = JOINT_VELOCITY_SCALE,
     tool_tolerance: float = 5e-4,
     pad: int = 12,
     iterations: int = 4,
@@ -113,8 +118,8 @@ def repair_joint_limits(
     position : ndarray, shape (T, 3)
         Tool positions the knots must keep (within ``tool_tolerance``, m, per axis).
     arm : robots.kinematics.ArmKinematics
-    scale : float
-        Fraction of the velocity/acceleration/jerk limits to keep; the repair aims 3 % below it.
+    scale, velocity_scale : float
+        Fractions of the acceleration/jerk and of the velocity limits to keep; the repair aims 3 % below them.
     pad : int
         Knots freed on each side of an offending segment (the window grows by ``pad`` each unsuccessful round).
     iterations : int
@@ -131,12 +136,13 @@ def repair_joint_limits(
     """
     import osqp
 
+    vscale = float(velocity_scale)
     t = np.asarray(t, dtype=float).reshape(-1)
     Q0 = np.asarray(Q, dtype=float)
     P = np.asarray(position, dtype=float)
     T, nq = Q0.shape
     before = check_joint_limits(t, Q0, arm)
-    if before.within(scale):
+    if before.within(scale, velocity_scale=vscale):
         return JointLimitRepair(True, Q0, before, before, 0.0, False, "within the limits")
     if T < 4 or not repair:
         why = "too few knots to repair" if repair else "not repaired (the arm plan failed already)"
@@ -149,9 +155,10 @@ def repair_joint_limits(
 
     ops = spline_operators(t)
     target = 0.97 * scale
-    vmax, amax, jmax = (target * arm.velocity_limit, target * arm.acceleration_limit, target * arm.jerk_limit)
+    vmax, amax, jmax = (0.97 * vscale * arm.velocity_limit, target * arm.acceleration_limit,
+                        target * arm.jerk_limit)  # fmt: skip
     lo_q, hi_q = arm.lower + POSITION_MARGIN, arm.upper - POSITION_MARGIN
-    bad = _bad_segments(t, Q0, arm, scale)
+    bad = _bad_segments(t, Q0, arm, scale, vscale)
     free = _window(bad, T, pad)
     Qc = Q0.copy()
     status = "no solution"
@@ -230,12 +237,12 @@ def repair_joint_limits(
         after = check_joint_limits(t, Qc, arm)
         tool_err = float(np.abs(arm.tool_positions(Qc) - P).max())
         status = "repaired"
-        if after.within(scale) and tool_err <= tool_tolerance * 1.5 and rot_ok(Qc):
+        if after.within(scale, velocity_scale=vscale) and tool_err <= tool_tolerance * 1.5 and rot_ok(Qc):
             return JointLimitRepair(True, Qc, before, after, tool_err, True, status)
-        more = _bad_segments(t, Qc, arm, scale)
+        more = _bad_segments(t, Qc, arm, scale, vscale)
         free = free | _window(more, T, pad)
     after = check_joint_limits(t, Qc, arm)
     tool_err = float(np.abs(arm.tool_positions(Qc) - P).max())
-    ok = after.within(scale) and tool_err <= tool_tolerance * 1.5 and rot_ok(Qc)
+    ok = after.within(scale, velocity_scale=vscale) and tool_err <= tool_tolerance * 1.5 and rot_ok(Qc)
     return JointLimitRepair(ok, Qc if ok else Q0, before, after if ok else before, tool_err if ok else 0.0, ok,
                             status if ok else f"not repaired ({status}; tool off by {1000 * tool_err:.2f} mm)")

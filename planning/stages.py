@@ -544,7 +544,7 @@ def arm(state: PlanState) -> PlanState:
     if state.request.robot != "panda":
         return state
     from planning.arm_planning import _follow_fk, refine_arm_trajectory
-    from planning.joint_limits import JOINT_LIMIT_SCALE, repair_joint_limits
+    from planning.joint_limits import JOINT_LIMIT_SCALE, JOINT_VELOCITY_SCALE, repair_joint_limits
     from robots.joint_spline import JointSpline
     from robots.kinematics import ArmKinematics
 
@@ -580,7 +580,8 @@ def arm(state: PlanState) -> PlanState:
         state.timings["arm_joint_limit_use"] = max(fix.after.velocity, fix.after.acceleration, fix.after.jerk)
         state.timings["arm_joint_limit_repair"] = fix.status
         if not fix.success:
-            state.reasons.extend(f"{r}; increase duration_scale" for r in fix.before.reasons(JOINT_LIMIT_SCALE))
+            broken = fix.before.reasons(JOINT_LIMIT_SCALE, velocity_scale=JOINT_VELOCITY_SCALE)
+            state.reasons.extend(f"{r}; increase duration_scale" for r in broken)
         state.joints = fix.joints
         state.joint_velocities = JointSpline(out.t, fix.joints).knot_velocities()
         changed, P, V, A = fix.changed, out.position, out.velocity, out.acceleration

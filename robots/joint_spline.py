@@ -60,22 +60,26 @@ class LimitExcess:
     acceleration_joint: int
     jerk_joint: int
 
-    def within(self, scale: float = 1.0, tol: float = 1e-9) -> bool:
-        """All of velocity/acceleration/jerk within ``scale`` of their limits and the positions in range."""
-        return max(self.velocity, self.acceleration, self.jerk) <= scale + tol and self.position <= tol
+    def within(self, scale: float = 1.0, tol: float = 1e-9, velocity_scale: float | None = None) -> bool:
+        """Acceleration and jerk within ``scale`` of their limits, the velocity within ``velocity_scale``
+        (default ``scale``), and the positions in range."""
+        vs = scale if velocity_scale is None else velocity_scale
+        return (self.velocity <= vs + tol and max(self.acceleration, self.jerk) <= scale + tol
+                and self.position <= tol)  # fmt: skip
 
-    def reasons(self, scale: float = 1.0, tol: float = 1e-9) -> list[str]:
+    def reasons(self, scale: float = 1.0, tol: float = 1e-9, velocity_scale: float | None = None) -> list[str]:
         """What :meth:`within` found broken, in words (joints numbered from 1)."""
         out = []
-        for name, value, when, joint in (
-            ("velocity", self.velocity, self.velocity_time, self.velocity_joint),
-            ("acceleration", self.acceleration, self.acceleration_time, self.acceleration_joint),
-            ("jerk", self.jerk, self.jerk_time, self.jerk_joint),
+        vs = scale if velocity_scale is None else velocity_scale
+        for name, value, when, joint, allowed in (
+            ("velocity", self.velocity, self.velocity_time, self.velocity_joint, vs),
+            ("acceleration", self.acceleration, self.acceleration_time, self.acceleration_joint, scale),
+            ("jerk", self.jerk, self.jerk_time, self.jerk_joint, scale),
         ):
-            if value > scale + tol:
+            if value > allowed + tol:
                 out.append(
                     f"joint {joint + 1} reaches {value:.2f}x its {name} limit at t = {when:.2f} s on the "
-                    f"interpolation the controller follows (allowed {scale:.2f}x)"
+                    f"interpolation the controller follows (allowed {allowed:.2f}x)"
                 )
         if self.position > tol:
             out.append(f"the interpolated joints leave their position range by {self.position:.2e} rad")

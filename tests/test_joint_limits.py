@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from core.errors import ConfigurationError
-from planning.joint_limits import JOINT_LIMIT_SCALE, check_joint_limits, repair_joint_limits
+from planning.joint_limits import JOINT_LIMIT_SCALE, JOINT_VELOCITY_SCALE, check_joint_limits, repair_joint_limits
 from robots.joint_spline import JointSpline, spline_operators
 from robots.kinematics import ArmKinematics
 
@@ -87,7 +87,7 @@ def test_repair_keeps_the_tool_and_brings_the_spline_inside_the_limits() -> None
     position = arm.tool_positions(q)
     fix = repair_joint_limits(t, q, position, arm)
     assert fix.success and fix.changed, fix.status
-    assert fix.after.within(JOINT_LIMIT_SCALE)
+    assert fix.after.within(JOINT_LIMIT_SCALE, velocity_scale=JOINT_VELOCITY_SCALE)
     assert np.abs(arm.tool_positions(fix.joints) - position).max() <= 7.5e-4
     assert np.array_equal(fix.joints[[0, -1]], q[[0, -1]])
     # idempotent: a trajectory within the limits is returned unchanged
