@@ -15,6 +15,8 @@ import textwrap
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 __all__ = ["BEGIN", "END", "PAPER_LAPTOP", "sig", "table", "readme_block", "rewrite_readme"]
 
 BEGIN, END = "<!-- performance:begin -->", "<!-- performance:end -->"
@@ -204,16 +206,21 @@ def _sentences(parts: dict[str, Any]) -> list[str]:
             cores = float(sv["runs"][0]["cpu"]["cores"])
             cpu = med["server_cpu_ms_per_request"] + med["client_cpu_ms_per_request"]
             other = [r["cpu"]["other_s"] for r in sv["runs"]]
+            busy = float(np.median([r["cpu"]["other_s"] / r["duration_s"] for r in sv["runs"]]))
+            free = cores - busy
+            predicted = f"{sig(sv['clients'] * cpu / free, 3)} ms" if free > 0 else "no bound"
             out.append(
-                f"The service is CPU-bound: with {sv['clients']} closed-loop clients on {cores:.0f} cores the latency "
-                f"is about the CPU per request over the cores times {sv['clients']} (Little's law).  "
+                f"The service is CPU-bound: with {sv['clients']} closed-loop clients the latency is about the CPU "
+                f"per request times {sv['clients']}, over the cores left to it (Little's law).  "
                 f"`python -m tools.loadtest` measures that CPU: {sig(med['server_cpu_ms_per_request'])} ms per "
                 f"request in the server and its compute workers (API process "
                 f"{sig(med['api_process_cpu_ms_per_request'])} ms, compute workers "
                 f"{sig(med['workers_cpu_ms_per_request'])} ms) and {sig(med['client_cpu_ms_per_request'])} ms in "
-                f"the clients (medians of the runs), so {sv['clients']} × {sig(cpu)} ms / {cores:.0f} = "
-                f"{sig(sv['clients'] * cpu / cores, 3)} ms against the measured p50 of {sig(med['p50_ms'], 3)} ms; "
-                f"other processes used {', '.join(sig(o) for o in other)} CPU seconds during the runs."
+                f"the clients (medians of the runs).  Other processes on the machine used "
+                f"{', '.join(sig(o) for o in other)} CPU seconds during the {len(other)} runs (a median of "
+                f"{sig(busy)} of the {cores:.0f} cores), so {sv['clients']} × {sig(cpu, 3)} ms / {sig(free, 3)} "
+                f"cores = {predicted} against the measured p50 of {sig(med['p50_ms'], 3)} ms; on {cores:.0f} idle "
+                f"cores the same CPU gives {sig(sv['clients'] * cpu / cores, 3)} ms."
             )
     return out
 

@@ -35,3 +35,72 @@ def test_readme_segmentation_figures_come_from_the_report_json() -> None:
     block = text[text.index(BEGIN) : text.index(END) + len(END)]
     report = json.loads((root / "docs" / "segmentation_report.json").read_text())
     assert block == readme_block(report)
+
+
+def test_readme_performance_figures_come_from_the_profile_json() -> None:
+    """The README's performance block is generated (``cadence bench profile --readme README.md``) from
+    docs/performance.json (``cadence bench profile --out docs/performance.json``); this fails when either is edited
+    without the other.  No timing is asserted: only that the text and the measurement agree."""
+    import json
+
+    from benchmarks.profile import PARTS
+    from benchmarks.profile_readme import BEGIN, END, readme_block
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "README.md").read_text()
+    section = text[text.index("## Performance") :]
+    section = section[: section.index("\n## ", 1)]
+    assert text.count(BEGIN) == 1 and BEGIN in section and END in section, "the block belongs to ## Performance"
+    block = section[section.index(BEGIN) : section.index(END) + len(END)]
+    report = json.loads((root / "docs" / "performance.json").read_text())
+    assert not report["quick"], "the committed figures come from a full run, not --quick"
+    assert set(report["parts"]) == set(PARTS), "the committed run covers every part"
+    for entry in report["parts"].values():  # the load around each part is recorded (the machine is shared)
+        assert len(entry["load_average_before"]) == 3 and len(entry["load_average_after"]) == 3
+    assert block == readme_block(report)
+
+
+def test_performance_block_marks_missed_goals_and_formats_figures() -> None:
+    """Hand-made report: a goal missed is marked missed, one met is bold, figures keep their significant digits."""
+    import copy
+    import json
+
+    from benchmarks.profile_readme import readme_block, sig
+
+    assert (sig(0.1149), sig(223.4), sig(-3.0), sig(0.00075), sig(1814.2, 3)) == ("0.11", "223", "−3.0", "0.00075",
+                                                                                  "1814")
+    root = Path(__file__).resolve().parents[1]
+    report = json.loads((root / "docs" / "performance.json").read_text())
+    fast, slow = copy.deepcopy(report), copy.deepcopy(report)
+    fast["parts"]["frontend"]["figures"]["median_ms"] = 1.26
+    slow["parts"]["frontend"]["figures"]["median_ms"] = 5.04
+    assert "| ≤ 3.4 ms | **1.3 ms** |" in readme_block(fast)
+    assert "| ≤ 3.4 ms | 5.0 ms — **missed** |" in readme_block(slow)
+    slow["parts"]["calibration"]["figures"]["per_call_s"]["median"] = 0.115
+    prose = " ".join(readme_block(slow).split())  # the sentences are wrapped
+    assert "0.12 s — **missed**" in prose and "The calibration call misses its goal" in prose
+    slow["parts"]["service"]["figures"]["median"]["p95_ms"] = 436.0
+    fast["parts"]["service"]["figures"]["median"]["p95_ms"] = 181.0
+    assert "p95 436 ms — **missed**" in readme_block(slow) and "**p95 181 ms** (median of" in readme_block(fast)
+
+
+def test_profile_out_records_figures_machine_and_load(tmp_path: Path, capsys: object) -> None:
+    """``cadence bench profile --only frontend --out F`` writes the part's figures (the dict its table prints), the
+    CPU model, the Python version, the dates and the load average before and after the part."""
+    import json
+    import platform
+
+    from benchmarks.evaluation import cpu_model
+    from benchmarks.profile import main
+
+    out = tmp_path / "performance.json"
+    assert main(["--only", "frontend", "--out", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert (report["cpu"], report["python"], report["quick"]) == (cpu_model(), platform.python_version(), False)
+    assert report["started"] <= report["finished"] and list(report["parts"]) == ["frontend"]
+    entry = report["parts"]["frontend"]
+    assert len(entry["load_average_before"]) == len(entry["load_average_after"]) == 3
+    fig = entry["figures"]
+    assert fig["n_samples"] == 2900 and fig["repeats"] == 50 and fig["n_keyframes"] >= 1
+    assert fig["p25_ms"] <= fig["median_ms"] <= fig["p75_ms"]
+    assert f"median {fig['median_ms']:.3f} ms" in capsys.readouterr().out  # type: ignore[attr-defined]
