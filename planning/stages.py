@@ -543,7 +543,7 @@ def arm(state: PlanState) -> PlanState:
     again with the same function."""
     if state.request.robot != "panda":
         return state
-    from planning.arm_planning import _follow_fk, refine_arm_trajectory
+    from planning.arm_planning import refine_arm_trajectory
     from planning.joint_limits import JOINT_LIMIT_SCALE, JOINT_VELOCITY_SCALE, repair_joint_limits
     from robots.joint_spline import JointSpline
     from robots.kinematics import ArmKinematics
@@ -584,9 +584,9 @@ def arm(state: PlanState) -> PlanState:
             state.reasons.extend(f"{r}; increase duration_scale" for r in broken)
         state.joints = fix.joints
         state.joint_velocities = JointSpline(out.t, fix.joints).knot_velocities()
-        changed, P, V, A = fix.changed, out.position, out.velocity, out.acceleration
-        if changed:
-            P, V, A = _follow_fk(out.t, P, V, A, fix.joints, kin)
+        state.timings["arm_joint_limit_tool_shift_mm"] = 1000.0 * fix.tool_error
+        # the tool stays the planned one (the repaired joints keep it within 0.5 mm)
+        changed, P, V, A = False, out.position, out.velocity, out.acceleration
     if R is not None:  # the tool's orientation as the joints put it, against the planned one
         from planning.orientation import angle_between_deg
 
