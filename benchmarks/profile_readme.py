@@ -162,8 +162,8 @@ def _machine_line(report: dict[str, Any]) -> str:
     return (
         f"Measured with `cadence bench profile --out docs/performance.json`{mode} on a shared "
         f"{report['cpu_count']}-vCPU machine ({report['cpu']}, {report['machine']}), Python {report['python']}, "
-        f"no GPU, on {day} between {start} and {end} UTC, while other agents' jobs shared the machine: 1-minute "
-        f"load average {min(loads):.1f}–{max(loads):.1f} around the parts (before→after: {per_part}).  "
+        f"no GPU, on {day} between {start} and {end} UTC; 1-minute load average {min(loads):.1f}–{max(loads):.1f} "
+        f"around the parts, the benchmark's own processes included (before→after: {per_part}).  "
         "Medians over repeats; wall-clock figures include waiting for a core, so the HSMM and simulation rows "
         "also give CPU time."
     )
