@@ -172,5 +172,5 @@ def test_leave_one_out_angular_coverage_on_hammer(hammer_segmentation) -> None: 
         print(f"hammer orientation LOO ({kind}, N={report.n_phases}): 2σ CR {100 * report.coverage:.2f} %, "
               f"angular RMSE {report.rmse_deg:.2f}°")
         assert len(report.folds) == 6
-        # calibrated within a few points of the nominal 95.45 % (measured 94.3 % ProMP, 95.3 % GMR at N = 4)
+        # calibrated within a few points of the nominal 95.45 % (measured 2026-12-17: 93.8 % ProMP, 94.2 % GMR, N = 4)
         assert 0.90 <= report.coverage <= 0.99
