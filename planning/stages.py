@@ -442,9 +442,14 @@ def optimise(state: PlanState) -> PlanState:
                    mpc_max_violation=result.max_violation)  # fmt: skip
     state.solution = result
     if not result.success:
-        return state.reject([f"trajectory optimisation failed ({result.solver}: {result.status}); the limits may "
-                             "be too tight for the duration — raise them or increase duration_scale"],
-                            "optimisation")  # fmt: skip
+        binding = ["the limits (they may be too tight for the duration: raise them or increase duration_scale)"]
+        if obstacles:
+            binding.append("the obstacles' clearance")
+        ground = ground_floor(request.ground_height(d), g.mean)
+        if ground is not None:
+            binding.append(f"the ground (z ≥ {ground:g} m; PlanRequest.ground)")
+        return state.reject([f"trajectory optimisation failed ({result.solver}: {result.status}); no trajectory of "
+                             f"this duration keeps {', '.join(binding)}"], "optimisation")  # fmt: skip
     if result.max_violation > opt.max_solver_violation:
         return state.reject([f"the optimiser's solution violates its constraints by {result.max_violation:.2e}; "
                              "the problem is ill-posed (check limits)"], "optimisation")  # fmt: skip

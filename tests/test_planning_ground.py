@@ -51,6 +51,8 @@ def test_a_detour_that_must_pass_under_the_ground_is_infeasible() -> None:
     assert not kept.feasible
     if kept.position is not None and np.asarray(kept.position).size:
         assert any("ground" in r for r in kept.reasons) or np.asarray(kept.position)[:, 2].min() >= -1e-9
+    # the reason names what binds: the limits, the clearance and the ground, not the limits alone
+    assert any("PlanRequest.ground" in r and "clearance" in r for r in kept.reasons), kept.reasons
 
 
 def test_the_score_reports_the_depth_and_ends_below_the_ground_are_rejected() -> None:
