@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.evaluation import cpu_model
 from core.demos import Demonstration
 from core.skill import learn_skill
 from planning import Limits, PlanRequest, RecedingHorizonController, Sphere, plan
@@ -208,20 +209,6 @@ def profile_panda_sphere(n_positions: int = 100, radius: float = 0.03) -> dict[s
         "routes": routes,
         "failures": reasons,
     }
-
-
-def cpu_model() -> str:
-    """The CPU model (``lscpu``'s "Model name"), for the printed figures."""
-    import subprocess
-
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
-    except (OSError, subprocess.SubprocessError):
-        return "unknown CPU"
-    for line in out.splitlines():
-        if line.startswith("Model name"):
-            return line.split(":", 1)[1].strip()
-    return "unknown CPU"
 
 
 def figures(quick: bool = False, skill_json: str | None = None, panda_positions: int | None = None) -> dict[str, Any]:
