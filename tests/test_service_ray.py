@@ -191,8 +191,8 @@ def _without_timings(value):
     return value
 
 
-def test_the_n_sweep_of_a_training_job_runs_on_the_ray_cluster(ray_address, tmp_path, monkeypatch):
-    """n_phases="auto": the candidate HSMMs (one per N) are fitted by the cluster, with the serial run's result."""
+def _record_ray_maps(monkeypatch) -> list[tuple[str, int]]:
+    """(function name, batch size) of every ``RayExecutor.map`` call from now on; the maps still run."""
     calls: list[tuple[str, int]] = []
     original = RayExecutor.map
 
@@ -202,6 +202,12 @@ def test_the_n_sweep_of_a_training_job_runs_on_the_ray_cluster(ray_address, tmp_
         return original(self, fn, batch)
 
     monkeypatch.setattr(RayExecutor, "map", recording_map)
+    return calls
+
+
+def test_the_n_sweep_of_a_training_job_runs_on_the_ray_cluster(ray_address, tmp_path, monkeypatch):
+    """n_phases="auto": the candidate HSMMs (one per N) are fitted by the cluster, with the serial run's result."""
+    calls = _record_ray_maps(monkeypatch)
     config = {"n_phases": "auto", "learn_weights": False, "seed": 1}
     on_ray = _train(tmp_path, "ray-auto", ray_address, config)
     serial = _train(tmp_path, "serial-auto", "serial", config)
@@ -217,15 +223,7 @@ def test_leave_one_out_folds_run_on_the_ray_cluster(ray_address, monkeypatch):
     from core.skill import leave_one_out
     from tools.loadtest import synthetic_skill_body
 
-    calls: list[tuple[str, int]] = []
-    original = RayExecutor.map
-
-    def recording_map(self, fn, items):
-        batch = list(items)
-        calls.append((getattr(fn, "__name__", repr(fn)), len(batch)))
-        return original(self, fn, batch)
-
-    monkeypatch.setattr(RayExecutor, "map", recording_map)
+    calls = _record_ray_maps(monkeypatch)
     demos = demonstrations_from_dict(synthetic_skill_body("loo", n_demos=4))
     kw = {"n_phases": 2, "random_state": 1, "n_init": 1}
     serial = leave_one_out(demos, ("linear", "gmr", "promp"), **kw)
