@@ -76,7 +76,7 @@ from core.segmentation import (
     keyframe_boundaries,
     refined_onsets,
 )
-from core.segmentation.pipeline import SELECTION_CORRELATION_S, SELECTION_COVARIANCE
+from core.segmentation.pipeline import SELECTION_CORRELATION_S, SELECTION_COVARIANCE, SELECTION_MIN_SEPARATION
 from core.selection import select_n_phases
 
 __all__ = ["main", "Profile", "PROFILES", "run"]
@@ -855,11 +855,13 @@ def selection_study(
 
         sel = select_n_phases(tr_obs, profile.n_values, dt=data.dt, hsmm_options=hsmm, init_boundaries=init,
                               criterion="j")
-        # the default of core.segment: the same sweep with diagonal covariances, N* by BIC_eff (c = 2 s); the
+        # the default of core.segment: the same sweep with diagonal covariances, N* by BIC_eff among the
+        # candidates without a transitional phase (SELECTION_CORRELATION_S, SELECTION_MIN_SEPARATION); the
         # held-out figures then come from the full-covariance fit at that N, as segment() aligns at N*
         sel_eff = select_n_phases(
             tr_obs, profile.n_values, dt=data.dt, init_boundaries=init, criterion="effective-bic",
             hsmm_options={**hsmm, "covariance": SELECTION_COVARIANCE}, correlation_time=SELECTION_CORRELATION_S,
+            min_separation=SELECTION_MIN_SEPARATION,
         )
         res["curves"].append(
             {

@@ -16,13 +16,24 @@ The default criterion is the *effective-sample BIC*
 BIC_eff(N) = −2 log L(Θ*_N) / c + κ_N log(n / c), with n the model steps (samples after decimation) and c the
 number of model steps spanned by ``correlation_time`` (≥ 1).  Eq (20) treats every sample as an independent
 observation; the observation columns are not (smoothing, the motion columns' 0.5 s windows and the slow drift of
-a demonstrator's motion make neighbouring samples share information — :mod:`core.segmentation` uses c = 2 s with
+a demonstrator's motion make neighbouring samples share information — :mod:`core.segmentation` uses c = 1 s with
 diagonal covariances, chosen on dev seeds), and the likelihood of n correlated
 samples counts about n / c independent ones.  Without the correction BIC keeps falling with N; what J(N) does
 with it instead — AE grows with N (more boundary terms), BIC falls, and J = ÃE + B̃IC of two monotone curves picks
 whichever middle their normalisation happens to favour — is the behaviour the paper's Sec 3.10 does not describe.
 How often each criterion picks the true N is measured on dev and test seeds by ``benchmarks.segmentation_report``
 (README, "Results").  ``criterion="j"`` keeps the paper's rule.
+
+*Transitional states.*  A likelihood criterion rewards any structure that recurs across demonstrations, and the
+ramp into or out of a move recurs in every demonstration: fitted with one state more, the HSMM spends it on a
+short state whose mean lies between its two neighbours' (half-way up the speed, half-turned towards the new
+direction).  That is a transition between two phases, not a phase.  With ``min_separation`` set, a candidate is
+admitted only if every interior state's mean lies at least that far from the segment joining its neighbours'
+means (Euclidean distance in the standardised observation space, i.e. in pooled standard deviations —
+:func:`state_separation`); N* is the best admitted candidate.  A state that repeats a neighbour has distance 0
+and is refused as well.  With ``min_separation`` the effective-sample BIC can use a shorter correlation time,
+because over-splitting no longer pays: :mod:`core.segmentation` uses c = 1 s and a separation of 1 (chosen on
+dev seeds 0–7 of every simulator family: 73 → 81 of 96 suites right, against c = 2 s alone).
 
 All candidates share one decimation factor (that of the smallest N, which has the longest phases) so that
 their likelihoods refer to the same observation stream and BIC values are comparable.  The sweep is
@@ -53,6 +64,7 @@ __all__ = [
     "joint_criterion",
     "fit_candidate",
     "common_decimation",
+    "state_separation",
     "select_n_phases",
 ]
 
@@ -67,6 +79,25 @@ def effective_bic(log_likelihood: float, n_parameters: int, n_obs: int, correlat
     """BIC_eff = −2 log L / c + κ log(n / c) with c = max(1, ``correlation_steps``) (module docstring)."""
     c = max(1.0, float(correlation_steps))
     return float(-2.0 * log_likelihood / c + n_parameters * math.log(max(n_obs / c, 1.0)))
+
+
+def state_separation(means: np.ndarray) -> np.ndarray:
+    """(N − 2,) distance of every interior state's mean from the segment joining its neighbours' means.
+
+    For state i with neighbours a = μ_{i−1}, b = μ_{i+1}: min over λ ∈ [0, 1] of ‖μ_i − (a + λ (b − a))‖₂ — 0 for a
+    state half-way between its neighbours or equal to one of them (module docstring, "transitional states").
+    """
+    mu = np.asarray(means, dtype=float)
+    if mu.ndim != 2:
+        raise ConfigurationError(f"means must be (N, k), got shape {mu.shape}")
+    out = np.empty(max(mu.shape[0] - 2, 0))
+    for i in range(1, mu.shape[0] - 1):
+        a, b, x = mu[i - 1], mu[i + 1], mu[i]
+        d = b - a
+        denom = float(d @ d)
+        lam = 0.0 if denom <= 0.0 else float(np.clip((x - a) @ d / denom, 0.0, 1.0))
+        out[i - 1] = float(np.linalg.norm(x - a - lam * d))
+    return out
 
 
 def normalise_curve(values: Sequence[float] | np.ndarray, eps: float = EPSILON) -> np.ndarray:
@@ -141,6 +172,8 @@ class SelectionResult:
     ae, bic : ndarray (C,)              AE(N) in seconds (Eq 19), BIC(N) (Eq 20)
     ae_norm, bic_norm, j : ndarray (C,) normalised curves and J(N) = ÃE + B̃IC
     bic_eff : ndarray (C,)              the effective-sample BIC (module docstring)
+    separation : ndarray (C,)           smallest :func:`state_separation` of each candidate (inf for N ≤ 2)
+    admitted : ndarray (C,) bool        candidates that pass ``min_separation`` (all when it is None)
     best : int                          N* by ``criterion``
     best_ae, best_bic, best_j, best_bic_eff : int   the choice of each curve alone
     criterion : str
@@ -164,6 +197,8 @@ class SelectionResult:
     best_j: int = 0
     best_bic_eff: int = 0
     criterion: str = "effective-bic"
+    separation: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    admitted: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def candidate(self, n_states: int) -> CandidateFit:
         """The fit for one N."""
@@ -188,6 +223,8 @@ class SelectionResult:
             "best_j": self.best_j,
             "best_bic_eff": self.best_bic_eff,
             "criterion": self.criterion,
+            "separation": [float(v) if np.isfinite(v) else None for v in self.separation],
+            "admitted": [bool(v) for v in self.admitted],
         }
 
 
@@ -215,6 +252,7 @@ def select_n_phases(
     progress: Callable[..., Any] | None = None,
     criterion: str = "effective-bic",
     correlation_time: float = 0.5,
+    min_separation: float | None = None,
 ) -> SelectionResult:
     """Fit one HSMM per N and choose N* by the effective-sample BIC (default) or the paper's J(N) = ÃE + B̃IC.
 
@@ -240,6 +278,10 @@ def select_n_phases(
         Which curve chooses N* (module docstring).
     correlation_time : float
         Seconds over which observations share data (c of BIC_eff is this in model steps).
+    min_separation : float, optional
+        Admit only candidates whose interior states all lie at least this far from their neighbours' segment
+        (module docstring, "transitional states"; left-to-right topology only).  The effective-sample BIC then
+        chooses among the admitted ones; when none is admitted, the smallest N.  None admits every candidate.
 
     Returns
     -------
@@ -247,6 +289,8 @@ def select_n_phases(
     """
     if criterion not in CRITERIA:
         raise ConfigurationError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
+    if min_separation is not None and not min_separation >= 0:
+        raise ConfigurationError(f"min_separation must be None or non-negative, got {min_separation}")
     values = sorted({int(n) for n in n_values})
     if len(values) < 2 or values[0] < 1:
         raise ConfigurationError(
@@ -276,11 +320,20 @@ def select_n_phases(
         effective_bic(r.log_likelihood, r.n_parameters, r.n_obs, correlation_time / (dt * r.model.decimation_))
         for r in results
     ])
+    separation = np.array([
+        float(np.min(state_separation(r.model.means_), initial=np.inf)) for r in results
+    ])
+    if min_separation is None or options.get("topology", "left-to-right") != "left-to-right":
+        admitted = np.ones(len(results), dtype=bool)
+    else:
+        admitted = separation >= min_separation
+        if not admitted.any():
+            admitted[0] = True
     best_j = int(n_arr[int(np.argmin(j))])  # argmin returns the first (smallest N) on ties
-    best_bic_eff = int(n_arr[int(np.argmin(bic_eff))])
+    best_bic_eff = int(n_arr[int(np.argmin(np.where(admitted, bic_eff, np.inf)))])
     best = best_bic_eff if criterion == "effective-bic" else best_j
-    logger.info("model selection: BIC_eff(N) = %s, J(N) = %s -> N* = %d", np.round(bic_eff, 1).tolist(),
-                np.round(j, 3).tolist(), best)
+    logger.info("model selection: BIC_eff(N) = %s, separation(N) = %s, J(N) = %s -> N* = %d",
+                np.round(bic_eff, 1).tolist(), np.round(separation, 2).tolist(), np.round(j, 3).tolist(), best)
     return SelectionResult(
         n_values=n_arr,
         ae=ae,
@@ -298,4 +351,6 @@ def select_n_phases(
         best_j=best_j,
         best_bic_eff=best_bic_eff,
         criterion=criterion,
+        separation=separation,
+        admitted=admitted,
     )

@@ -19,6 +19,7 @@ from core.selection import (
     joint_criterion,
     normalise_curve,
     select_n_phases,
+    state_separation,
 )
 
 SEED = 31
@@ -152,3 +153,52 @@ def test_effective_bic_by_hand_and_as_the_default_criterion() -> None:
     assert paper.best == paper.best_j == int(paper.n_values[np.argmin(paper.j)])
     with pytest.raises(ConfigurationError, match="criterion"):
         select_n_phases(obs, (2, 3), dt=0.1, criterion="aic")
+
+
+def test_state_separation_by_hand() -> None:
+    # half-way between the neighbours, equal to a neighbour, off the segment by 2, beyond its end (clipped λ)
+    assert state_separation(np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])) == pytest.approx([0.0])
+    assert state_separation(np.array([[0.0, 0.0], [0.0, 0.0], [2.0, 0.0]])) == pytest.approx([0.0])
+    assert state_separation(np.array([[0.0, 0.0], [1.0, 2.0], [2.0, 0.0]])) == pytest.approx([2.0])
+    assert state_separation(np.array([[0.0, 0.0], [3.0, 1.0], [2.0, 0.0]])) == pytest.approx([np.sqrt(2.0)])
+    # one value per interior state; neighbours that coincide leave the plain distance
+    sep = state_separation(np.array([[0.0], [5.0], [0.0], [0.0]]))
+    assert sep == pytest.approx([5.0, 0.0])
+    assert state_separation(np.zeros((2, 3))).shape == (0,)
+    with pytest.raises(ConfigurationError, match="means"):
+        state_separation(np.zeros(3))
+
+
+def _ramp_data(seed: int = 3, n_demos: int = 6) -> list[np.ndarray]:
+    """Three dwell phases A → B → C joined by linear ramps of 25–34 samples (2-D, noise 0.3)."""
+    rng = np.random.default_rng(seed)
+    A, B, C = np.array([0.0, 0.0]), np.array([4.0, 0.0]), np.array([4.0, 4.0])
+
+    def ramp(p: np.ndarray, q: np.ndarray, n: int) -> np.ndarray:
+        return p + np.linspace(0.0, 1.0, n, endpoint=False)[:, None] * (q - p)
+
+    out = []
+    for _ in range(n_demos):
+        a, r1, b, r2, c = (int(v) for v in rng.integers([50, 25, 50, 25, 50], [70, 35, 70, 35, 70]))
+        X = np.concatenate([np.tile(A, (a, 1)), ramp(A, B, r1), np.tile(B, (b, 1)), ramp(B, C, r2),
+                            np.tile(C, (c, 1))])
+        out.append(X + rng.normal(scale=0.3, size=X.shape))
+    return out
+
+
+def test_min_separation_refuses_ramp_states() -> None:
+    obs = _ramp_data()
+    options = {"n_init": 1, "random_state": 0, "covariance": "diag"}
+    plain = select_n_phases(obs, (2, 3, 4, 5), hsmm_options=options, correlation_time=1.0)
+    assert plain.best > 3  # the likelihood pays for states on the ramps
+    assert plain.admitted.all()
+    res = select_n_phases(obs, (2, 3, 4, 5), hsmm_options=options, correlation_time=1.0, min_separation=1.0)
+    np.testing.assert_array_equal(res.bic_eff, plain.bic_eff)  # same fits, same curve
+    for cand, sep in zip(res.candidates, res.separation):
+        assert sep == pytest.approx(float(np.min(state_separation(cand.model.means_), initial=np.inf)))
+    np.testing.assert_array_equal(res.admitted, res.separation >= 1.0)
+    assert res.best == res.best_bic_eff == 3
+    assert res.best == int(res.n_values[res.admitted][np.argmin(res.bic_eff[res.admitted])])
+    assert res.to_dict()["admitted"] == res.admitted.tolist()
+    with pytest.raises(ConfigurationError, match="min_separation"):
+        select_n_phases(obs, (2, 3), hsmm_options=options, min_separation=-1.0)

@@ -29,14 +29,25 @@ from core.segmentation.inputs import (
 )
 from core.selection import DEFAULT_N_VALUES, SelectionResult, common_decimation, select_n_phases
 
-__all__ = ["PhaseDuration", "Segmentation", "segment", "SELECTION_COVARIANCE", "SELECTION_CORRELATION_S"]
+__all__ = [
+    "PhaseDuration",
+    "Segmentation",
+    "segment",
+    "SELECTION_COVARIANCE",
+    "SELECTION_CORRELATION_S",
+    "SELECTION_MIN_SEPARATION",
+]
 
-#: The N sweep of ``n_phases="auto"``: diagonal covariances and the effective-sample BIC's correlation time (s).
-#: Chosen on the dev seeds of ``benchmarks.domains.phased``: with full covariances the parameter count per phase
-#: grows with the square of the observation width (force channels) and BIC_eff under-selects; with diagonal ones
-#: the share of right N* plateaus for correlation times of 1.75–2.5 s (fewer below, under-selection above).
+#: The N sweep of ``n_phases="auto"``: diagonal covariances, the effective-sample BIC's correlation time (s) and
+#: the smallest separation of a phase from its neighbours (:func:`core.selection.state_separation`, in pooled
+#: standard deviations).  Chosen on dev seeds 0–7 of every family of ``benchmarks.domains.phased``: with full
+#: covariances the parameter count per phase grows with the square of the observation width (force channels) and
+#: BIC_eff under-selects; with diagonal ones and no separation rule the share of right N* peaks at c = 2 s (73 of
+#: 96 suites; 62 at 1 s, over-selection by ramp states); with the separation rule, c = 1 s and a separation of 1
+#: give 81 of 96 (79 at 0.75, 77 at c = 1.5 s or 0.5 s).
 SELECTION_COVARIANCE = "diag"
-SELECTION_CORRELATION_S = 2.0
+SELECTION_CORRELATION_S = 1.0
+SELECTION_MIN_SEPARATION = 1.0
 
 logger = logging.getLogger(__name__)
 
@@ -149,8 +160,9 @@ def segment(
         it helps on dwell-and-move demonstrations and can hurt on continuous ones (evidence in core/onsets.py).
     selection_criterion : {"effective-bic", "j"}
         How N is chosen with "auto": the effective-sample BIC (diagonal covariances in the sweep, correlation
-        time ``SELECTION_CORRELATION_S``) or the paper's J(N) = ÃE + B̃IC (:mod:`core.selection`); the alignment
-        at N* then uses the caller's HSMM options (full covariances by default).
+        time ``SELECTION_CORRELATION_S``, candidates with a transitional phase refused) or the paper's
+        J(N) = ÃE + B̃IC (:mod:`core.selection`); the alignment at N* then uses the caller's HSMM options (full
+        covariances by default).
     refine_boundaries : bool
         Turn the Viterbi boundaries into the documented instants of :mod:`core.boundaries` (the covered-fraction
         rule at transports; on by default).  Off: ``boundaries`` and ``onsets`` are the
@@ -200,6 +212,7 @@ def segment(
             progress=progress,
             criterion=selection_criterion,
             correlation_time=SELECTION_CORRELATION_S if selection_criterion == "effective-bic" else 0.0,
+            min_separation=SELECTION_MIN_SEPARATION,
         )
         n_star = selection.best
         hsmm_options.setdefault("decimation", selection.candidate(n_star).model.decimation_)
