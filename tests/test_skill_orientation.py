@@ -170,7 +170,10 @@ def test_leave_one_out_angular_coverage_on_hammer(hammer_segmentation) -> None: 
     for kind in ("promp", "gmr"):
         report = orientation_leave_one_out(demos, kind=kind, segmentation=hammer_segmentation)
         print(f"hammer orientation LOO ({kind}, N={report.n_phases}): 2σ CR {100 * report.coverage:.2f} %, "
-              f"angular RMSE {report.rmse_deg:.2f}°")
+              f"joint {100 * report.joint:.2f} %, angular RMSE {report.rmse_deg:.2f}°")
         assert len(report.folds) == 6
-        # calibrated within a few points of the nominal 95.45 % (measured 2026-12-17: 93.8 % ProMP, 94.2 % GMR, N = 4)
+        # each fold's model calibrated by cross-validation on its five training demonstrations: within a few points
+        # of the nominal 95.45 % (the figures: python -m benchmarks.coverage_report, docs/coverage.json)
         assert 0.90 <= report.coverage <= 0.99
+        assert 0.85 <= report.joint <= 0.995
+        assert all(f["variance_factor"] > 0 and f["joint_r2"] > 0 for f in report.folds)

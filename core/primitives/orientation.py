@@ -21,7 +21,9 @@ C² at the window's outer end.  ȧ = J_r(a)⁻¹ ω (:func:`core.rotations.right
 Uncertainty.  The tangent covariance Σ_r(s) of the phase model (ProMP ``Ψ Σ_w Ψᵀ + Σ_y``, GMR ``Σ̂(s)``, times the
 Student-t inflation c(M) as for the positions) is mapped to the body frame of the generated mean,
 Σ_δ = J_r(r̄) Σ_r J_r(r̄)ᵀ (first order: R̄ exp(r̄ + ε) ≈ R̄ exp(r̄) exp(J_r(r̄) ε)), and blended across a boundary
-window like the mean (p₀(u)/2 of the other side's value at τ), which makes it continuous.  The angular envelope is
+window as the convex mix (1 − p₀(u)/2)·Σ_own + p₀(u)/2·Σ_other(τ), which is continuous at τ (both sides give the
+average of the two) and stays positive semi-definite.  The factor c(M) is the calibrated variance factor κ when
+the model carries a :class:`~core.primitives.calibration.RegionCalibration` (``calibration_``).  The angular envelope is
 z·σ per body axis in degrees and a joint radius: the radius of the ball that encloses the confidence ellipsoid,
 √(χ²₃(c) λ_max(Σ_δ)) (conservative: the ball holds at least the confidence c of the mass).
 
@@ -42,8 +44,9 @@ from scipy.spatial.transform import Rotation
 
 from core.alignment import phase_spans, sample_phase
 from core.errors import ConfigurationError, DemonstrationError, NotFittedError
+from core.primitives.calibration import RegionCalibration, calibration_from_dict, variance_factor
 from core.primitives.gmr import GMR
-from core.primitives.promp import ProMP, predictive_inflation
+from core.primitives.promp import ProMP
 from core.primitives.stitching import _phase_nodes, residual_correction
 from core.rotations import karcher_mean, relative_rotvec, right_jacobian, right_jacobian_inverse, sign_continuous
 
@@ -190,6 +193,7 @@ class PhaseOrientationModel:
         self.means_ = np.stack(means)
         self.models_ = models
         self.n_phases_, self.n_demos_ = n_phases, len(quats)
+        self.calibration_: RegionCalibration | None = None
         return self
 
     def _check(self) -> None:
@@ -209,7 +213,7 @@ class PhaseOrientationModel:
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Tangent mean r (n, 3), time derivative ṙ (n, 3) and covariance Σ_r (n, 3, 3) of phase k at s."""
         model = self.models_[k]
-        scale = predictive_inflation(self.n_demos_) if self.predictive else 1.0
+        scale = variance_factor(self.calibration_, self.n_demos_) if self.predictive else 1.0
         if isinstance(model, ProMP):
             m = model if goal_r is None else model.condition(1.0, goal_r)
             r, dr = m.mean(s), m.mean(s, derivative=1) / duration
@@ -306,8 +310,10 @@ class PhaseOrientationModel:
             quats[idx] = (rot_a * Rotation.from_rotvec(y)).as_quat()
             omega_b[idx] = np.einsum("nij,nj->ni", right_jacobian(y), ydot)
             other = cov_b if sign > 0 else cov_a
-            mine = cov_a if sign > 0 else cov_b
-            cov[idx] = cov[idx] + 0.5 * p0[:, None, None] * (other - mine)[None]
+            # a convex mix (PSD) reaching the two sides' average at τ: adding ½p₀(other − own at τ) to the own
+            # covariance went negative where the own covariance was below its value at τ (NaN σ on a simulator)
+            w_other = 0.5 * p0[:, None, None]
+            cov[idx] = (1.0 - w_other) * cov[idx] + w_other * other[None]
 
     # ------------------------------------------------------------------ serialisation
     def to_dict(self) -> dict[str, Any]:
@@ -316,6 +322,7 @@ class PhaseOrientationModel:
             "kind": self.kind, "n_basis": int(self.n_basis), "max_components": int(self.max_components),
             "blend": float(self.blend), "predictive": bool(self.predictive), "random_state": int(self.random_state),
             "means": self.means_.tolist(), "n_phases": int(self.n_phases_), "n_demos": int(self.n_demos_),
+            "calibration": None if self.calibration_ is None else self.calibration_.to_dict(),
             "models": [_promp_to_dict(m) if isinstance(m, ProMP) else m.to_dict() for m in self.models_],
         }
 
@@ -326,14 +333,19 @@ class PhaseOrientationModel:
                   random_state=int(data["random_state"]))
         obj.means_ = np.asarray(data["means"], dtype=float)
         obj.n_phases_, obj.n_demos_ = int(data["n_phases"]), int(data["n_demos"])
+        obj.calibration_ = calibration_from_dict(data.get("calibration"))
         obj.models_ = [_promp_from_dict(m) if obj.kind == "promp" else GMR.from_dict(m) for m in data["models"]]
         return obj
 
 
-def angular_envelope(covariance: np.ndarray, confidence: float) -> tuple[np.ndarray, np.ndarray]:
+def angular_envelope(
+    covariance: np.ndarray, confidence: float, *, joint_r2: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-axis half-widths (n, 3) and joint radius (n,), in degrees, of body-frame deviations (n, 3, 3).
 
-    Half-width z·σ_i with z = Φ⁻¹((1 + c)/2); radius √(χ²₃(c) · λ_max) — the ball around the confidence ellipsoid.
+    Half-width z·σ_i with z = Φ⁻¹((1 + c)/2); radius √(r² · λ_max) — the ball around the joint ellipsoid
+    δᵀ Σ⁻¹ δ ≤ r², with r² the calibrated ``joint_r2`` (:class:`~core.primitives.calibration.RegionCalibration`)
+    or, without one, the Gaussian χ²₃(c).
     """
     c = float(confidence)
     if not 0.0 < c < 1.0:
@@ -341,5 +353,6 @@ def angular_envelope(covariance: np.ndarray, confidence: float) -> tuple[np.ndar
     z = float(stats.norm.ppf(0.5 * (1.0 + c)))
     var = np.clip(np.diagonal(covariance, axis1=1, axis2=2), 0.0, None)
     lam = np.clip(np.linalg.eigvalsh(0.5 * (covariance + covariance.swapaxes(1, 2)))[:, -1], 0.0, None)
-    radius = np.sqrt(float(stats.chi2.ppf(c, 3)) * lam)
+    r2 = float(stats.chi2.ppf(c, 3)) if joint_r2 is None else float(joint_r2)
+    radius = np.sqrt(r2 * lam)
     return np.degrees(z * np.sqrt(var)), np.degrees(radius)

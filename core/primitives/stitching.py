@@ -35,8 +35,11 @@ residual correction: the residuals at the constrained times (and zero at an unco
 minimum-jerk quintic transitions, which keeps the trajectory C² where it was and passes each point exactly; the
 covariance is then left as the unconstrained model's (conservative).
 
-Predictive inflation: with ``predictive=True`` (default) every covariance is multiplied by
-:func:`~core.primitives.promp.predictive_inflation` (M), the finite-sample Student-t correction documented there.
+Predictive inflation: with ``predictive=True`` (default) every covariance is multiplied by the variance factor κ
+of the model's :class:`~core.primitives.calibration.RegionCalibration` (``calibration_``, set by
+:func:`core.skill.learn.learn_skill`: cross-validated on the training demonstrations or the Student-t one), or —
+for a model fitted on its own or read from an older file — by :func:`~core.primitives.promp.predictive_inflation`
+(M), the finite-sample Student-t correction documented there.
 """
 
 from __future__ import annotations
@@ -51,6 +54,7 @@ from scipy import linalg
 
 from core.alignment import phase_spans, sample_phase, semantic_to_time
 from core.errors import ConfigurationError, NotFittedError
+from core.primitives.calibration import RegionCalibration, calibration_from_dict, variance_factor
 from core.primitives.dmp import DMP
 from core.primitives.gmr import GMR
 from core.primitives.promp import (
@@ -58,7 +62,6 @@ from core.primitives.promp import (
     condition_gaussian,
     fit_weights,
     gaussian_basis,
-    predictive_inflation,
 )
 
 __all__ = [
@@ -273,6 +276,7 @@ class StitchedProMP:
         var_y = np.concatenate(pos).var(axis=0)
         noise = np.maximum((all_r**2).sum(axis=0) / dof, self.noise_floor * np.maximum(var_y, 1e-300))
         self.n_phases_, self.n_dims_, self.n_demos_ = n_phases, d, len(pos)
+        self.calibration_: RegionCalibration | None = None
         rows = self._continuity_rows()
         null = np.eye(n_phases * d * int(self.n_basis)) if rows is None else linalg.null_space(rows)
         weights = self._constrained_weights(demo_nodes, rows, null)
@@ -437,7 +441,7 @@ class StitchedProMP:
         if cov is not None:
             covariance += np.diag(self.noise_)[None]
             if self.predictive:
-                covariance *= predictive_inflation(self.n_demos_)
+                covariance *= variance_factor(self.calibration_, self.n_demos_)
         return Rollout(out[0], out[1], out[2], covariance)
 
     def generate(
@@ -475,6 +479,7 @@ class StitchedProMP:
             "mean": self.mean_.tolist(), "cov": self.cov_.tolist(), "noise": self.noise_.tolist(),
             "weights": self.weights_.tolist(), "durations": self.durations_.tolist(),
             "n_phases": int(self.n_phases_), "n_dims": int(self.n_dims_), "n_demos": int(self.n_demos_),
+            "calibration": None if self.calibration_ is None else self.calibration_.to_dict(),
         }
 
     @classmethod
@@ -486,6 +491,7 @@ class StitchedProMP:
         obj.weights_ = np.asarray(data["weights"], dtype=float)
         obj.durations_ = np.asarray(data["durations"], dtype=float)
         obj.n_phases_, obj.n_dims_, obj.n_demos_ = int(data["n_phases"]), int(data["n_dims"]), int(data["n_demos"])
+        obj.calibration_ = calibration_from_dict(data.get("calibration"))
         return obj
 
 
@@ -556,6 +562,7 @@ class StitchedGMR:
                       covariance_floor=self.covariance_floor, random_state=self.random_state)
             self.phases_.append(gmr.fit(np.concatenate(xs), np.concatenate(ys)))
         self.n_phases_, self.n_dims_, self.n_demos_ = n_phases, pos[0].shape[1], len(pos)
+        self.calibration_: RegionCalibration | None = None
         return self
 
     def _check(self) -> None:
@@ -605,7 +612,7 @@ class StitchedGMR:
             if with_cov:
                 cov[sel] += w[k, sel, None, None] * pred.covariance
         if with_cov and self.predictive:
-            cov *= predictive_inflation(self.n_demos_)
+            cov *= variance_factor(self.calibration_, self.n_demos_)
         return mean, vel, cov
 
     def generate(
@@ -639,6 +646,7 @@ class StitchedGMR:
                        "random_state": int(self.random_state)},
             "phases": [g.to_dict() for g in self.phases_], "durations": self.durations_.tolist(),
             "n_phases": int(self.n_phases_), "n_dims": int(self.n_dims_), "n_demos": int(self.n_demos_),
+            "calibration": None if self.calibration_ is None else self.calibration_.to_dict(),
         }
 
     @classmethod
@@ -647,6 +655,7 @@ class StitchedGMR:
         obj.phases_ = [GMR.from_dict(g) for g in data["phases"]]
         obj.durations_ = np.asarray(data["durations"], dtype=float)
         obj.n_phases_, obj.n_dims_, obj.n_demos_ = int(data["n_phases"]), int(data["n_dims"]), int(data["n_demos"])
+        obj.calibration_ = calibration_from_dict(data.get("calibration"))
         return obj
 
 
@@ -753,6 +762,7 @@ class StitchedDMP:
         self.theta_mean_, self.theta_cov_ = theta_bar, cov
         self.durations_ = dur
         self.n_phases_, self.n_dims_, self.n_demos_ = n_phases, d, len(pos)
+        self.calibration_: RegionCalibration | None = None
         return self
 
     def _check(self) -> None:
@@ -839,7 +849,7 @@ class StitchedDMP:
         mc = self._chain(draws, k, sv, dur, plan=mean)[0]
         var = mc.var(axis=0, ddof=1) if mc.shape[0] > 1 else np.zeros_like(nominal[0][0])
         if self.predictive:
-            var = var * predictive_inflation(self.n_demos_)
+            var = var * variance_factor(self.calibration_, self.n_demos_)
         base = Rollout(nominal[0][0], nominal[1][0], nominal[2][0], var[:, :, None] * np.eye(d)[None])
         t = semantic_to_time(dur, k, sv)
         # A DMP reaches its goal only approximately and has no via-points: every position constraint goes through
@@ -865,6 +875,7 @@ class StitchedDMP:
             "theta_mean": self.theta_mean_.tolist(), "theta_cov": self.theta_cov_.tolist(),
             "durations": self.durations_.tolist(),
             "n_phases": int(self.n_phases_), "n_dims": int(self.n_dims_), "n_demos": int(self.n_demos_),
+            "calibration": None if self.calibration_ is None else self.calibration_.to_dict(),
         }
 
     @classmethod
@@ -875,6 +886,7 @@ class StitchedDMP:
         obj.theta_cov_ = np.asarray(data["theta_cov"], dtype=float)
         obj.durations_ = np.asarray(data["durations"], dtype=float)
         obj.n_phases_, obj.n_dims_, obj.n_demos_ = int(data["n_phases"]), int(data["n_dims"]), int(data["n_demos"])
+        obj.calibration_ = calibration_from_dict(data.get("calibration"))
         return obj
 
 

@@ -10,7 +10,10 @@ are independent: ``fold_executor`` (:mod:`core.parallel`) runs them in a process
 
 :func:`orientation_leave_one_out` does the same for the orientation model: the held-out orientation's body-frame
 deviation δ = log(R̂ᵀ R) from the predicted mean, against the predicted angular σ per axis — angular RMSE
-(degrees) and the same CR of |δ_i| ≤ k σ_i.
+(degrees), the same CR of |δ_i| ≤ k σ_i and the share inside the joint ellipsoid, with each fold's model
+calibrated from its training demonstrations as a skill's is (:mod:`core.skill.envelopes`).  The position
+protocol keeps the primitives' own Student-t inflation; :func:`planning.coverage.loo_coverage` reports the
+positions per axis and jointly under the skill's calibration.
 """
 
 from __future__ import annotations
@@ -26,9 +29,9 @@ from core.alignment import duration_statistics, semantic_time, time_grid
 from core.demos import Demonstration, PreparedDemonstration
 from core.errors import ConfigurationError, DemonstrationError
 from core.metrics import coverage_rate, normalised_jerk, reconstruction_error
-from core.primitives.orientation import PhaseOrientationModel
+from core.primitives.calibration import normalised_errors
 from core.primitives.stitching import PRIMITIVES, StitchedDMP, StitchedGMR
-from core.rotations import relative_rotvec
+from core.skill.envelopes import DEFAULT_CALIBRATION, Target, calibrate_target
 from core.skill.learn import fit_primitive, learn_skill
 from core.skill.serialise import jsonable
 
@@ -295,7 +298,9 @@ class OrientationLeaveOneOut:
     k : float                   band half-width in σ for CR.
     n_phases : int
     folds : list of dict        per held-out demonstration: index, name, rmse_deg (angular RMSE of the body-frame
-                                deviation, degrees), coverage (CR of |δ_i| ≤ k σ_i, per axis, segment-weighted).
+                                deviation, degrees), coverage (CR of |δ_i| ≤ k σ_i, per axis, segment-weighted),
+                                joint (share of samples inside the calibrated joint ellipsoid), variance_factor
+                                and joint_r2 (the fold's calibration).
     """
 
     kind: str
@@ -308,12 +313,17 @@ class OrientationLeaveOneOut:
         return float(np.mean([f["coverage"] for f in self.folds]))
 
     @property
+    def joint(self) -> float:
+        """Mean over folds of the share of samples inside the joint ellipsoid."""
+        return float(np.mean([f["joint"] for f in self.folds]))
+
+    @property
     def rmse_deg(self) -> float:
         return float(np.mean([f["rmse_deg"] for f in self.folds]))
 
     def to_dict(self) -> dict[str, Any]:
         return {"kind": self.kind, "k": self.k, "n_phases": self.n_phases, "coverage": self.coverage,
-                "rmse_deg": self.rmse_deg, "folds": jsonable(self.folds)}
+                "joint": self.joint, "rmse_deg": self.rmse_deg, "folds": jsonable(self.folds)}
 
 
 def orientation_leave_one_out(
@@ -326,6 +336,7 @@ def orientation_leave_one_out(
     random_state: int = 0,
     k: float = 2.0,
     orientation_options: Mapping[str, Any] | None = None,
+    calibration: str = DEFAULT_CALIBRATION,
     **options: Any,
 ) -> OrientationLeaveOneOut:
     """Leave-one-demonstration-out angular RMSE and 2σ coverage of the orientation model (shared boundaries).
@@ -340,6 +351,11 @@ def orientation_leave_one_out(
         Band half-width in σ.
     orientation_options : mapping, optional
         Options of :class:`~core.primitives.orientation.PhaseOrientationModel`.
+    calibration : {"cross-validated", "student-t"}
+        The small-sample calibration of each fold's model, computed from the fold's training demonstrations only
+        as :func:`~core.skill.learn.learn_skill` computes a skill's (:mod:`core.skill.envelopes`).  Each fold
+        also reports ``joint``: the share of samples whose deviation lies in the calibrated joint ellipsoid at
+        the band's confidence (``k`` = 2: 95.45 %).
     """
     from core.segmentation import segment
 
@@ -354,18 +370,20 @@ def orientation_leave_one_out(
         raise DemonstrationError("orientation leave-one-out needs demonstrations with orientations")
     quats = [np.asarray(d.orientations) for d in prepared]
     bnd = [np.asarray(b, dtype=np.int64) for b in seg.boundaries]
+    target = Target("orientation", kind, quats, bnd, float(seg.inputs.dt), int(random_state),
+                    dict(orientation_options or {}))
+    confidence = float(math.erf(float(k) / math.sqrt(2.0)))
     folds = []
     for i in range(m):
         train = [j for j in range(m) if j != i]
-        durations = duration_statistics([prepared[j].n_samples for j in train], [bnd[j] for j in train],
-                                        seg.inputs.dt).mean
-        model = PhaseOrientationModel(kind, random_state=random_state, **dict(orientation_options or {}))
-        model.fit([quats[j] for j in train], [bnd[j] for j in train], durations)
-        phase, s = semantic_time(quats[i].shape[0], bnd[i])
-        pred = model.generate(phase, s, durations)
-        delta = relative_rotvec(pred.quaternions, quats[i])  # body-frame deviation of the held-out orientation
-        std = np.sqrt(np.clip(np.diagonal(pred.covariance, axis1=1, axis2=2), 0.0, None))
+        delta, plug = target.held_out(list(range(m)), i)  # body-frame deviation of the held-out orientation
+        cal = calibrate_target(target, train, calibration, confidence)
+        std = np.sqrt(cal.variance_factor * np.clip(np.diagonal(plug, axis1=1, axis2=2), 0.0, None))
+        phase, _ = semantic_time(quats[i].shape[0], bnd[i])
+        _, m2 = normalised_errors(delta, plug)
         folds.append({"index": i, "name": prepared[i].name,
                       "rmse_deg": float(np.degrees(np.sqrt(np.mean(np.sum(delta**2, axis=1))))),
-                      "coverage": coverage_rate(delta, np.zeros_like(delta), std, k=k, segments=phase)})
+                      "coverage": coverage_rate(delta, np.zeros_like(delta), std, k=k, segments=phase),
+                      "joint": float(np.mean(m2 <= cal.variance_factor * cal.joint_r2)),
+                      "variance_factor": float(cal.variance_factor), "joint_r2": float(cal.joint_r2)})
     return OrientationLeaveOneOut(kind=kind, k=float(k), n_phases=int(seg.n_phases), folds=folds)

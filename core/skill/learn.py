@@ -3,7 +3,8 @@
 :func:`learn_skill` runs :func:`core.segmentation.segment` (saliency, keyframes, HSMM, optional weight
 calibration of Sec 2.2.4) and fits one stitched primitive (:mod:`core.primitives.stitching`) on the prepared
 (smoothed) positions and the decoded boundaries; when the demonstrations carry orientations, also the per-phase
-tangent-space orientation model (:mod:`core.primitives.orientation`) on the same boundaries and durations.
+tangent-space orientation model (:mod:`core.primitives.orientation`) on the same boundaries and durations.  Both
+models' envelopes are calibrated on the training demonstrations (:mod:`core.skill.envelopes`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from core.demos import Demonstration, PreparedDemonstration
 from core.errors import ConfigurationError, DemonstrationError
 from core.primitives.orientation import PhaseOrientationModel
 from core.primitives.stitching import PRIMITIVES, PiecewiseLinear, StitchedDMP, StitchedGMR, StitchedProMP
+from core.skill.envelopes import DEFAULT_CALIBRATION, Target, calibrate_target
 from core.skill.observation import ObservationModel
 from core.skill.skill import PREPROCESS_KEYS, Skill
 
@@ -74,6 +76,7 @@ def learn_skill(
     primitive_options: Mapping[str, Any] | None = None,
     segmentation: Any = None,
     orientation_options: Mapping[str, Any] | None = None,
+    envelope_calibration: str | None = None,
     **options: Any,
 ) -> Skill:
     """Learn a skill from several demonstrations.
@@ -103,6 +106,11 @@ def learn_skill(
     orientation_options : mapping, optional
         Options of the orientation model (e.g. ``{"n_basis": 10, "blend": 0.15}``), used when the demonstrations
         carry orientations.
+    envelope_calibration : {"cross-validated", "student-t"}, optional
+        How the envelopes' small-sample inflation is derived (:mod:`core.primitives.calibration`): from a
+        leave-one-out over the training demonstrations (default for ProMP and GMR, M extra fits of the primitive
+        and of the orientation model), or the exact Gaussian predictive (Student-t per axis, Hotelling jointly;
+        the default for DMP, whose Monte-Carlo fit makes M refits costly).
     **options
         Passed to :func:`core.segmentation.segment` (``n_values``, ``observation``, ``keyframe_options``,
         ``preprocess_options``, HSMM options).
@@ -129,6 +137,12 @@ def learn_skill(
         progress("primitive", kind=primitive, n_phases=seg.n_phases)
     model = fit_primitive(primitive, positions, boundaries, stats_.mean, random_state=random_state,
                           **dict(primitive_options or {}))
+    method = envelope_calibration or ("student-t" if primitive == "dmp" else DEFAULT_CALIBRATION)
+    if progress is not None:
+        progress("envelope", kind=primitive, calibration=method)
+    model.calibration_ = calibrate_target(  # type: ignore[union-attr]
+        Target("position", primitive, positions, boundaries, inputs.dt, random_state, dict(primitive_options or {})),
+        method=method)
     orientation = None
     quats = [d.orientations for d in inputs.demos]
     if any(q is not None for q in quats):
@@ -136,6 +150,9 @@ def learn_skill(
             progress("orientation", kind=orientation_kind(primitive), n_phases=seg.n_phases)
         orientation = fit_orientation(primitive, quats, boundaries, stats_.mean,  # type: ignore[arg-type]
                                       random_state=random_state, **dict(orientation_options or {}))
+        orientation.calibration_ = calibrate_target(
+            Target("orientation", orientation_kind(primitive), quats, boundaries, inputs.dt,  # type: ignore[arg-type]
+                   random_state, dict(orientation_options or {})), method=method)
     observation = ObservationModel.from_training(inputs.demos, inputs.observation, np.asarray(seg.weights))
     calibration = seg.calibration.to_dict() if getattr(seg, "calibration", None) is not None else None
     pre = dict(options.get("preprocess_options") or {})

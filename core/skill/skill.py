@@ -6,9 +6,13 @@ The generation timeline uses the *empirical* mean phase durations D̄_k of the t
 mean and std in seconds).
 
 Uncertainty.  ``covariance`` is the primitive's predictive covariance of a *new* demonstration on the semantic
-time base: ProMP ``Ψ Σ_w Ψᵀ + Σ_y`` and GMR ``Σ̂(s)``, both times the finite-sample Student-t inflation
-c(M) (:func:`core.primitives.promp.predictive_inflation`); DMP a diagonal Monte-Carlo covariance (64 rollouts
-of the per-demonstration parameter distribution, same inflation).  Constraints (start, goal, via-points) narrow
+time base: ProMP ``Ψ Σ_w Ψᵀ + Σ_y`` and GMR ``Σ̂(s)``, both times a small-sample variance factor κ; DMP a
+diagonal Monte-Carlo covariance (64 rollouts of the per-demonstration parameter distribution, same factor).  κ and
+the joint region's radius come from the model's :class:`~core.primitives.calibration.RegionCalibration`
+(:meth:`Skill.region_calibration`): cross-validated on the training demonstrations by default, or the exact
+Gaussian predictive (Student-t per axis, Hotelling jointly; older skill files: the Student-t c(M)).  Two regions
+are stated at one confidence: the per-axis band mean ± z·σ and the joint ellipsoid (x − μ)ᵀ Σ⁻¹ (x − μ) ≤ r²
+(:class:`Envelope`).  Constraints (start, goal, via-points) narrow
 the ProMP band exactly (Eq 25); for GMR and DMP via-points are imposed by a smooth residual correction and the
 band is left as the unconstrained one (conservative).
 
@@ -35,6 +39,7 @@ from scipy import stats
 from core.alignment import time_grid
 from core.demos import Demonstration, PreparedDemonstration, preprocess
 from core.errors import CadenceError, ConfigurationError, DemonstrationError, InfeasibleRequestError
+from core.primitives.calibration import RegionCalibration, normalised_errors, student_t_calibration
 from core.primitives.orientation import OrientationRollout, PhaseOrientationModel, angular_envelope
 from core.primitives.stitching import (
     Constraint,
@@ -104,8 +109,13 @@ class Envelope:
     confidence : float    nominal two-sided per-dimension coverage; z = Φ⁻¹((1 + confidence) / 2).
     orientations : ndarray (T, 4) or None      mean orientation (x, y, z, w), skills with orientation only.
     angular_halfwidth_deg : ndarray (T, 3) or None   z·σ about each body axis of the mean orientation, degrees.
-    angular_radius_deg : ndarray (T,) or None  joint angular radius: the ball around the confidence ellipsoid of
-                                               the body-frame deviation (``orientation.angular_envelope``).
+    angular_radius_deg : ndarray (T,) or None  joint angular radius: the ball around the calibrated joint
+                                               ellipsoid of the body-frame deviation (``orientation.angular_envelope``).
+    covariance : ndarray (T, d, d) or None     the predictive covariance Σ the band's σ are taken from.
+    joint_radius : float or None               r: the joint region is ``(x − mean)ᵀ Σ⁻¹ (x − mean) ≤ r²`` — the
+                                               calibrated ellipsoid of the full covariance
+                                               (:meth:`Skill.region_calibration`), holding ``confidence`` of a new
+                                               demonstration's samples as a whole, where the band holds it per axis.
     """
 
     t: np.ndarray
@@ -118,6 +128,23 @@ class Envelope:
     orientations: np.ndarray | None = None
     angular_halfwidth_deg: np.ndarray | None = None
     angular_radius_deg: np.ndarray | None = None
+    covariance: np.ndarray | None = None
+    joint_radius: float | None = None
+
+    def contains(self, positions: np.ndarray, *, region: str = "per_axis") -> np.ndarray:
+        """Boolean (T,): each sample of ``positions`` (T, d) inside the band on every axis (``"per_axis"``) or
+        inside the joint ellipsoid (``"joint"``)."""
+        x = np.asarray(positions, dtype=float)
+        if x.shape != self.mean.shape:
+            raise ConfigurationError(f"positions must have shape {self.mean.shape}, got {x.shape}")
+        if region == "per_axis":
+            return np.all((x >= self.lower) & (x <= self.upper), axis=1)
+        if region != "joint":
+            raise ConfigurationError(f"region must be 'per_axis' or 'joint', got {region!r}")
+        if self.covariance is None or self.joint_radius is None:
+            raise ConfigurationError("this envelope carries no covariance for the joint region")
+        _, m2 = normalised_errors(x - self.mean, self.covariance)
+        return m2 <= self.joint_radius**2
 
 
 class Skill:
@@ -309,8 +336,30 @@ class Skill:
             orientation_covariance=None if orient is None else orient.covariance,
         )
 
+    def region_calibration(self, kind: str = "position") -> RegionCalibration:
+        """The small-sample calibration of the position (or ``"orientation"``) regions
+        (:mod:`core.primitives.calibration`): the variance factor the covariance carries and the joint radius².
+
+        A skill stored before calibrations existed carries the Student-t inflation c(M); its calibration is then
+        the Student-t one (whose κ is that c(M)).
+        """
+        if kind not in ("position", "orientation"):
+            raise ConfigurationError(f"kind must be 'position' or 'orientation', got {kind!r}")
+        model: Any = self.model if kind == "position" else self.orientation
+        if model is None:
+            raise ConfigurationError("this skill was learned without orientations")
+        cal = getattr(model, "calibration_", None)
+        if cal is not None:
+            return cal  # type: ignore[no-any-return]
+        return student_t_calibration(self.n_demos, self.n_dims if kind == "position" else 3)
+
+    def joint_radius(self, confidence: float = 0.95, kind: str = "position") -> float:
+        """r of the joint region ``(x − μ)ᵀ Σ⁻¹ (x − μ) ≤ r²`` at ``confidence`` (exact at the calibrated one)."""
+        return math.sqrt(self.region_calibration(kind).joint_r2_at(float(confidence)))
+
     def envelope(self, confidence: float = 0.95, dt: float | None = None) -> Envelope:
-        """The unconstrained mean ± z·σ band on the mean durations, z = Φ⁻¹((1 + confidence) / 2)."""
+        """The unconstrained mean ± z·σ band on the mean durations, z = Φ⁻¹((1 + confidence) / 2), and the joint
+        ellipsoid of the full covariance with the calibrated radius (:meth:`joint_radius`)."""
         if not 0.0 < float(confidence) < 1.0:
             raise ConfigurationError(f"confidence must be in (0, 1), got {confidence}")
         gen = self.generate(dt=dt)
@@ -318,10 +367,12 @@ class Skill:
         std = gen.std
         half = radius = None
         if gen.orientation_covariance is not None:
-            half, radius = angular_envelope(gen.orientation_covariance, float(confidence))
+            r2 = self.region_calibration("orientation").joint_r2_at(float(confidence))
+            half, radius = angular_envelope(gen.orientation_covariance, float(confidence), joint_r2=r2)
         return Envelope(t=gen.t, mean=gen.mean, std=std, lower=gen.mean - z * std, upper=gen.mean + z * std,
                         phase=gen.phase, confidence=float(confidence), orientations=gen.orientations,
-                        angular_halfwidth_deg=half, angular_radius_deg=radius)
+                        angular_halfwidth_deg=half, angular_radius_deg=radius, covariance=gen.covariance,
+                        joint_radius=self.joint_radius(float(confidence)))
 
     def sample(
         self,
