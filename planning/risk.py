@@ -21,6 +21,24 @@ the tangent half-space lies outside the sphere, so the linearised constraint is 
 
 The probability that a sample of ``N(x, Σ)`` leaves the ellipsoidal envelope ``{y: (y − μ)ᵀΣ⁻¹(y − μ) ≤ k²}``
 is ``1 − F_{χ'²}(k²; d, λ)`` with the non-central χ² with non-centrality ``λ = (x − μ)ᵀΣ⁻¹(x − μ)``.
+
+Which statement each function makes
+-----------------------------------
+The covariance a skill hands over is its *calibrated predictive* ``Σ = κ Σ̂`` (:mod:`core.primitives.calibration`):
+``κ`` is chosen so that the per-axis band ``μ ± z·σ`` holds the calibration's confidence (that of ±2σ) of a new
+demonstration's samples, and the joint ellipsoid of the full ``Σ`` holds the same share with the calibrated radius
+``r`` (:meth:`core.skill.Skill.joint_radius`), not the Gaussian ``√χ²_d``.
+
+- :func:`tighten_linear`, :func:`linear_margin`, :func:`sphere_halfspaces`, :func:`box_halfspaces`: **one linear
+  constraint at one sample** — ``P(aᵀx ≤ b) ≥ 1 − ε`` for that constraint and sample alone (a marginal statement,
+  not a joint one over the constraints, the axes or the samples; :func:`risk_per_sample` splits a trajectory-level
+  budget over samples by Boole's inequality).  The quantile is the Gaussian ``z_{1−ε}`` applied to the calibrated
+  ``Σ``: exact at the calibrated level, the Gaussian shape assumed at other ``ε``.
+- :func:`envelope` with ``joint_radius``: the band is per axis, the ellipsoid ``k_ellipsoidal`` is the joint
+  statement about the whole position at one sample; without ``joint_radius`` the ellipsoid is the Gaussian
+  ``√χ²_d(c)`` of ``Σ`` (what a known Gaussian would give).
+- :func:`probability_outside_ellipsoid`, :func:`probability_outside_box`: the Gaussian probabilities under
+  ``N(x, Σ)``.
 """
 
 from __future__ import annotations
@@ -196,6 +214,7 @@ def envelope(
     *,
     t: np.ndarray | None = None,
     phase: np.ndarray | None = None,
+    joint_radius: float | None = None,
 ) -> Envelope:
     """Per-sample envelope ``μ_k ± k·σ_k`` and the ellipsoidal radius for ``confidence``.
 
@@ -207,11 +226,18 @@ def envelope(
         Mass inside the envelope, e.g. 0.95 (per dimension ``k = 1.96``).
     t, phase : ndarray, shape (T,), optional
         Carried along for plotting and per-phase summaries.
+    joint_radius : float, optional
+        The calibrated radius of the joint ellipsoid at ``confidence`` (a skill's :meth:`Skill.joint_radius`);
+        default: the Gaussian ``√χ²_d(confidence)``.
     """
     mean, covariance = _as_trajectory(mean, covariance)
     std = np.sqrt(np.clip(np.diagonal(covariance, axis1=1, axis2=2), 0.0, None))
     k = sigma_multiplier(confidence, mean.shape[1], kind="per_dimension")
     k_ell = sigma_multiplier(confidence, mean.shape[1], kind="ellipsoidal")
+    if joint_radius is not None:
+        if not (np.isfinite(joint_radius) and joint_radius > 0):
+            raise ConfigurationError(f"joint_radius must be a positive number, got {joint_radius!r}")
+        k_ell = float(joint_radius)
     return Envelope(
         mean=mean.copy(),
         covariance=covariance.copy(),

@@ -61,6 +61,23 @@ def test_envelope_bounds_and_containment() -> None:
         assert env.contains(p, kind="ellipsoidal")[0] == inside
 
 
+def test_envelope_takes_a_calibrated_joint_radius() -> None:
+    rng = np.random.default_rng(SEED + 7)
+    mean = rng.normal(size=(10, 3))
+    cov = _random_spd(rng, 10, 3)
+    gaussian = envelope(mean, cov, 0.95)
+    wide = envelope(mean, cov, 0.95, joint_radius=2.5 * gaussian.k_ellipsoidal)
+    assert wide.k_ellipsoidal == pytest.approx(2.5 * gaussian.k_ellipsoidal)
+    np.testing.assert_array_equal(wide.lower, gaussian.lower)  # the per-axis band is not touched
+    w, V = np.linalg.eigh(cov[0])
+    p = mean.copy()
+    p[0] = mean[0] + 2.0 * gaussian.k_ellipsoidal * np.sqrt(w[-1]) * V[:, -1]
+    assert not gaussian.contains(p, kind="ellipsoidal")[0] and wide.contains(p, kind="ellipsoidal")[0]
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ConfigurationError):
+            envelope(mean, cov, 0.95, joint_radius=bad)
+
+
 def test_mahalanobis_matches_explicit_inverse() -> None:
     rng = np.random.default_rng(SEED + 1)
     mean = rng.normal(size=(15, 4))
