@@ -21,6 +21,7 @@ machine is.  Two things in OMPL 2.0.1 (nanobind) stand in the way, and this modu
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,7 +106,7 @@ def reseed(seed: int) -> None:
         ou.setLogLevel(level)
 
 
-def solve(setup, planner, budget: WorkBudget) -> SolveOutcome:
+def solve(setup, planner, budget: WorkBudget, acceptable: Callable[[], bool] | None = None) -> SolveOutcome:
     """Run ``setup.solve`` under ``budget``.
 
     Parameters
@@ -115,6 +116,10 @@ def solve(setup, planner, budget: WorkBudget) -> SolveOutcome:
     planner : ompl.base.Planner
         The planner given to ``setup`` (its ``bestCost`` drives the stall rule when it has one).
     budget : WorkBudget
+    acceptable : callable, optional
+        Asked when the stall rule stops the solve (the best path is then ``setup.getSolutionPath()``): ``False``
+        resumes the search — the planner keeps its tree — with the stall counter restarted, until the
+        iteration budget or the cap.  The stall rule thus only ends a search whose best path is acceptable.
 
     Returns
     -------
@@ -149,6 +154,9 @@ def solve(setup, planner, budget: WorkBudget) -> SolveOutcome:
         return False
 
     status = setup.solve(ob.PlannerTerminationCondition(stop))
+    while state["why"] == "stall" and acceptable is not None and not acceptable():
+        state["since"], state["why"] = state["n"], "planner"  # search on from the same tree
+        status = setup.solve(ob.PlannerTerminationCondition(stop))
     return SolveOutcome(
         status=str(status),
         iterations=int(state["n"]),

@@ -87,6 +87,18 @@ class DetourProblem:
         exact detour exists and its cost has not improved by ``stall_improvement`` for ``stall_iterations``.
     stall_improvement : float
         Relative cost decrease that counts as an improvement.
+    max_travel : ndarray, shape (d,), or None
+        How far the robot can travel along each axis in the stretch's time (the velocity limit times the
+        duration; ``None``: no limit).  A detour whose per-axis travel ``Σ|Δx_i|`` exceeds it cannot be flown
+        in that time: the stall rule does not end the search on it (:func:`planning.ompl_budget.solve`'s
+        ``acceptable``); the planner searches on, for the whole iteration budget if it must, and returns its best
+        path either way.  (Around a 10 m wide wall the first detour often took its far end or its top — 10–14 m
+        where 4 m do — and stalled there; the optimiser then could not fly it.)
+    simplify : bool
+        Shorten the found path with OMPL's cost-aware simplifier (vertex reduction, then partial shortcuts; its
+        random draws come from the seeded generator): the first exact detour of a search stopped by the stall
+        rule often wanders (measured: 4–14 m where 4 m do), and the optimiser linearises the obstacles at it.
+        The simplified path is kept only when it passes the dense re-check and costs no more.
     """
 
     start: np.ndarray
@@ -107,6 +119,8 @@ class DetourProblem:
     max_iterations: int = 20000
     stall_iterations: int | None = None
     stall_improvement: float = 0.02
+    max_travel: np.ndarray | None = None
+    simplify: bool = True
 
 
 @dataclass(frozen=True)
@@ -331,7 +345,15 @@ def solve_detour(problem: DetourProblem) -> DetourResult:
         stall_improvement=float(problem.stall_improvement),
         time_cap=float(problem.planning_time),
     )
-    outcome = solve_with_budget(ss, planner, budget)
+    acceptable = None
+    if problem.max_travel is not None:
+        max_travel = np.asarray(problem.max_travel, dtype=float)
+
+        def acceptable() -> bool:
+            states = np.array([s[0:d] for s in ss.getSolutionPath().getStates()], dtype=float)
+            return bool(np.all(np.abs(np.diff(states, axis=0)).sum(axis=0) <= max_travel))
+
+    outcome = solve_with_budget(ss, planner, budget, acceptable)
     solve_time, status = outcome.solve_time, outcome.status
     status_text = str(status)
     n_states = outcome.iterations
@@ -354,17 +376,17 @@ def solve_detour(problem: DetourProblem) -> DetourResult:
             capped,
         )
     path = ss.getSolutionPath()
-    states = np.array([s[0:d] for s in path.getStates()], dtype=float)
-    seg = np.linalg.norm(np.diff(states, axis=0), axis=1)
-    length = float(seg.sum())
-    # dense re-check of the path actually returned
-    n_dense = max(2, int(np.ceil(length / problem.check_resolution)) + 1)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    s_query = np.linspace(0.0, length, n_dense)
-    dense = np.column_stack([np.interp(s_query, cum, states[:, i]) for i in range(d)])
-    ok = valid_points(dense)
-    dev = deviation_to_reference(dense, ref, precision)
-    cost = float(np.sum(np.diff(s_query) * (w_len + w_dev * 0.5 * (dev[1:] + dev[:-1]))))
+    dense, ok, dev, cost, length = _dense_check(path, d, problem.check_resolution, valid_points, ref, precision,
+                                                w_len, w_dev)  # fmt: skip
+    if problem.simplify:
+        shorter = og.PathGeometric(path)
+        simplifier = og.PathSimplifier(si, ss.getProblemDefinition().getGoal(), objective)
+        simplifier.reduceVertices(shorter)
+        simplifier.partialShortcutPath(shorter)
+        candidate = _dense_check(shorter, d, problem.check_resolution, valid_points, ref, precision, w_len, w_dev)
+        if np.all(candidate[1]) and (not np.all(ok) or candidate[3] <= cost):
+            dense, ok, dev, cost, length = candidate
+    n_dense = dense.shape[0]
     if not np.all(ok):
         bad = int(np.sum(~ok))
         return DetourResult(
@@ -384,6 +406,22 @@ def solve_detour(problem: DetourProblem) -> DetourResult:
         True, status_text, dense, cost, length, solve_time, n_states, problem.planner, float(dev.mean()), [],
         capped,
     )
+
+
+def _dense_check(path, d: int, resolution: float, valid_points, ref: np.ndarray, precision: np.ndarray,
+                 w_len: float, w_dev: float):  # fmt: skip
+    """The path interpolated every ``resolution``: ``(dense, valid per point, δ per point, cost, length)``."""
+    states = np.array([s[0:d] for s in path.getStates()], dtype=float)
+    seg = np.linalg.norm(np.diff(states, axis=0), axis=1)
+    length = float(seg.sum())
+    n_dense = max(2, int(np.ceil(length / resolution)) + 1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    s_query = np.linspace(0.0, length, n_dense)
+    dense = np.column_stack([np.interp(s_query, cum, states[:, i]) for i in range(d)])
+    ok = valid_points(dense)
+    dev = deviation_to_reference(dense, ref, precision)
+    cost = float(np.sum(np.diff(s_query) * (w_len + w_dev * 0.5 * (dev[1:] + dev[:-1]))))
+    return dense, ok, dev, cost, length
 
 
 def detour_executor(max_workers: int = 1) -> ProcessPoolExecutor:

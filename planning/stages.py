@@ -46,6 +46,11 @@ __all__ = ["Grid", "Sampled", "PlanState", "STAGES", "run_stages"]
 #: margin (m) beyond the measured dip by which a repair round pushes the two grid points of a segment out
 REPAIR_MARGIN = 0.005
 
+#: height (m) above a UAV's ground that the optimiser keeps at its interior grid points (never above the learned
+#: mean there): absorbs the QP's tolerance (~3e-4 m) and the segments the limits stage replaces by Ruckig
+#: profiles, so a plan pressed onto the ground (under an obstacle) does not end 0.1 mm below it in the final check
+GROUND_BUFFER = 0.005
+
 
 @dataclass(frozen=True)
 class Grid:
@@ -211,6 +216,50 @@ def _workspace(state: PlanState) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+def _detour_box(state: PlanState, a: int, b: int, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The state space of the detour of window ``[a, b]``: the workspace ``lo, hi`` (:func:`_workspace`) cut to
+    the position limits and the ground as the optimiser has them (:func:`_tightened_position_bounds`: limits
+    tightened by ``z_{1−ε}σ``, the ground untightened), the tightest over the window; always keeping both ends.
+
+    The optimiser's obstacle half-spaces are linearised at the detour; a detour below the tightened bound (in
+    the ``z_{1−ε}σ`` strip above a lower limit) gave a half-space and a bound that contradicted each other, and
+    the QP was infeasible although passing under the obstacle was possible.
+    """
+    plo, phi = _tightened_position_bounds(state)
+    if plo is None or phi is None:
+        return lo, hi
+    g = state.grid
+    assert g is not None
+    lo, hi = np.maximum(lo, plo[a : b + 1].max(axis=0)), np.minimum(hi, phi[a : b + 1].min(axis=0))
+    return np.minimum(lo, np.minimum(g.mean[a], g.mean[b])), np.maximum(hi, np.maximum(g.mean[a], g.mean[b]))
+
+
+def _max_travel(state: PlanState, a: int, b: int) -> np.ndarray | None:
+    """Per-axis travel the velocity limit allows in window ``[a, b]``'s time, ``v_i·(t_b − t_a)`` (None without
+    a finite velocity limit): longer detours are not accepted as stalled (``DetourProblem.max_travel``)."""
+    g, limits = state.grid, state.request.limits
+    assert g is not None
+    if limits is None:
+        return None
+    v_max = limits.arrays(state.ref.n_dims)[0]
+    return v_max * float(g.t[b] - g.t[a]) if np.all(np.isfinite(v_max)) else None
+
+
+def _detour_bounds_text(state: PlanState, a: int, b: int, problem: DetourProblem) -> str:
+    """Where the failed detour of window ``[a, b]`` was searched: what bounded it, in words."""
+    g, request = state.grid, state.request
+    assert g is not None
+    kept = [f"the obstacles' clearance ({float(np.max(problem.margins)):.3g} m)"]
+    floor = ground_floor(request.ground_height(state.ref.n_dims), g.mean)
+    if floor is not None:
+        kept.append(f"the ground (z ≥ {floor:g} m; PlanRequest.ground)")
+    if request.limits is not None and (request.limits.position_lower is not None
+                                       or request.limits.position_upper is not None):  # fmt: skip
+        kept.append("the position limits (tightened by z_{1−ε}σ)")
+    return (f"the detour of t = {g.t[a]:.2f}–{g.t[b]:.2f} s was searched keeping {', '.join(kept)}; "
+            "there may be no way around that keeps all of them")  # fmt: skip
+
+
 def plan_detours(state: PlanState) -> PlanState:
     """Stretches of the mean within the tightened margin of an obstacle, re-planned with OMPL and re-timed.
 
@@ -242,13 +291,15 @@ def plan_detours(state: PlanState) -> PlanState:
         fixed = [k for k in (a, b) if k in (0, g.N)]
         if fixed:
             window_margin = min(window_margin, float(dist[:, fixed].min()) - 2.0 * resolution - 1e-6)
+        w_lo, w_hi = _detour_box(state, a, b, lo, hi)
         problems.append(DetourProblem(
             start=g.mean[a], goal=g.mean[b], reference=g.mean[a : b + 1], covariance=g.covariance[a : b + 1],
             obstacles=obstacles_to_payload(obstacles), margins=np.full(len(obstacles), window_margin),
-            lower=lo, upper=hi, planning_time=float(request.planning_time) / len(windows), planner=opt.planner,
+            lower=w_lo, upper=w_hi, planning_time=float(request.planning_time) / len(windows), planner=opt.planner,
             deviation_weight=opt.deviation_weight, regularisation=opt.weights.regularisation,
             check_resolution=resolution, seed=request.seed + 7919 * len(problems),
             max_iterations=opt.ompl_max_iterations, stall_iterations=opt.ompl_stall_iterations,
+            max_travel=_max_travel(state, a, b),
         ))  # fmt: skip
     if opt.executor is not None:
         results = [f.result() for f in [submit_detour(opt.executor, p) for p in problems]]
@@ -259,9 +310,10 @@ def plan_detours(state: PlanState) -> PlanState:
     state.timings["ompl_iterations"] = int(sum(r.iterations for r in results))
     state.timings["ompl_time_capped"] = bool(any(r.time_capped for r in results))
     reasons = []
-    for (a, b), res in zip(windows, results):
+    for (a, b), res, pb in zip(windows, results, problems):
         if not res.success:
             reasons.extend(res.reasons or [f"OMPL failed: {res.status}"])
+            reasons.append(_detour_bounds_text(state, a, b, pb))
             continue
         state.detours.append(res.path)
         state.linearisation[a : b + 1] = retime_detour(res.path, g.mean[a : b + 1])
@@ -270,7 +322,8 @@ def plan_detours(state: PlanState) -> PlanState:
 
 def _tightened_position_bounds(state: PlanState) -> tuple[np.ndarray | None, np.ndarray | None]:
     """Position limits tightened by ``z_{1−ε}σ`` per axis (Eq. tighten_linear with ``a = ±e_i``), and the ground
-    (``PlanRequest.ground``, untightened) on z for a UAV; ``None`` without either."""
+    (``PlanRequest.ground``, untightened, :data:`GROUND_BUFFER` above it between the ends) on z for a UAV;
+    ``None`` without either."""
     limits, g, d = state.request.limits, state.grid, state.ref.n_dims
     assert g is not None
     ground = ground_floor(state.request.ground_height(d), g.mean)
@@ -284,28 +337,43 @@ def _tightened_position_bounds(state: PlanState) -> tuple[np.ndarray | None, np.
     z = np.asarray(z_quantile(g.eps))[:, None]
     lo, hi = lo_b + z * std, hi_b - z * std
     if ground is not None:
-        lo[:, 2] = np.maximum(lo[:, 2], ground)
+        floor = np.full(g.t.size, ground)
+        # inside the optimiser only, and never above the learned mean (a dwell on the ground stays on it)
+        floor[1:-1] = np.maximum(ground, np.minimum(ground + GROUND_BUFFER, g.mean[1:-1, 2]))
+        lo[:, 2] = np.maximum(lo[:, 2], floor)
     return lo, hi
 
 
-def _obstacle_halfspaces(state: PlanState, lin: np.ndarray, extra: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _obstacle_halfspaces(
+    state: PlanState,
+    lin: np.ndarray,
+    extra: np.ndarray,
+    lower: np.ndarray | None,
+    upper: np.ndarray | None,
+    chord_buffer: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
     """Half-spaces of every obstacle linearised at ``lin``, tightened by ``z√(nᵀΣn)``, the clearance, the
-    ``options.interpolation_buffer`` and the chord sagitta; never excluding ``lin`` itself."""
+    ``options.interpolation_buffer`` and (``chord_buffer``) the chord sagitta; never excluding ``lin`` moved
+    into the optimiser's position bounds ``lower``/``upper`` (N + 1, d) — the point the optimiser can actually
+    take.  (Keeping ``lin`` itself feasible was not enough: a linearisation point under the bound — on the
+    ground where a repair round raised it, or a detour in the ``z_{1−ε}σ`` strip above a lower position limit —
+    gave a half-space and a bound that excluded each other, and the QP was infeasible.)"""
     g, opt, clearance = state.grid, state.options, state.clearance
     assert g is not None
     # constraints hold at the grid points only: a chord c between two points outside a sphere of radius R dips
     # c²/(8R) towards it, so each stage gets that much extra clearance (chords of the current guess)
     step = np.linalg.norm(np.diff(lin, axis=0), axis=1)
     chord = np.maximum(np.concatenate([[0.0], step]), np.concatenate([step, [0.0]]))
+    reachable = lin if lower is None or upper is None else np.clip(lin, lower, upper)
     G, h = [], []
     for j, ob in enumerate(state.request.obstacles):
         size = ob.radius if isinstance(ob, Sphere) else min(ob.half_extents)
-        sag = chord**2 / (8.0 * size)
+        sag = chord**2 / (8.0 * size) if chord_buffer else 0.0 * chord
         n, off, _ = ob.halfspaces(lin, g.covariance, g.eps, clearance=clearance + opt.interpolation_buffer + 1.5 * sag)
         # the buffers never make the linearisation point itself infeasible (it satisfies the chance constraint:
         # OMPL's detour, then the previous solution); the final check has the last word
         _, exact, _ = ob.halfspaces(lin, g.covariance, g.eps, clearance=clearance)
-        off = np.maximum(exact, np.minimum(off, np.einsum("ij,ij->i", n, lin) - 1e-9))
+        off = np.maximum(exact, np.minimum(off, np.einsum("ij,ij->i", n, reachable) - 1e-9))
         G.append(n)
         h.append(off + extra[j])
     return np.array(G), np.array(h)
@@ -380,7 +448,8 @@ def optimise(state: PlanState) -> PlanState:
     Tracks the *learned* mean; obstacle half-spaces linearised at the detour, re-linearised at the solution
     ``options.sqp_iterations`` times, then up to ``options.repair_iterations`` repair rounds where the exact
     solution dips into a margin (or below a UAV's ground, :func:`_ground_dip`) between grid points; limits
-    scaled by ``options.limit_scale``; ends at rest.
+    scaled by ``options.limit_scale``; ends at rest.  A solve that fails with the chord-sagitta buffer is
+    retried once without it, with two more repair rounds (``optimisation_chord_buffer`` in the diagnostics).
     Warm starts (primal and dual) come only from this plan's previous solve; qrqp is abandoned for the rest of
     the plan once it failed.  Options: ``solver``, ``weights``, ``limit_scale``, ``max_solver_violation``.
     """
@@ -401,33 +470,43 @@ def optimise(state: PlanState) -> PlanState:
     last_good: MPCResult | None = None
     n_linearisations = max(1, opt.sqp_iterations + (1 if obstacles else 0))
     extra = np.zeros((len(obstacles), g.N + 1))  # clearance added where the sampled solution dipped in
-    solves = repairs = 0
-    try_qrqp = True
+    solves = solved = repairs = 0
+    try_qrqp = chord_buffer = True
+    previous: MPCResult | None = None  # the last solved trajectory: this plan's only warm start
     while True:
+        halfspaces = _obstacle_halfspaces(state, lin, extra, plo, phi, chord_buffer) if obstacles else None
         problem = cartesian_tracking_problem(
             x0, g.mean, g.covariance, g.dt, velocity=g.velocity, limits=limits, limit_scale=opt.limit_scale,
-            halfspaces=_obstacle_halfspaces(state, lin, extra) if obstacles else None, position_lower=plo,
-            position_upper=phi, weights=opt.weights, terminal_velocity_zero=True, order=order,
-            terminal_position=g.mean[-1],
+            halfspaces=halfspaces, position_lower=plo, position_upper=phi, weights=opt.weights,
+            terminal_velocity_zero=True, order=order, terminal_position=g.mean[-1],
         )  # fmt: skip
-        warm = None if result is None else (result.x, result.u)
-        duals = None if result is None else result.duals
+        warm = None if previous is None else (previous.x, previous.u)
+        duals = None if previous is None else previous.duals
         result = solve_trajectory(model, problem, g.dt, solver=opt.solver, warm_start=warm, warm_duals=duals,
                                   try_qrqp=try_qrqp)  # fmt: skip
         try_qrqp = try_qrqp and result.solver != "osqp"  # qrqp failed once: OSQP for the rest of this plan
         solves += 1
+        if not result.success and obstacles and chord_buffer:
+            # The chord buffer is a heuristic head start on the repair rounds: with a linearisation that moves
+            # fast (a detour re-timed onto the grid: 0.8 m steps beside a box) it reached 0.6 m and, capped at
+            # the linearisation point, pinned the plan to the detour's timing — infeasible under the limits.
+            # Retry once without it; the repair rounds (two more of them) and the final check still hold every
+            # margin.
+            chord_buffer = False
+            continue
         if not result.success and last_good is not None:
             result = last_good  # a repair round failed: keep the last solved trajectory (the check reports it)
             break
         if not result.success:
             break
+        previous, solved = result, solved + 1
         if obstacles:
             lin = result.x[:, :d]
-            if solves < n_linearisations:
+            if solved < n_linearisations:
                 continue
         need = _dip_between_knots(state, result) if obstacles else None
         ground_need = _ground_dip(state, result, plo)
-        if (need is None and ground_need is None) or repairs >= opt.repair_iterations:
+        if (need is None and ground_need is None) or repairs >= opt.repair_iterations + (0 if chord_buffer else 2):
             break
         last_good = result
         if need is not None:
@@ -437,7 +516,7 @@ def optimise(state: PlanState) -> PlanState:
             plo[:, 2] += ground_need
         repairs += 1
     timings = state.timings
-    timings.update(optimisation_solves=solves, optimisation_repairs=repairs,
+    timings.update(optimisation_solves=solves, optimisation_repairs=repairs, optimisation_chord_buffer=chord_buffer,
                    time_optimisation=time.perf_counter() - t2, mpc_status=result.status, mpc_cost=result.cost,
                    mpc_max_violation=result.max_violation)  # fmt: skip
     state.solution = result

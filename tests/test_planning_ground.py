@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -73,3 +75,65 @@ def test_the_score_reports_the_depth_and_ends_below_the_ground_are_rejected() ->
     assert np.asarray(planned.position)[:, 2].min() >= -0.5 * GROUND_TOLERANCE - 1e-9
     with pytest.raises(ConfigurationError, match="ground"):
         plan_reference(ref, PlanRequest(robot="uav", ground=float("nan")))
+
+
+def _cruise(altitude: float = 1.2):
+    """A 6 s, 3 m minimum-jerk cruise at ``altitude`` with σ = 6.3 cm on every axis."""
+    t = np.linspace(0.0, 6.0, 121)
+    s = t / 6.0
+    mean = np.column_stack([3.0 * (10 * s**3 - 15 * s**4 + 6 * s**5), 0.0 * t, altitude + 0.0 * t])
+    return reference_from_arrays(t, mean, np.tile(np.eye(3) * 4e-3, (t.size, 1, 1)))
+
+
+#: a wall across the cruise, 10 m wide and 5 m tall, its bottom 0.45 m above the ground: the way is underneath
+WALL = Box(center=(1.5, 0.0, 0.45 + 2.5), half_extents=(0.2, 5.0, 2.5))
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+@pytest.mark.parametrize("floor", ["ground", "position limit"])
+def test_a_wall_with_room_underneath_is_passed_under_with_the_ground_or_a_lower_limit(floor: str, seed: int) -> None:
+    """Regression: with the ground (or a lower position limit z ≥ 0) the plan came out infeasible ("primal
+    infeasible"): OMPL's workspace spanned the whole wall, so the first detour went around its far end or over
+    its top (10–14 m in 2 s), and a detour inside the z_{1−ε}σ strip above a lower limit gave half-spaces the
+    tightened bound contradicted.  Both seeds failed before; without a floor they planned (below the ground)."""
+    limits = LIMITS if floor == "ground" else Limits(velocity=3.0, acceleration=6.0, jerk=60.0,
+                                                     position_lower=(-10.0, -10.0, 0.0))  # fmt: skip
+    request = PlanRequest(robot="uav", limits=limits, obstacles=[WALL], seed=seed, planning_time=10.0,
+                          ground=0.0 if floor == "ground" else None)  # fmt: skip
+    out = plan_reference(_cruise(), request)
+    assert out.feasible, out.reasons
+    p = np.asarray(out.position)
+    assert p[:, 2].min() >= -1e-9  # the floor holds
+    assert np.all(WALL.signed_distance(p) > 0.0)  # clear of the wall
+    under = np.abs(p[:, 0] - 1.5) <= 0.2
+    assert under.any() and p[under, 2].max() < 0.45  # underneath it, not around its end (5 m away) or over it
+
+
+def test_the_detour_searches_where_the_optimiser_can_put_the_stretch() -> None:
+    """The detour's state space (stages._detour_box), hand-worked: the workspace cut to the lower limit as the
+    optimiser has it (0 + z_{1−ε}σ, the tightest over the stretch), never excluding the stretch's ends; and the
+    per-axis travel the velocity limit allows in the stretch's time (stages._max_travel): v_i·(t_b − t_a)."""
+    from planning.executable import PlanOptions
+    from planning.risk import z_quantile
+    from planning.stages import PlanState, _detour_box, _max_travel, optimisation_grid
+
+    limits = Limits(velocity=(3.0, 2.0, 1.0), acceleration=6.0, jerk=60.0, position_lower=(-10.0, -10.0, 0.0))
+    state = optimisation_grid(PlanState.start(_cruise(), PlanRequest(robot="uav", limits=limits, ground=None),
+                                              PlanOptions(), 0.0))  # fmt: skip
+    g = state.grid
+    assert g is not None
+    a, b = 10, 20
+    lo, hi = _detour_box(state, a, b, np.full(3, -50.0), np.full(3, 50.0))
+    sigma = np.sqrt(np.diagonal(g.covariance[a : b + 1], axis1=1, axis2=2))
+    tight = -10.0 + z_quantile(g.eps[a : b + 1])[:, None] * sigma
+    np.testing.assert_allclose(lo[:2], tight[:, :2].max(axis=0))
+    np.testing.assert_allclose(lo[2], float(tight[:, 2].max()) + 10.0)
+    np.testing.assert_allclose(hi, 50.0)
+    np.testing.assert_allclose(_max_travel(state, a, b), np.array([3.0, 2.0, 1.0]) * (g.t[b] - g.t[a]))
+    # a lower limit above the stretch's ends still keeps them inside
+    high = dataclasses.replace(limits, position_lower=(-10.0, -10.0, 1.19))
+    state.request = dataclasses.replace(state.request, limits=high)
+    lo, hi = _detour_box(state, a, b, np.full(3, -50.0), np.full(3, 50.0))
+    assert lo[2] <= min(g.mean[a, 2], g.mean[b, 2]) and hi[2] >= max(g.mean[a, 2], g.mean[b, 2])
+    state.request = dataclasses.replace(state.request, limits=Limits(acceleration=6.0))
+    assert _max_travel(state, a, b) is None

@@ -120,3 +120,28 @@ def test_worker_process_gives_a_valid_detour() -> None:
         res = submit_detour(pool, _problem()).result(timeout=120)
     assert res.success, res.status
     assert np.linalg.norm(res.path - np.array([1.0, 0.0, 1.0]), axis=1).min() > 0.45
+
+
+def test_simplifying_the_found_detour_never_costs_more_and_is_reproducible() -> None:
+    """The cost-aware simplifier (seeded with the solve) only keeps a path that passes the dense re-check and is
+    no costlier than the planner's own; the same problem and seed give the same path."""
+    pb = _problem(obstacles=(Box([1.0, 0.0, 1.0], [0.2, 1.0, 0.6]).to_dict(),), stall_iterations=300)
+    raw = solve_detour(dataclasses.replace(pb, simplify=False))
+    short = solve_detour(pb)
+    assert raw.success and short.success
+    assert short.cost <= raw.cost + 1e-12 and short.length <= raw.length * (1 + 1e-9)
+    assert np.all(Box([1.0, 0.0, 1.0], [0.2, 1.0, 0.6]).signed_distance(short.path) > 0.15)
+    np.testing.assert_array_equal(solve_detour(pb).path, short.path)
+
+
+def test_a_detour_too_long_to_fly_is_not_accepted_as_stalled() -> None:
+    """max_travel: the stall rule ends the search only on a path whose per-axis travel Σ|Δx_i| fits; otherwise
+    the planner searches on for the whole iteration budget and still returns its best path."""
+    pb = _problem(stall_iterations=50, max_iterations=1500, planning_time=30.0, simplify=False)
+    free = solve_detour(pb)
+    assert free.success and free.iterations < pb.max_iterations
+    travel = np.abs(np.diff(free.path, axis=0)).sum(axis=0)  # of the dense path, which cuts OMPL's corners a bit
+    same = solve_detour(dataclasses.replace(pb, max_travel=1.01 * travel))  # the stalled path fits: no change
+    np.testing.assert_array_equal(same.path, free.path)
+    tight = solve_detour(dataclasses.replace(pb, max_travel=np.full(3, 1.0)))  # 2 m along x never fits in 1 m
+    assert tight.success and tight.iterations == pb.max_iterations + 1 and tight.cost <= free.cost + 1e-9
