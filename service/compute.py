@@ -265,7 +265,8 @@ def envelope_for(skill: Any, query: Mapping[str, Any]) -> dict[str, Any]:
     confidence = float(query.get("confidence", 0.95))
     generated = skill.generate(dt=query.get("dt"))
     t = np.asarray(generated.t, float)
-    env = risk.envelope(generated.mean, generated.covariance, confidence, t=t, phase=generated.phase)
+    env = risk.envelope(generated.mean, generated.covariance, confidence, t=t, phase=generated.phase,
+                        joint_radius=skill.joint_radius(confidence))
     phase = np.asarray(generated.phase, int)
     sel = np.ones(t.shape[0], dtype=bool)
     if query.get("t_start") is not None:
@@ -286,6 +287,7 @@ def envelope_for(skill: Any, query: Mapping[str, Any]) -> dict[str, Any]:
         "upper": env.upper[sel],
         "phase": phase[sel],
         "covariance": env.covariance[sel] if query.get("include_covariance") else None,
+        "joint_radius": env.k_ellipsoidal,
         "phases": _phase_summaries(t[sel], phase[sel], env.std[sel], env.lower[sel], env.upper[sel]),
     }
     return to_jsonable(out)

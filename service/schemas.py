@@ -570,6 +570,10 @@ class RiskEnvelopePublic(BaseModel):
     upper: list[list[float | None]]
     phase: list[int]
     covariance: list[list[list[float | None]]] | None = None
+    joint_radius: float | None = Field(
+        default=None, description="r of the joint region (x − mean)ᵀ covariance⁻¹ (x − mean) ≤ r² at `confidence` "
+        "(the skill's calibrated radius; the band lower/upper is per axis)"
+    )
     phases: list[PhaseEnvelopePublic]
 
 

@@ -312,6 +312,7 @@ def test_risk_envelope_per_sample_and_phase(client, skill2d):
     assert np.allclose(upper - mean, 1.6448536 * std, atol=1e-6)  # 90 % per axis: z = 1.645
     assert [p["phase"] for p in env["phases"]] == [0, 1]
     assert env["covariance"] is None
+    assert env["joint_radius"] > 0  # the skill's calibrated joint ellipsoid radius at the same confidence
     window = client.get(
         f"/v1/skills/{sid}/risk", params={"t_start": 0.5, "t_end": 1.0, "include_covariance": True}
     ).json()
