@@ -145,10 +145,11 @@ def test_region_calibration_round_trip_and_calibrate_dispatch():
         cross_validated_calibration([(np.zeros((2, 3)), np.tile(np.eye(3), (2, 1, 1)), 5)], 5)  # n_j must be < n
     # K = min(n, MAX_FOLDS) interleaved folds, every demonstration held out once; n ≤ MAX_FOLDS: leave-one-out
     assert fold_assignment(4) == [[0], [1], [2], [3]]
-    folds = fold_assignment(14)
-    assert len(folds) == MAX_FOLDS and sorted(sum(folds, [])) == list(range(14)) and folds[0] == [0, 6, 12]
+    folds = fold_assignment(2 * MAX_FOLDS + 2)
+    assert len(folds) == MAX_FOLDS and sorted(sum(folds, [])) == list(range(2 * MAX_FOLDS + 2))
+    assert folds[0] == [0, MAX_FOLDS, 2 * MAX_FOLDS] and folds[-1] == [MAX_FOLDS - 1, 2 * MAX_FOLDS - 1]
     seen = []
-    calibrate("cross-validated", 8, 2, lambda train, held: seen.append((train, held)) or [
+    calibrate("cross-validated", MAX_FOLDS + 3, 2, lambda train, held: seen.append((train, held)) or [
         (np.ones((3, 2)), np.tile(np.eye(2), (3, 1, 1))) for _ in held])
     assert len(seen) == MAX_FOLDS and all(not set(tr) & set(h) for tr, h in seen)
 
@@ -164,10 +165,10 @@ def test_calibrate_target_uses_only_the_given_demonstrations():
     assert cal.n_demos == 5 and cal.method == "cross-validated"
     # a leave-one-out over the five (n ≤ MAX_FOLDS); no fit saw demonstration 5 or later
     assert sorted(tgt.cache) == sorted(tuple(j for j in range(5) if j != i) for i in range(5))
-    # with more demonstrations than MAX_FOLDS: MAX_FOLDS fits, each without its fold
+    # with more demonstrations than folds: one fit per fold, each without its fold
     tgt.cache.clear()
-    calibrate_target(tgt, [0, 1, 2, 3, 4, 5, 6, 7])
-    assert len(tgt.cache) == MAX_FOLDS and all(len(key) in (6, 7) and 8 not in key for key in tgt.cache)
+    calibrate_target(tgt, [0, 1, 2, 3, 4, 5, 6, 7], max_folds=3)
+    assert sorted(tgt.cache) == [(0, 1, 3, 4, 6, 7), (0, 2, 3, 5, 6), (1, 2, 4, 5, 7)]
     tgt.cache.clear()
     cal = calibrate_target(tgt, [0, 1, 2, 3, 4])
     # the memo gives the same factors without refitting

@@ -27,8 +27,13 @@ Two derivations, neither tuned to a data set:
     samples and axes) and ``eᵀ Σ̂⁻¹ e`` (all samples) are the per-axis half-width ``z_q·√κ`` and the joint
     ``κ·r²``.  This holds whatever ``Σ̂`` is — a regularised basis projection, a mixture's conditional
     covariance, a heteroscedastic noise pooled over phases — because it measures the primitive's own errors;
-    it needs n ≥ 3.  ``MAX_FOLDS`` (6) caps the cost at six extra fits per model (a leave-one-out at M = 24
-    cost 8 s of CPU in ``learn_skill`` on UAV-Sim, against 0.3 s for the one fit).
+    it needs n ≥ 3.  ``MAX_FOLDS`` (12) caps the cost at twelve extra fits per model (a leave-one-out at M = 24
+    cost 8 s of CPU in ``learn_skill`` on UAV-Sim, against 0.3 s for the one fit); up to 12 demonstrations it is
+    a leave-one-out.  The carry is the per-axis one, and it matters little only while ``n − n_j`` is small next
+    to ``n``: with six folds (``n = 9``, ``n_j = 7–8``) the joint region covered 99.8 % on a dev suite where
+    the leave-one-out gave 97.2 % (Hotelling's ratio for the joint statistic shrinks far more, but with
+    ``n − d`` of 1–2 it is dominated by the F tail a regularised ``Σ̂`` does not have: 70 % on the hammer
+    data in an earlier session).
 
 The held-out demonstration of a leave-one-out evaluation is never used: inside each fold the calibration is
 computed from that fold's training demonstrations only (:func:`planning.coverage.loo_coverage`).
@@ -54,7 +59,7 @@ __all__ = ["Q2", "METHODS", "MAX_FOLDS", "RegionCalibration", "student_t_band", 
 Q2 = float(special.ndtr(2.0) - special.ndtr(-2.0))
 METHODS = ("student-t", "cross-validated")
 #: most folds of the cross-validated calibration: a skill pays at most this many extra fits of each model
-MAX_FOLDS = 6
+MAX_FOLDS = 12
 
 
 def _check_confidence(confidence: float) -> float:

@@ -23,7 +23,7 @@ import numpy as np
 
 from core.alignment import duration_statistics, semantic_time
 from core.errors import ConfigurationError
-from core.primitives.calibration import METHODS, Q2, RegionCalibration, calibrate
+from core.primitives.calibration import MAX_FOLDS, METHODS, Q2, RegionCalibration, calibrate
 from core.rotations import relative_rotvec
 
 __all__ = ["Target", "calibrate_target", "DEFAULT_CALIBRATION"]
@@ -113,7 +113,7 @@ class Target:
 
 def calibrate_target(
     target: Target, subset: Sequence[int] | None = None, method: str = DEFAULT_CALIBRATION,
-    confidence: float = Q2,
+    confidence: float = Q2, max_folds: int = MAX_FOLDS,
 ) -> RegionCalibration:
     """The calibration of ``target``'s model fitted on ``subset`` (all demonstrations by default).
 
@@ -129,4 +129,4 @@ def calibrate_target(
         model, durations = target.fit([idx[k] for k in train])
         return [target.read(model, durations, idx[k]) for k in held]
 
-    return calibrate(method, len(idx), target.n_dims, fit_and_read, confidence)
+    return calibrate(method, len(idx), target.n_dims, fit_and_read, confidence, max_folds)
