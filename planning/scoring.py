@@ -13,6 +13,7 @@ request, the tool clearance of the robot, and runs :func:`score_trajectory`:
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -30,7 +31,15 @@ from planning.risk import (
     risk_per_sample,
 )
 
-__all__ = ["RiskSummary", "Score", "score", "score_trajectory", "tool_clearance", "ARM_CLEARANCE"]
+__all__ = [
+    "RiskSummary",
+    "Score",
+    "score",
+    "score_trajectory",
+    "reference_limit_use",
+    "tool_clearance",
+    "ARM_CLEARANCE",
+]
 
 #: deterministic clearance (m) every arm shape keeps beyond its chance margin (absorbs joint tracking error)
 ARM_CLEARANCE = 0.01
@@ -87,6 +96,18 @@ class RiskSummary:
         chance constraint holds (``inf`` without obstacles).
     risk : float
         The largest requested ``ε``.
+    max_mahalanobis_t : float
+        When (s, on the trajectory's time) the largest deviation occurs.
+    reference_limit_use : float
+        How much of the request's limits the *reference itself* needs: the largest of ``|v|/v_max``,
+        ``|a|/a_max`` and ``|j|/j_max`` over its samples and axes (jerk by finite differences of its
+        acceleration, which at the ends steps from the plan's rest: a reference that starts or ends with an
+        acceleration needs that step's jerk); ``nan`` without limits.  Above 1 the learned (conditioned) mean
+        cannot be followed within the limits, and a deviation from it there — measured against a covariance
+        that conditioning on the start and the goal shrinks to millimetres at the ends — is forced by the
+        limits, not chosen.
+    reference_limit_use_t : float
+        When (s, on the reference's time) the reference needs that much.
     """
 
     max_mahalanobis: float
@@ -100,6 +121,9 @@ class RiskSummary:
     min_clearance: float
     risk: float
     fraction_inside_joint_region: float = float("nan")
+    max_mahalanobis_t: float = float("nan")
+    reference_limit_use: float = float("nan")
+    reference_limit_use_t: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -116,6 +140,9 @@ class RiskSummary:
             "total_violation_probability": _finite(self.total_violation_probability),
             "min_clearance": _finite(self.min_clearance),
             "risk": _finite(self.risk),
+            "max_mahalanobis_t": _finite(self.max_mahalanobis_t),
+            "reference_limit_use": _finite(self.reference_limit_use),
+            "reference_limit_use_t": _finite(self.reference_limit_use_t),
         }
 
 
@@ -233,6 +260,7 @@ def score_trajectory(
         min_clearance=float(min_clear),
         risk=float(risk_level),
         fraction_inside_joint_region=float(inside_joint.mean()),
+        max_mahalanobis_t=float(t[int(np.argmax(m2))]) if t.size else float("nan"),
     )
     return risk, reasons
 
@@ -278,6 +306,26 @@ def _interp(tq: np.ndarray, t: np.ndarray, values: np.ndarray) -> np.ndarray:
     flat = values.reshape(values.shape[0], -1)
     out = np.column_stack([np.interp(tq, t, flat[:, j]) for j in range(flat.shape[1])])
     return out.reshape((tq.size,) + values.shape[1:])
+
+
+def reference_limit_use(ref: Reference, limits: Limits | None) -> tuple[float, float]:
+    """``(use, t)``: the largest ``|v|/v_max``, ``|a|/a_max``, ``|j|/j_max`` of the reference over its samples
+    and axes, and when (see :attr:`RiskSummary.reference_limit_use`); ``(nan, nan)`` without finite limits."""
+    if limits is None or ref.t.size < 2:
+        return float("nan"), float("nan")
+    v_max, a_max, j_max = limits.arrays(ref.n_dims)
+    # the plan starts and ends at rest: the reference's end accelerations are stepped to from zero
+    zero, dt = np.zeros((1, ref.n_dims)), float(ref.dt)
+    padded = np.vstack([zero, ref.acceleration, zero])
+    t_pad = np.concatenate([[ref.t[0] - dt], ref.t, [ref.t[-1] + dt]])
+    jerk = np.gradient(padded, t_pad, axis=0)[1:-1]
+    ratios = [np.abs(x) / m for x, m in ((ref.velocity, v_max), (ref.acceleration, a_max), (jerk, j_max))
+              if np.all(np.isfinite(m))]  # fmt: skip
+    if not ratios:
+        return float("nan"), float("nan")
+    per_sample = np.max([r.max(axis=1) for r in ratios], axis=0)
+    k = int(np.argmax(per_sample))
+    return float(per_sample[k]), float(ref.t[k])
 
 
 def score(
@@ -333,6 +381,8 @@ def score(
         clearance=tool_clearance(request, clearance), envelope_k=envelope_k, risk_level=float(np.max(eps_ref)),
         limits=request.limits, violations=violations, ground=request.ground_height(position.shape[1]),
     )  # fmt: skip
+    use, use_t = reference_limit_use(ref, request.limits)
+    summary = dataclasses.replace(summary, reference_limit_use=use, reference_limit_use_t=use_t)
     d = position.shape[1]
     std = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None))
     conf_ell = float(special.chdtr(1, envelope_k**2))

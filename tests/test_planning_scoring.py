@@ -96,3 +96,29 @@ def test_per_axis_band_and_joint_ellipsoid_are_different_statements():
     assert reasons == []
     assert risk.fraction_inside_envelope == 0.75  # samples 0, 1, 3
     assert risk.fraction_inside_joint_region == 0.75  # samples 0, 2, 3
+
+
+def test_where_the_plan_deviates_most_and_how_much_of_the_limits_the_reference_needs() -> None:
+    """Hand-worked: the reference x(t) = t³ on [0, 1] s (v = 3t², a = 6t, jerk 6; dt = 0.1) against v ≤ 10,
+    a ≤ 100, jerk ≤ 1.  Inside, the jerk is 6 (6×); at the goal the plan is at rest, so the acceleration steps
+    from a(0.9) = 5.4 to 0: (0 − 5.4)/(2·0.1) = −27, i.e. 27× at t = 1 s.  The trajectory leaves the mean only
+    at t = 0.4 s (by 3σ), which is where the largest Mahalanobis distance is reported."""
+    from planning.reference import reference_from_arrays
+    from planning.scoring import reference_limit_use
+
+    t = np.round(np.linspace(0.0, 1.0, 11), 12)
+    mean = (t**3)[:, None]
+    ref = reference_from_arrays(t, mean, np.full((t.size, 1, 1), 1e-4), velocity=(3 * t**2)[:, None],
+                                acceleration=(6 * t)[:, None])  # fmt: skip
+    use, when = reference_limit_use(ref, Limits(velocity=10.0, acceleration=100.0, jerk=1.0))
+    assert use == pytest.approx(27.0) and when == pytest.approx(1.0)
+    use, when = reference_limit_use(ref, Limits(velocity=0.5, acceleration=100.0, jerk=1000.0))  # 3 m/s at 1 s
+    assert use == pytest.approx(6.0) and when == pytest.approx(1.0)
+    assert np.isnan(reference_limit_use(ref, None)[0])
+    moved = mean.copy()
+    moved[4] += 3 * 0.01
+    s = score(ref, PlanRequest(limits=Limits(velocity=10.0, acceleration=100.0, jerk=1.0)), t, moved)
+    assert s.risk.max_mahalanobis == pytest.approx(3.0, rel=1e-4)  # Σ + 1e-9·I
+    assert s.risk.max_mahalanobis_t == pytest.approx(0.4)
+    assert s.risk.reference_limit_use == pytest.approx(27.0)
+    assert s.risk.to_dict()["reference_limit_use_t"] == pytest.approx(1.0)
