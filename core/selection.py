@@ -32,8 +32,8 @@ admitted only if every interior state's mean lies at least that far from the seg
 means (Euclidean distance in the standardised observation space, i.e. in pooled standard deviations —
 :func:`state_separation`); N* is the best admitted candidate.  A state that repeats a neighbour has distance 0
 and is refused as well.  With ``min_separation`` the effective-sample BIC can use a shorter correlation time,
-because over-splitting no longer pays: :mod:`core.segmentation` uses c = 1 s and a separation of 1 (chosen on
-dev seeds 0–7 of every simulator family: 73 → 81 of 96 suites right, against c = 2 s alone).
+because over-splitting no longer pays: :mod:`core.segmentation` uses c = 1 s and a separation of 1, chosen on
+dev seeds by ``benchmarks.selection_study`` (its grid is in ``docs/selection_study.json``).
 
 All candidates share one decimation factor (that of the smallest N, which has the longest phases) so that
 their likelihoods refer to the same observation stream and BIC values are comparable.  The sweep is
@@ -65,6 +65,7 @@ __all__ = [
     "fit_candidate",
     "common_decimation",
     "state_separation",
+    "admitted_candidates",
     "select_n_phases",
 ]
 
@@ -98,6 +99,18 @@ def state_separation(means: np.ndarray) -> np.ndarray:
         lam = 0.0 if denom <= 0.0 else float(np.clip((x - a) @ d / denom, 0.0, 1.0))
         out[i - 1] = float(np.linalg.norm(x - a - lam * d))
     return out
+
+
+def admitted_candidates(separation: np.ndarray, min_separation: float | None) -> np.ndarray:
+    """(C,) bool: candidates whose smallest state separation is ≥ ``min_separation`` (all when None); when none
+    passes, the first (smallest N) alone."""
+    sep = np.asarray(separation, dtype=float)
+    if min_separation is None:
+        return np.ones(sep.shape, dtype=bool)
+    admitted = sep >= min_separation
+    if not admitted.any():
+        admitted[0] = True
+    return admitted
 
 
 def normalise_curve(values: Sequence[float] | np.ndarray, eps: float = EPSILON) -> np.ndarray:
@@ -323,12 +336,8 @@ def select_n_phases(
     separation = np.array([
         float(np.min(state_separation(r.model.means_), initial=np.inf)) for r in results
     ])
-    if min_separation is None or options.get("topology", "left-to-right") != "left-to-right":
-        admitted = np.ones(len(results), dtype=bool)
-    else:
-        admitted = separation >= min_separation
-        if not admitted.any():
-            admitted[0] = True
+    ordered = options.get("topology", "left-to-right") == "left-to-right"  # neighbours exist in a fixed order
+    admitted = admitted_candidates(separation, min_separation if ordered else None)
     best_j = int(n_arr[int(np.argmin(j))])  # argmin returns the first (smallest N) on ties
     best_bic_eff = int(n_arr[int(np.argmin(np.where(admitted, bic_eff, np.inf)))])
     best = best_bic_eff if criterion == "effective-bic" else best_j

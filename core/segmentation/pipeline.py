@@ -40,11 +40,10 @@ __all__ = [
 
 #: The N sweep of ``n_phases="auto"``: diagonal covariances, the effective-sample BIC's correlation time (s) and
 #: the smallest separation of a phase from its neighbours (:func:`core.selection.state_separation`, in pooled
-#: standard deviations).  Chosen on dev seeds 0–7 of every family of ``benchmarks.domains.phased``: with full
-#: covariances the parameter count per phase grows with the square of the observation width (force channels) and
-#: BIC_eff under-selects; with diagonal ones and no separation rule the share of right N* peaks at c = 2 s (73 of
-#: 96 suites; 62 at 1 s, over-selection by ramp states); with the separation rule, c = 1 s and a separation of 1
-#: give 81 of 96 (79 at 0.75, 77 at c = 1.5 s or 0.5 s).
+#: standard deviations).  With full covariances the parameter count per phase grows with the square of the
+#: observation width (force channels) and BIC_eff under-selects.  The two numbers are the best cell of the grid
+#: that ``benchmarks.selection_study`` measures on dev seeds of every family of ``benchmarks.domains.phased``
+#: (``docs/selection_study.json``; ``tests/test_selection_study.py`` fails when they stop being the best).
 SELECTION_COVARIANCE = "diag"
 SELECTION_CORRELATION_S = 1.0
 SELECTION_MIN_SEPARATION = 1.0

@@ -1,0 +1,64 @@
+"""The model-order study: its choice rule by hand; the pipeline's constants are the best cell of its committed grid."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from benchmarks.selection_study import choose, grid
+from core.segmentation.pipeline import SELECTION_CORRELATION_S, SELECTION_MIN_SEPARATION
+
+STUDY = Path(__file__).resolve().parents[1] / "docs" / "selection_study.json"
+
+
+def _row() -> dict:
+    # dt = 0.1 s, decimation 1: c = 1 s is 10 model steps.  BIC_eff = −2 ll / 10 + κ log(n / 10).
+    cands = [
+        dict(n=2, log_likelihood=-1000.0, n_parameters=4, n_obs=1000, decimation=1, separation=math.inf),
+        dict(n=3, log_likelihood=-700.0, n_parameters=6, n_obs=1000, decimation=1, separation=0.4),
+        dict(n=4, log_likelihood=-690.0, n_parameters=20, n_obs=1000, decimation=1, separation=2.0),
+    ]
+    return dict(family="hand", seed=0, n_true=2, dt=0.1, candidates=cands)
+
+
+def test_choose_by_hand() -> None:
+    row = _row()
+    bic = [200.0 + 4 * math.log(100), 140.0 + 6 * math.log(100), 138.0 + 20 * math.log(100)]
+    assert min(range(3), key=bic.__getitem__) == 1  # BIC_eff alone prefers N = 3
+    assert choose(row, 1.0, None) == 3
+    assert choose(row, 1.0, 0.5) == 2  # N = 3 has a transitional state; N = 4 is admitted but worse than N = 2
+    assert choose(row, 1.0, 5.0) == 2  # nothing but N = 2 (separation inf) is admitted
+    # c = 0.05 s is below one step, so c = 1: Eq (20) itself (2027.6, 1441.4, 1518.2); with N = 3 refused the
+    # likelihood makes N = 4 better than N = 2
+    assert choose(row, 0.05, None) == 3
+    assert choose(row, 0.05, 0.5) == 4
+    cells = grid([row], correlation_times=(1.0,), separations=(None, 0.5))
+    assert cells == [
+        dict(correlation_time=1.0, min_separation=None, right=0, under=0, over=1),
+        dict(correlation_time=1.0, min_separation=0.5, right=1, under=0, over=0),
+    ]
+
+
+def test_pipeline_constants_are_the_best_cell_of_the_committed_study() -> None:
+    report = json.loads(STUDY.read_text())
+    assert report["n_suites"] == len(report["rows"]) > 0
+    assert all(r["seed"] < 10_000 for r in report["rows"])  # dev seeds only (test seeds are drawn from 10 000 up)
+    recomputed = grid(report["rows"], sorted({c["correlation_time"] for c in report["grid"]}),
+                      list(dict.fromkeys(c["min_separation"] for c in report["grid"])))
+    assert sorted(recomputed, key=str) == sorted(report["grid"], key=str)  # the grid comes from its rows
+    ours = [c for c in report["grid"] if c["correlation_time"] == pytest.approx(SELECTION_CORRELATION_S)
+            and c["min_separation"] == SELECTION_MIN_SEPARATION]
+    assert len(ours) == 1
+    assert ours[0]["right"] == max(c["right"] for c in report["grid"])
+
+
+def test_readme_quotes_the_study() -> None:
+    report = json.loads(STUDY.read_text())
+    readme = (STUDY.parents[1] / "README.md").read_text()
+    best = max(c["right"] for c in report["grid"])
+    without = max(c["right"] for c in report["grid"] if c["min_separation"] is None)
+    text = " ".join(readme.split())
+    assert f"{best} of {report['n_suites']} dev suites right, against {without} for the best correlation time" in text
