@@ -57,7 +57,8 @@ Shortest phase.  Unless ``min_duration`` is given, the HSMM gets D_min = δ = ma
 T_min / (2 N_max) so that every candidate N stays feasible.  A phase is a macro-action: without D_min the
 5–10-sample acceleration ramps between dwells (widened by the Savitzky–Golay smoothing, and salient by
 construction) become phases of their own, BIC keeps falling and the selected N over-segments; on data
-sampled from a known 4-phase HSMM, N* is 7 without D_min and 4 with it.
+sampled from a known 4-phase HSMM, N* is 7 without D_min and 4 with it.  Ramps longer than D_min are what the
+N sweep's transitional-phase rule refuses (:mod:`core.selection`, ``min_separation``).
 
 Onset refinement (``segment(refine_onsets=True)``, off by default, the older rule): :mod:`core.onsets` moves
 dwell ↔ move boundaries onto the movement's onset by a local polynomial fit of the Viterbi boundaries; it replaces
