@@ -110,6 +110,34 @@ def test_envelope(skill: Skill) -> None:
         skill.envelope(1.5)
 
 
+def test_envelope_states_the_calibrated_joint_region(skill: Skill) -> None:
+    from core.primitives import predictive_inflation
+    from core.primitives.calibration import Q2, student_t_calibration
+
+    cal = skill.region_calibration()
+    # ProMP and GMR: cross-validated on the 8 training demonstrations; DMP: the Student-t predictive (κ = c(M))
+    assert cal.method == ("student-t" if skill.primitive == "dmp" else "cross-validated")
+    assert cal.n_demos == 8 and cal.n_dims == 2 and cal.confidence == pytest.approx(Q2)
+    if skill.primitive == "dmp":
+        assert cal == student_t_calibration(8, 2)
+        assert cal.variance_factor == pytest.approx(predictive_inflation(8))
+    assert cal.variance_factor > 0 and cal.joint_r2 > 0
+    assert skill.joint_radius(Q2) == pytest.approx(np.sqrt(cal.joint_r2))
+    env = skill.envelope(0.95)
+    assert env.joint_radius == pytest.approx(skill.joint_radius(0.95)) and env.covariance is not None
+    # the joint region: a point at 0.99 × r along a principal axis of Σ is inside, at 1.01 × r outside
+    w, v = np.linalg.eigh(env.covariance[10])
+    for f, inside in ((0.99, True), (1.01, False)):
+        x = env.mean.copy()
+        x[10] += f * env.joint_radius * np.sqrt(w[0]) * v[:, 0]
+        assert env.contains(x, region="joint")[10] == inside
+    assert env.contains(env.mean).all() and env.contains(env.mean, region="joint").all()
+    with pytest.raises(ConfigurationError):
+        env.contains(env.mean, region="bogus")
+    # the calibration travels with the skill's JSON
+    assert Skill.from_json(skill.to_json()).region_calibration() == cal
+
+
 def test_json_round_trip_is_exact_and_versioned(skill: Skill) -> None:
     text = skill.to_json()
     data = json.loads(text)

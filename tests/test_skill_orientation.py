@@ -96,6 +96,17 @@ def test_angular_envelope_closed_form() -> None:
     assert radius[0] == pytest.approx(np.sqrt(stats.chi2.ppf(0.95, 3)) * 3.0, rel=1e-12)
     with pytest.raises(ConfigurationError):
         angular_envelope(np.diag(sig**2)[None], 1.0)
+    # with a calibrated joint radius² r²: the ball around δᵀ Σ⁻¹ δ ≤ r²
+    _, radius = angular_envelope(np.diag(sig**2)[None], 0.95, joint_r2=20.0)
+    assert radius[0] == pytest.approx(np.sqrt(20.0) * 3.0, rel=1e-12)
+
+
+def test_orientation_covariance_stays_positive_semi_definite_across_boundaries(hammer_model) -> None:  # type: ignore[no-untyped-def]
+    models, dur = hammer_model
+    t, phase, s = time_grid(dur, 0.01)
+    for model in models.values():
+        cov = model.generate(phase, s, dur).covariance
+        assert np.linalg.eigvalsh(cov).min() >= -1e-12 * np.abs(cov).max()
 
 
 @pytest.fixture(scope="module", params=["promp", "gmr", "dmp"])
@@ -163,6 +174,13 @@ def test_version_1_skill_files_still_read_and_generate_the_same() -> None:
     assert json.loads(skill.to_json())["format_version"] == FORMAT_VERSION
     with pytest.raises(ConfigurationError, match="learned from demonstrations with orientations"):
         skill.generate(goal_orientation=[0, 0, 0, 1])
+    # stored before calibrations: the Student-t inflation c(M) it was generated with, and its joint radius
+    from core.primitives import predictive_inflation
+
+    cal = skill.region_calibration()
+    assert cal.method == "student-t" and cal.variance_factor == pytest.approx(predictive_inflation(skill.n_demos))
+    with pytest.raises(ConfigurationError):
+        skill.region_calibration("orientation")
 
 
 def test_leave_one_out_angular_coverage_on_hammer(hammer_segmentation) -> None:  # type: ignore[no-untyped-def]
