@@ -11,6 +11,9 @@
   :class:`StitchedProMP`, :class:`StitchedGMR`, :class:`StitchedDMP`, :class:`PiecewiseLinear` (baseline).
 - :mod:`core.primitives.orientation` — :class:`PhaseOrientationModel`: orientation per phase as a ProMP or GMR in
   the tangent space of the phase's mean rotation, stitched C¹ on SO(3), conditioned on a goal orientation.
+- :mod:`core.primitives.calibration` — :class:`RegionCalibration`: the small-sample variance factor κ and the
+  joint radius² r² of a model's regions, from the Student-t / Hotelling predictive or cross-validated on the
+  training demonstrations.
 
 Notation
 --------
@@ -29,6 +32,7 @@ w (d·B,), W (N·d·B,)       ProMP weights of one phase, dimension-major; of al
 Σ_y (d, d)                 observation noise (diagonal)
 H, g, Σ_ε, K_T             observation matrix, observed value, its noise, Kalman gain (Eq 25)
 c(M)                       finite-sample predictive variance inflation (Student-t, ν = M − 1)
+κ, r²                      calibrated variance factor (Σ = κ Σ̂) and joint radius² (core.primitives.calibration)
 π_k, μ_k, Σ_k              GMM weight, mean, covariance of component k over (s, y) (Eq 23)
 h_k(s), A_k, C_k           GMR responsibility, regression gain Σ_yx Σ_xx⁻¹, conditional covariance
 α_z, β_z, α_s              DMP gains and canonical decay (Eq 21); c = exp(−α_s σ) the canonical phase

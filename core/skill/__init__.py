@@ -5,6 +5,8 @@
 - :mod:`core.skill.learn` — :func:`learn_skill`, :func:`fit_primitive`, :func:`fit_orientation`;
 - :mod:`core.skill.observation` — :class:`ObservationModel`, the HSMM observations of new demonstrations;
 - :mod:`core.skill.serialise` — the versioned JSON format (:data:`FORMAT_VERSION`, older versions read);
+- :mod:`core.skill.envelopes` — the envelopes' small-sample calibration on the training demonstrations
+  (:class:`~core.skill.envelopes.Target`, :func:`~core.skill.envelopes.calibrate_target`);
 - :mod:`core.skill.evaluation` — leave-one-out fidelity of positions (:func:`leave_one_out`, Sec 3.11) and of
   orientations (:func:`orientation_leave_one_out`).
 """
