@@ -71,6 +71,7 @@ import numpy as np
 import pinocchio as pin
 
 from core.errors import ConfigurationError
+from planning.joint_limits import check_joint_limits
 from planning.limits import limit_violations
 from planning.ompl_budget import SolveOutcome, WorkBudget, reseed
 from planning.ompl_budget import solve as solve_with_budget
@@ -959,6 +960,7 @@ def plan_arm_trajectory(
     attempts: int = 3,
     tool_limits=None,
     rotations: np.ndarray | None = None,
+    posture_time: float = 60.0,
 ) -> ArmPlanResult:
     """Check a Panda joint trajectory against the obstacles with the whole arm; detour in joint space.
 
@@ -1012,6 +1014,9 @@ def plan_arm_trajectory(
     rotations : ndarray, shape (T, 3, 3), optional
         Planned tool orientations: the null-space posture keeps them too (a 1-D self-motion instead of 4-D);
         the joint-space detours do not, and the caller checks the orientation of the result.
+    posture_time : float
+        Wall-clock safety cap (s) of the posture optimisation (:mod:`planning.arm_posture`; its work is bounded
+        by its QP rounds).
 
     Returns
     -------
@@ -1072,7 +1077,12 @@ def plan_arm_trajectory(
     ve, ae = joint_limit_violations(t, Q_ns, arm.velocity_limit, arm.acceleration_limit)
     ns_ok_limits = ve <= 1e-6 and ae <= 1e-6 and arm.within_limits(Q_ns)
     diag["arm_nullspace_velocity_excess"], diag["arm_nullspace_acceleration_excess"] = ve, ae
-    if report_ns.collision_free and ns_ok_limits and tool_err <= 1e-3:
+    # the sample-by-sample sweep can leave a jerky self-motion that no knot repair brings within the joint limits
+    # on the controller's spline (27x and 126x seen): past 1.5x the posture optimisation (smooth) is tried instead
+    spline_use = check_joint_limits(t, Q_ns, arm)
+    diag["arm_nullspace_spline_limit_use"] = max(spline_use.velocity, spline_use.acceleration, spline_use.jerk)
+    ns_smooth = diag["arm_nullspace_spline_limit_use"] <= 1.5
+    if report_ns.collision_free and ns_ok_limits and tool_err <= 1e-3 and ns_smooth:
         diag["arm_status"] = "null-space posture: collision-free with the tool on its path"
         joints_ns = Q_ns
         P_fk = arm.tool_positions(Q_ns)
@@ -1082,10 +1092,23 @@ def plan_arm_trajectory(
             acceleration=A if tool_err <= 1e-4 else np.gradient(np.gradient(P_fk, t, axis=0), t, axis=0),
             windows=[], detour_paths=[], report=report_ns, reasons=[], diagnostics=diag,
         )  # fmt: skip
-    if ns_ok_limits and tool_err <= 1e-3 and report_ns.min_clearance > report.min_clearance:
-        # 2. joint-space detours start from the improved posture: fewer, shorter windows
-        Q, report = Q_ns, report_ns
-    used_ns = Q is Q_ns
+    # 2. posture optimisation: all samples of the colliding stretch at once (sequential QP), tool on its path,
+    # from the IK joints (smoother than the sweep's)
+    posture = _optimise_posture_stage(t, P, Q, checker, m, S, arm, rotations, buffer, posture_time)
+    diag.update(posture.diagnostics)
+    if posture.success:
+        diag["arm_status"] = "posture optimisation: collision-free with the tool on its path"
+        return ArmPlanResult(
+            success=True, changed=True, joints=posture.joints,
+            joint_velocities=_joint_velocities(t, posture.joints, qd0),
+            position=P, velocity=V, acceleration=A, windows=[], detour_paths=[], report=posture.report, reasons=[],
+            diagnostics=diag,
+        )  # fmt: skip
+    used_ns = False
+    if posture.usable and posture.report.min_clearance > report.min_clearance:
+        Q, report, used_ns = posture.joints, posture.report, True  # 3. the detours start from the better posture
+    if ns_ok_limits and ns_smooth and tool_err <= 1e-3 and report_ns.min_clearance > report.min_clearance:
+        Q, report, used_ns = Q_ns, report_ns, True
 
     bad = report.clearance < 0.0
     # a window end must be clear by the window's margin plus the planner's buffer (its own validity test)
@@ -1177,7 +1200,7 @@ def plan_arm_trajectory(
             continue
         Q_new = spliced
         paths.append(path)
-    if reasons and report_ns.collision_free and ns_ok_limits:
+    if reasons and report_ns.collision_free and ns_ok_limits and ns_smooth:
         # no joint-space detour, but the posture sweep is collision-free within the joint limits with the tool
         # moved off its path where the bounds did not let it follow: the tool follows fk(joints), scored again
         Q_new, paths, windows, reasons, used_ns = Q_ns.copy(), [], [], [], True
@@ -1231,6 +1254,44 @@ def plan_arm_trajectory(
         reasons=reasons,
         diagnostics=diag,
     )
+
+
+@dataclass(frozen=True)
+class _PostureStage:
+    success: bool
+    usable: bool
+    joints: np.ndarray
+    report: CollisionReport
+    diagnostics: dict
+
+
+def _optimise_posture_stage(t, P, Q, checker, m, S, arm, rotations, buffer: float, time_cap: float) -> _PostureStage:
+    """:func:`planning.arm_posture.optimise_posture` on the stretch where the arm is within ``buffer`` of its
+    margins (padded by 2 s), checked densely, within the joint position/velocity/acceleration limits (finite
+    differences) and with the tool within 1 mm and 0.5° of its planned pose."""
+    from planning.arm_posture import optimise_posture
+
+    started = time.perf_counter()
+    close = np.flatnonzero(checker.clearance(Q, m, S) < float(buffer) + checker.resolution)
+    if close.size == 0:
+        close = np.flatnonzero(checker.check_trajectory(Q, m, S).clearance < 0.0)
+    dt = float(np.median(np.diff(t)))
+    pad = int(np.ceil(2.0 / dt))
+    window = (max(0, int(close.min()) - pad), min(t.size - 1, int(close.max()) + pad))
+    po = optimise_posture(t, P, Q, checker, m, S, arm, window=window, rotations=rotations,
+                          target=float(buffer) + checker.resolution, time_cap=time_cap)  # fmt: skip
+    report = checker.check_trajectory(po.joints, m, S)
+    ve, ae = joint_limit_violations(t, po.joints, arm.velocity_limit, arm.acceleration_limit)
+    usable = ve <= 1e-6 and ae <= 1e-6 and arm.within_limits(po.joints) and po.tool_error <= 1e-3
+    usable = usable and po.orientation_error_deg <= 0.5
+    diag = {
+        "time_arm_posture": time.perf_counter() - started,
+        "arm_posture_status": f"{po.status} after {po.rounds} rounds",
+        "arm_posture_window": (float(t[window[0]]), float(t[window[1]])),
+        "arm_min_clearance_posture": report.min_clearance,
+        "arm_posture_tool_error": po.tool_error,
+    }
+    return _PostureStage(bool(usable and report.collision_free), bool(usable), po.joints, report, diag)
 
 
 def _pull_to_original(

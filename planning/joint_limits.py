@@ -14,6 +14,7 @@ exactly afterwards; collision is the caller's check.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -106,6 +107,8 @@ def repair_joint_limits(
     rotations: np.ndarray | None = None,
     orientation_tolerance: float = np.radians(0.5),
     repair: bool = True,
+    max_free: int = 160,
+    time_cap: float = 10.0,
 ) -> JointLimitRepair:
     """Move the knots least so that the spline through them keeps ``scale`` of the joint limits.
 
@@ -129,6 +132,10 @@ def repair_joint_limits(
         world axis of ``log3(R(q)R*ᵀ)``, linearised with the angular Jacobian).
     repair : bool
         False: only check (a knot set outside the limits is returned unchanged, ``success=False``).
+    max_free, time_cap : int, float
+        Work bound: the repair gives up once more than ``max_free`` knots would have to move (the spline operators
+        are dense, so one QP grows with the square of that number); ``time_cap`` (s) is a wall-clock safety cap
+        checked between rounds (reported in the status when it stops the repair).
 
     Returns
     -------
@@ -162,10 +169,17 @@ def repair_joint_limits(
     free = _window(bad, T, pad)
     Qc = Q0.copy()
     status = "no solution"
+    started = time.perf_counter()
     for _ in range(iterations):
         idx = np.flatnonzero(free)
         n = idx.size
         if n == 0:
+            break
+        if n > max_free:
+            status = f"{n} knots would have to move (at most {max_free})"
+            break
+        if time.perf_counter() - started > time_cap:
+            status = f"time cap {time_cap:g} s reached"
             break
         near = np.convolve(free.astype(float), np.ones(2 * pad + 1), mode="same") > 0
         rows = np.flatnonzero(near)

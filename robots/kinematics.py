@@ -665,6 +665,40 @@ class ArmKinematics:
             raise ConfigurationError("Cartesian positions contain non-finite values")
         return P
 
+    def _track(self, t, P, R, q_first, err_first, vmax, amax, start_at_rest):
+        """Follow ``P`` (and ``R``) sample by sample from ``q_first`` under the rate bounds (see
+        :meth:`cartesian_to_joint`); ``(Q, errors, initial joint velocity, samples with relaxed bounds)``."""
+        n = len(P)
+        Q = np.empty((n, self.nq))
+        err = np.empty(n)
+        Q[0] = q_first
+        err[0] = err_first
+        qd_prev = np.zeros(self.nq)
+        if not start_at_rest and n > 1:
+            J = self.jacobian(Q[0])[:3]
+            v0 = (P[1] - P[0]) / (t[1] - t[0])
+            qd_prev = np.clip(np.linalg.lstsq(J, v0, rcond=None)[0], -vmax, vmax)
+        qd_start = qd_prev.copy()
+        relaxed = 0
+        for k in range(1, n):
+            dt = t[k] - t[k - 1]
+            lo_rate = np.maximum(-vmax, qd_prev - amax * dt) * dt
+            hi_rate = np.minimum(vmax, qd_prev + amax * dt) * dt
+            lo = np.maximum(self.lower, Q[k - 1] + lo_rate)
+            hi = np.minimum(self.upper, Q[k - 1] + hi_rate)
+            if np.any(lo > hi):
+                # Braking before a joint limit needs more than the acceleration limit: keep velocity bounds.
+                relaxed += 1
+                lo = np.maximum(self.lower, Q[k - 1] - vmax * dt)
+                hi = np.minimum(self.upper, Q[k - 1] + vmax * dt)
+            res = self.ik(
+                P[k], None if R is None else R[k], q0=Q[k - 1], lower=lo, upper=hi, restarts=0, max_iter=50
+            )
+            Q[k] = res.q
+            err[k] = res.position_error
+            qd_prev = (Q[k] - Q[k - 1]) / dt
+        return Q, err, qd_start, relaxed
+
     def cartesian_to_joint(
         self,
         t: np.ndarray,
@@ -677,6 +711,7 @@ class ArmKinematics:
         acceleration_scale: float = 1.0,
         start_at_rest: bool = True,
         seed: int = 0,
+        seeds: int = 4,
     ) -> JointTrajectory:
         """Joint trajectory tracking a Cartesian tool trajectory under joint position/rate limits.
 
@@ -703,6 +738,10 @@ class ArmKinematics:
             joint velocity is the least-squares one matching the first Cartesian step.
         seed : int
             Seed for IK restarts.
+        seeds : int
+            When the tool cannot be followed within ``tolerance`` somewhere, up to this many other start
+            postures (IK of the first sample from configurations drawn from ``seed``) are tracked too and the
+            best kept (fewest missed samples, then the smallest miss).
 
         Returns
         -------
@@ -724,36 +763,26 @@ class ArmKinematics:
         vmax = self.velocity_limit * velocity_scale
         amax = self.acceleration_limit * acceleration_scale
         n = len(P)
-        Q = np.empty((n, self.nq))
-        err = np.empty(n)
         notes: list[str] = []
         first = self.ik(P[0], None if R is None else R[0], q0=q0, restarts=8, seed=seed)
-        Q[0] = first.q
-        err[0] = first.position_error
-        qd_prev = np.zeros(self.nq)
-        if not start_at_rest and n > 1:
-            J = self.jacobian(Q[0])[:3]
-            v0 = (P[1] - P[0]) / (t[1] - t[0])
-            qd_prev = np.clip(np.linalg.lstsq(J, v0, rcond=None)[0], -vmax, vmax)
-        qd_start = qd_prev.copy()
-        relaxed = 0
-        for k in range(1, n):
-            dt = t[k] - t[k - 1]
-            lo_rate = np.maximum(-vmax, qd_prev - amax * dt) * dt
-            hi_rate = np.minimum(vmax, qd_prev + amax * dt) * dt
-            lo = np.maximum(self.lower, Q[k - 1] + lo_rate)
-            hi = np.minimum(self.upper, Q[k - 1] + hi_rate)
-            if np.any(lo > hi):
-                # Braking before a joint limit needs more than the acceleration limit: keep velocity bounds.
-                relaxed += 1
-                lo = np.maximum(self.lower, Q[k - 1] - vmax * dt)
-                hi = np.minimum(self.upper, Q[k - 1] + vmax * dt)
-            res = self.ik(
-                P[k], None if R is None else R[k], q0=Q[k - 1], lower=lo, upper=hi, restarts=0, max_iter=50
-            )
-            Q[k] = res.q
-            err[k] = res.position_error
-            qd_prev = (Q[k] - Q[k - 1]) / dt
+        Q, err, qd_start, relaxed = self._track(t, P, R, first.q, first.position_error, vmax, amax, start_at_rest)
+        if np.any(err > tolerance) and seeds > 0:
+            # another start posture may keep the joints away from the limits that stopped this one (several IK
+            # seeds, drawn deterministically from ``seed``); the best tracking wins, the first on ties
+            rng = np.random.default_rng([int(seed), 7013])
+            best = (int(np.sum(err > tolerance)), float(err.max()))
+            for _ in range(int(seeds)):
+                start = self.ik(P[0], None if R is None else R[0], q0=rng.uniform(self.lower, self.upper), restarts=0,
+                                seed=seed)  # fmt: skip
+                if not start.success:
+                    continue
+                cand = self._track(t, P, R, start.q, start.position_error, vmax, amax, start_at_rest)
+                score = (int(np.sum(cand[1] > tolerance)), float(cand[1].max()))
+                if score < best:
+                    best, (Q, err, qd_start, relaxed) = score, cand
+                if score[0] == 0:
+                    notes.append("tracked from another start posture (IK seed)")
+                    break
         if relaxed:
             notes.append(f"acceleration bound relaxed at {relaxed} samples to stay inside joint limits")
         velocity, acceleration = _differentiate(t, Q, qd_start)

@@ -94,3 +94,17 @@ def test_repair_keeps_the_tool_and_brings_the_spline_inside_the_limits() -> None
     again = repair_joint_limits(t, fix.joints, arm.tool_positions(fix.joints), arm)
     assert again.success and not again.changed and again.joints is not None
     assert np.array_equal(again.joints, fix.joints)
+
+
+def test_repair_gives_up_within_its_work_bound() -> None:
+    """A repair that would have to move more knots than ``max_free`` stops at once and says so (no QP of the
+    whole trajectory); the knots come back unchanged."""
+    arm = ArmKinematics.panda()
+    t = np.arange(41) * 0.1
+    q = np.tile(arm.home, (41, 1))
+    q[10:30:2, 1] -= 0.024
+    position = arm.tool_positions(q)
+    fix = repair_joint_limits(t, q, position, arm, max_free=10)
+    assert not fix.success and not fix.changed
+    assert "at most 10" in fix.status
+    np.testing.assert_array_equal(fix.joints, q)

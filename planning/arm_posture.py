@@ -1,0 +1,306 @@
+"""Whole-arm posture optimisation: the tool stays on its planned path, the links are moved clear (sequential QP).
+
+The Panda has 7 joints; a tool position fixes 3 coordinates (a tool pose 6), so a 4-D (1-D) self-motion moves the
+links without moving the tool.  :func:`planning.arm_planning.nullspace_clearance_sweep` uses it greedily, sample
+by sample, with a bounded step; when the clearance needs a large, early change of posture (the hand turned round
+before it reaches the obstacle, the elbow raised seconds ahead) it is too late or stuck in a local optimum.
+:func:`optimise_posture` instead solves for all samples of a window at once, TrajOpt-style:
+
+``min_δ  ½‖D₂(Q + δ)‖² + ½μ‖Q + δ − Q⁰‖² + ρ Σ s``
+
+subject to, at every free sample ``k`` (linearised at the current iterate ``Q``):
+
+- the tool task ``J_k δ_k = −e_k`` (position, and the orientation ``log3(R(q)R*ᵀ)`` with the pose), within 0.1 mm;
+- the whole-arm clearance ``c_{kgo}(Q_k) + ∇c_{kgo}·δ_k + s_{kgo} ≥ m_k + target``, ``s ≥ 0`` for every shape ``g`` and
+  obstacle ``o`` nearer than ``target + band`` (``c`` the signed distance minus the directional chance margin
+  ``√(nᵀS_k n)`` of :class:`planning.arm_planning.ArmCollisionChecker`, gradients by forward differences);
+- joint positions inside the limits, finite-difference velocities, accelerations and jerks inside
+  ``rate_scale`` of the joint limits (head-room for the spline the controller follows);
+- a trust region ``|δ| ≤ r``.
+
+``D₂`` is the second-difference operator (smooth joint motion), ``Q⁰`` the initial posture, ``ρ`` the exact (L1)
+penalty on the clearance slack.  After each QP step the tool is put back on its path exactly (a few damped
+Gauss–Newton steps per sample).  The iteration stops when the window passes the dense check with its margins, or
+when the clearance stalls; the caller checks the result densely again — nothing here is assumed.  The QP is OSQP
+(sparse, in the self-motion coordinates); ``max_rounds`` and the stall test bound the work, ``time_cap`` is only a
+wall-clock safety cap (reported).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+import scipy.sparse as sp
+
+__all__ = ["PostureResult", "optimise_posture"]
+
+
+@dataclass(frozen=True)
+class PostureResult:
+    """Outcome of :func:`optimise_posture`.
+
+    Attributes
+    ----------
+    joints : ndarray, shape (T, nq)
+        The optimised joint trajectory (the input outside the window).
+    clear : bool
+        The window (and its three fixed neighbours each side) passes the dense check with the margins.
+    min_clearance : float
+        Smallest sample clearance beyond the margins (m), at the knots.
+    tool_error : float
+        Largest tool position error (m) from the planned path.
+    orientation_error_deg : float
+        Largest orientation error (deg) with ``rotations``, else 0.
+    rounds : int
+    status : str
+    """
+
+    joints: np.ndarray
+    clear: bool
+    min_clearance: float
+    tool_error: float
+    orientation_error_deg: float
+    rounds: int
+    status: str
+
+
+def _difference(n: int, order: int) -> sp.csr_matrix:
+    """Forward difference operator of ``order`` on ``n`` samples, (n − order, n)."""
+    coeffs = {1: (-1.0, 1.0), 2: (1.0, -2.0, 1.0), 3: (-1.0, 3.0, -3.0, 1.0)}[order]
+    m = n - order
+    if m <= 0:
+        return sp.csr_matrix((0, n))
+    return sp.diags([np.full(m, c) for c in coeffs], list(range(order + 1)), shape=(m, n), format="csr")
+
+
+def _project(arm, q: np.ndarray, p: np.ndarray, R: np.ndarray | None, lower, upper, steps: int = 6) -> np.ndarray:
+    """Damped Gauss–Newton steps putting the tool of ``q`` on ``(p, R)`` within the bounds."""
+    for _ in range(steps):
+        e, J, err_p, err_r = arm._error(q, p, R, 1.0)
+        if err_p <= 1e-7 and err_r <= 1e-7:
+            break
+        q = np.clip(q + arm._bounded_step(q, e, J, lower, upper, 1e-8), lower, upper)
+    return q
+
+
+def optimise_posture(
+    t: np.ndarray,
+    position: np.ndarray,
+    joints: np.ndarray,
+    checker,
+    margin: np.ndarray,
+    spread: np.ndarray,
+    arm,
+    *,
+    window: tuple[int, int] | None = None,
+    rotations: np.ndarray | None = None,
+    target: float = 0.015,
+    band: float = 0.03,
+    rate_scale: float = 0.8,
+    trust: float = 0.15,
+    max_rounds: int = 20,
+    time_cap: float = 60.0,
+    smoothing: float = 1.0,
+    regularisation: float = 1e-4,
+    slack_weight: float = 10.0,
+    position_margin: float = 2e-3,
+    stall_rounds: int = 3,
+    stall_gain: float = 1e-3,
+) -> PostureResult:
+    """Move the arm's posture clear of the obstacles with the tool kept on its path (see the module docstring).
+
+    Parameters
+    ----------
+    t : ndarray, shape (T,)
+        Uniformly spaced sample times (s).
+    position : ndarray, shape (T, 3)
+        Tool positions to keep.
+    joints : ndarray, shape (T, nq)
+        Initial joints (an IK solution of ``position``).
+    checker : planning.arm_planning.ArmCollisionChecker
+    margin : ndarray, shape (T,)
+        Deterministic clearance per sample (m).
+    spread : ndarray, shape (T, 3, 3)
+        ``z_k²Σ_k``: the directional chance margin.
+    arm : robots.kinematics.ArmKinematics
+    window : (int, int), optional
+        Inclusive range of samples that may move (default: all).
+    rotations : ndarray, shape (T, 3, 3), optional
+        Tool orientations to keep too (the full pose: a 1-D self-motion).
+    target, band : float
+        Clearance (m) beyond the margins to reach; shapes within ``target + band`` are constrained.
+    rate_scale : float
+        Fraction of the joint velocity, acceleration and jerk limits the finite differences may use.
+    trust : float
+        Trust-region radius (rad) of one round.
+    max_rounds, time_cap : int, float
+        Work bound: QP rounds, and a wall-clock safety cap (s) checked between rounds.
+    stall_rounds, stall_gain : int, float
+        Stop when the smallest knot clearance has not grown by ``stall_gain`` (m) in ``stall_rounds`` rounds.
+    smoothing, regularisation, slack_weight : float
+        Weights of ``‖D₂q‖²``, ``‖q − Q⁰‖²`` and of the L1 clearance slack.
+    position_margin : float
+        rad kept inside the joint position range.
+
+    Returns
+    -------
+    PostureResult
+    """
+    import osqp
+
+    started = time.perf_counter()
+    t = np.asarray(t, dtype=float)
+    P = np.asarray(position, dtype=float)
+    Q0 = np.asarray(joints, dtype=float)
+    T, nq = Q0.shape
+    dt_all = np.diff(t)
+    dt = float(np.median(dt_all)) if T > 1 else 0.0
+    lo_w, hi_w = (0, T - 1) if window is None else (max(0, int(window[0])), min(T - 1, int(window[1])))
+    # the difference operators need a uniform step: keep the window (and three neighbours) inside the run of
+    # uniform steps around its middle (a planned trajectory may end on one short step)
+    uniform = np.abs(dt_all - dt) <= 1e-6 * max(dt, 1e-9)
+    mid = (lo_w + hi_w) // 2
+    run_lo, run_hi = mid, mid
+    while run_lo > 0 and uniform[run_lo - 1]:
+        run_lo -= 1
+    while run_hi < T - 1 and uniform[run_hi]:
+        run_hi += 1
+    lo_w = max(lo_w, run_lo + (3 if run_lo > 0 else 0))
+    hi_w = min(hi_w, run_hi - (3 if run_hi < T - 1 else 0))
+    if T < 5 or hi_w - lo_w < 4:
+        c = checker.clearance(Q0, margin, spread)
+        return PostureResult(Q0.copy(), bool(c.min() >= target), float(c.min()), 0.0, 0.0, 0,
+                             "not optimised (needs a window of ≥ 5 uniformly spaced samples)")  # fmt: skip
+    free = np.arange(lo_w, hi_w + 1)
+    n = free.size
+    # the extended range: the free samples and up to three fixed neighbours on each side (difference operators)
+    e_lo, e_hi = max(0, lo_w - 3), min(T - 1, hi_w + 3)
+    ext = np.arange(e_lo, e_hi + 1)
+    E = ext.size
+    free_cols = np.concatenate([np.arange(nq) + nq * (k - e_lo) for k in free])
+    I_nq = sp.identity(nq, format="csr")
+    D = {o: sp.kron(_difference(E, o), I_nq, format="csr") for o in (1, 2, 3)}
+    Df = {o: D[o][:, free_cols] for o in D}
+    lower = arm.lower + position_margin
+    upper = arm.upper - position_margin
+    rates = {1: arm.velocity_limit * dt, 2: arm.acceleration_limit * dt**2, 3: arm.jerk_limit * dt**3}
+    # objective ½δᵀHδ + fᵀδ (+ ρΣs); H fixed
+    H2 = (Df[2].T @ Df[2]) * smoothing + regularisation * sp.identity(n * nq)
+    Q = Q0.copy()
+    R = None if rotations is None else np.asarray(rotations, dtype=float)
+    for k in free:  # start on the path exactly
+        Q[k] = _project(arm, Q[k], P[k], None if R is None else R[k], arm.lower, arm.upper)
+    h = 1e-5
+    G = checker.capsules.radius.size
+    status = "no rounds"
+    rounds = 0
+    clear = False
+    c_knots = checker.clearance(Q, margin, spread)
+    history: list[float] = []
+    for rounds in range(1, max_rounds + 1):
+        Qw = Q[free]
+        # clearance and its forward-difference gradient, per shape and obstacle
+        batch = np.concatenate([Qw[None], Qw[None] + h * np.eye(nq)[:, None, :]], axis=0).reshape(-1, nq)
+        a, b = checker.segments(batch)
+        sp_b = np.tile(spread[free], (nq + 1, 1, 1))
+        dist = checker._tightened(a, b, sp_b).reshape(nq + 1, n, G, -1) - (margin[free] + target)[None, :, None, None]
+        c0 = dist[0]  # (n, G, O)
+        grad = (dist[1:] - c0[None]) / h  # (nq, n, G, O)
+        c_knots = checker.clearance(Q, margin, spread)
+        near_ext = slice(e_lo, e_hi + 1)
+        if rounds > 1 and c_knots[free].min() >= 0.0 and checker.check_trajectory(
+            Q[near_ext], margin[near_ext], spread[near_ext]
+        ).collision_free:
+            clear = True
+            status = "clear"
+            break
+        if time.perf_counter() - started > time_cap:
+            status = f"time cap {time_cap:g} s reached"
+            break
+        history.append(float(c_knots[free].min()))
+        if len(history) > stall_rounds and history[-1] < history[-1 - stall_rounds] + stall_gain:
+            status = f"stalled (clearance gained < {1000 * stall_gain:g} mm in {stall_rounds} rounds)"
+            break
+        near = np.argwhere(c0 < band)  # (m, 3): sample, shape, obstacle
+        m_rows = near.shape[0]
+        # δ_k = δ⁰_k + B_k z_k: δ⁰ the least-squares step onto the task, B_k an orthonormal basis of the task
+        # Jacobian's null space (the self-motion); the task is then met to first order by construction
+        d0 = np.empty((n, nq))
+        basis = []
+        for i, k in enumerate(free):
+            e, J, _, _ = arm._error(Q[k], P[k], None if R is None else R[k], 1.0)
+            _, sv, Vt = np.linalg.svd(J)
+            rank = int(np.sum(sv > 1e-6 * sv[0]))
+            d0[i] = -np.linalg.pinv(J, rcond=1e-6) @ e
+            basis.append(Vt[rank:].T)
+        r_k = np.array([Bk.shape[1] for Bk in basis])
+        offs = np.concatenate([[0], np.cumsum(r_k)])
+        nz = int(offs[-1])
+        Bblk = sp.block_diag(basis, format="csr")  # (n·nq, nz)
+        d0f = d0.reshape(-1)
+        # variables x = (z, s): one slack per clearance row
+        rows_c = np.repeat(np.arange(m_rows), nq)
+        cols_c = (near[:, 0][:, None] * nq + np.arange(nq)[None, :]).reshape(-1)
+        vals_c = grad[:, near[:, 0], near[:, 1], near[:, 2]].T.reshape(-1)
+        G_c = sp.csr_matrix((vals_c, (rows_c, cols_c)), shape=(m_rows, n * nq))
+        A_clear = sp.hstack([G_c @ Bblk, sp.identity(m_rows, format="csr")], format="csr")
+        l_clear = -c0[near[:, 0], near[:, 1], near[:, 2]] - G_c @ d0f
+        # rates of the extended trajectory: D_o (q_ext + scatter δ) within the limits (an already-broken rate may
+        # not get worse)
+        q_ext = Q[ext].reshape(-1)
+        q_free = Qw.reshape(-1)
+        blocks, lows, ups = [], [], []
+        for o in (1, 2, 3):
+            base = D[o] @ q_ext + Df[o] @ d0f
+            lim = np.tile(rate_scale * rates[o], D[o].shape[0] // nq)
+            blocks.append(Df[o] @ Bblk)
+            lows.append(np.minimum(-lim - base, 0.0))
+            ups.append(np.maximum(lim - base, 0.0))
+        # positions and the trust region in one box on δ
+        blocks.append(Bblk)
+        lows.append(np.minimum(np.maximum(np.tile(lower, n) - q_free, -trust) - d0f, 0.0))
+        ups.append(np.maximum(np.minimum(np.tile(upper, n) - q_free, trust) - d0f, 0.0))
+        A_z = sp.vstack(blocks, format="csr")
+        A = sp.vstack([sp.hstack([A_z, sp.csr_matrix((A_z.shape[0], m_rows))]), A_clear,
+                       sp.hstack([sp.csr_matrix((m_rows, nz)), sp.identity(m_rows)])], format="csc")  # fmt: skip
+        l = np.concatenate(lows + [l_clear, np.zeros(m_rows)])
+        u = np.concatenate(ups + [np.full(m_rows, np.inf), np.full(m_rows, np.inf)])
+        # ½δᵀH₂δ + fᵀδ with δ = δ⁰ + Bz
+        f = smoothing * (Df[2].T @ (D[2] @ q_ext)) + regularisation * (q_free - Q0[free].reshape(-1))
+        Hz = Bblk.T @ H2 @ Bblk
+        fz = Bblk.T @ (f + H2 @ d0f)
+        Hfull = sp.block_diag([Hz, slack_weight * sp.identity(m_rows)], format="csc")  # strictly convex
+        q_lin = np.concatenate([fz, np.full(m_rows, slack_weight)])
+        prob = osqp.OSQP()
+        prob.setup(Hfull, q_lin, A, l, u, verbose=False, polishing=False, eps_abs=1e-3, eps_rel=1e-3,
+                   max_iter=2000)  # fmt: skip
+        res = prob.solve(raise_error=False)
+        if res.x is None or res.info.status not in ("solved", "solved inaccurate", "maximum iterations reached"):
+            status = f"OSQP: {res.info.status}"
+            break
+        z_sol = np.asarray(res.x[:nz])
+        if not np.all(np.isfinite(z_sol)):
+            status = "OSQP: non-finite step"
+            break
+        delta = (d0f + Bblk @ z_sol).reshape(n, nq)
+        if not np.all(np.isfinite(delta)):
+            status = "OSQP: non-finite step"
+            break
+        Qn = Q.copy()
+        Qn[free] = np.clip(Qw + delta, arm.lower, arm.upper)
+        for k in free:
+            Qn[k] = _project(arm, Qn[k], P[k], None if R is None else R[k], arm.lower, arm.upper)
+        Q = Qn
+        status = "iteration limit"
+    c_knots = checker.clearance(Q, margin, spread)
+    if not clear:
+        clear = checker.check_trajectory(Q[e_lo : e_hi + 1], margin[e_lo : e_hi + 1],
+                                         spread[e_lo : e_hi + 1]).collision_free  # fmt: skip
+    tool_err = float(np.linalg.norm(arm.tool_positions(Q) - P, axis=1).max())
+    rot_err = 0.0
+    if R is not None:
+        rot_err = float(np.degrees(max(np.linalg.norm(pin.log3(arm.fk(q).rotation @ Rk.T)) for q, Rk in zip(Q, R))))
+    return PostureResult(Q, clear, float(c_knots.min()), tool_err, rot_err, rounds, status)

@@ -1,0 +1,87 @@
+"""The whole-arm posture optimisation (planning.arm_posture): the tool stays, the links clear, limits and
+determinism hold; its difference operators are hand-checked."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planning.arm_planning import ArmCollisionChecker, joint_limit_violations
+from planning.arm_posture import _difference, optimise_posture
+from planning.reference import Sphere
+from robots.kinematics import ArmKinematics
+
+# on top of link 7 half way through the sweep (tests/test_arm_planning.py): it touches the arm, never the tool path
+WRIST_OBSTACLE = Sphere(center=(0.297, 0.022, 0.776), radius=0.03)
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return ArmKinematics.panda()
+
+
+@pytest.fixture(scope="module")
+def sweep(arm):
+    """Joint 1 swings the home configuration through 2.4 rad in 6 s; the tool path and its IK joints."""
+    t = np.arange(0.0, 6.0 + 1e-9, 0.05)
+    s = 0.5 - 0.5 * np.cos(np.pi * t / t[-1])
+    qa, qb = arm.home.copy(), arm.home.copy()
+    qa[0] -= 1.2
+    qb[0] += 1.2
+    tool = arm.tool_positions(qa + s[:, None] * (qb - qa))
+    return t, tool, arm.cartesian_to_joint(t, tool).q
+
+
+def test_difference_operators_by_hand():
+    x = np.array([0.0, 1.0, 4.0, 9.0, 16.0])  # k²: first differences 2k+1, second 2, third 0
+    np.testing.assert_allclose(_difference(5, 1) @ x, [1.0, 3.0, 5.0, 7.0])
+    np.testing.assert_allclose(_difference(5, 2) @ x, [2.0, 2.0, 2.0])
+    np.testing.assert_allclose(_difference(5, 3) @ x, [0.0, 0.0])
+    assert _difference(2, 3).shape == (0, 2)
+
+
+def test_posture_clears_the_wrist_keeping_the_tool_the_limits_and_determinism(arm, sweep):
+    t, tool, joints = sweep
+    T = t.size
+    checker = ArmCollisionChecker((WRIST_OBSTACLE,))
+    margin, spread = np.full(T, 0.01), np.zeros((T, 3, 3))
+    before = checker.check_trajectory(joints, margin, spread)
+    assert not before.collision_free
+    res = optimise_posture(t, tool, joints, checker, margin, spread, arm, window=(10, T - 11), max_rounds=20)
+    after = checker.check_trajectory(res.joints, margin, spread)
+    assert res.clear and after.collision_free, res.status
+    assert after.min_clearance > before.min_clearance
+    # the tool on its path (the projection after each round), the samples outside the window untouched
+    assert np.linalg.norm(arm.tool_positions(res.joints) - tool, axis=1).max() <= 1e-4
+    assert res.tool_error <= 1e-4
+    np.testing.assert_array_equal(res.joints[:10], joints[:10])
+    np.testing.assert_array_equal(res.joints[T - 10 :], joints[T - 10 :])
+    # within the position range and the joint velocity/acceleration limits (finite differences)
+    assert arm.within_limits(res.joints)
+    ve, ae = joint_limit_violations(t, res.joints, arm.velocity_limit, arm.acceleration_limit)
+    assert ve <= 1e-6 and ae <= 1e-6
+    again = optimise_posture(t, tool, joints, checker, margin, spread, arm, window=(10, T - 11), max_rounds=20)
+    np.testing.assert_array_equal(again.joints, res.joints)
+
+
+def test_posture_with_the_pose_held_keeps_the_orientation(arm, sweep):
+    """With the tool's rotations the self-motion is 1-D: the orientation stays within 0.05° after the rounds."""
+    t, tool, joints = sweep
+    T = t.size
+    R = np.array([arm.fk(q).rotation for q in joints])
+    checker = ArmCollisionChecker((WRIST_OBSTACLE,))
+    margin, spread = np.full(T, 0.01), np.zeros((T, 3, 3))
+    res = optimise_posture(t, tool, joints, checker, margin, spread, arm, window=(10, T - 11), rotations=R,
+                           max_rounds=5)  # fmt: skip
+    assert res.rounds >= 1
+    assert res.orientation_error_deg <= 0.05 and res.tool_error <= 1e-4
+    assert res.min_clearance >= checker.check_trajectory(joints, margin, spread).min_clearance - 1e-9
+
+
+def test_a_window_too_short_is_returned_unchanged(arm, sweep):
+    t, tool, joints = sweep
+    T = t.size
+    checker = ArmCollisionChecker((WRIST_OBSTACLE,))
+    res = optimise_posture(t, tool, joints, checker, np.full(T, 0.01), np.zeros((T, 3, 3)), arm, window=(5, 7))
+    assert res.rounds == 0 and not res.clear and "not optimised" in res.status
+    np.testing.assert_array_equal(res.joints, joints)
