@@ -337,6 +337,45 @@ def _summarise(message: str, limit: int = 200) -> str:
 # the formulation
 
 
+class _QPLayout:
+    """The sparse structure of one QP formulation, built once: ``H`` (full, for the cost), its upper triangle
+    ``P`` (what OSQP takes) and ``[A; I]`` (the constraint rows, then the variable bounds), all CSC with sorted
+    indices — the very arrays ``scipy.sparse.triu(csc(H))`` and ``vstack([csc(A), identity])`` give, explicit
+    zeros included, so OSQP gets bit-identical input.  Per call only the values are placed (CasADi's
+    ``nonzeros()`` are in the same column-compressed order).  Saves the scipy conversions (~0.8 ms a solve)."""
+
+    def __init__(self, h_sparsity, a_sparsity, n_w: int) -> None:
+        h_col, h_row = np.asarray(h_sparsity.colind(), dtype=np.int64), np.asarray(h_sparsity.row(), dtype=np.int64)
+        a_col, a_row = np.asarray(a_sparsity.colind(), dtype=np.int64), np.asarray(a_sparsity.row(), dtype=np.int64)
+        self.n_w, self.n_g = int(n_w), int(a_sparsity.size1())
+        self.h = (h_row, h_col)
+        col_of = np.repeat(np.arange(n_w), np.diff(h_col))
+        self.upper = h_row <= col_of
+        self.p_row = h_row[self.upper]
+        self.p_col = np.concatenate([[0], np.cumsum(np.bincount(col_of[self.upper], minlength=n_w))])
+        # [A; I]: per column, A's rows (all < n_g) then the identity's row n_g + j
+        per_col = np.diff(a_col) + 1
+        self.c_col = np.concatenate([[0], np.cumsum(per_col)])
+        self.eye_at = self.c_col[1:] - 1
+        self.a_at = np.setdiff1d(np.arange(int(self.c_col[-1])), self.eye_at, assume_unique=True)
+        self.c_row = np.empty(int(self.c_col[-1]), dtype=np.int64)
+        self.c_row[self.a_at] = a_row
+        self.c_row[self.eye_at] = self.n_g + np.arange(n_w)
+
+    def matrices(self, h_values: np.ndarray, a_values: np.ndarray):
+        """``(H, P, [A; I])`` as scipy CSC matrices with the given values."""
+        from scipy import sparse
+
+        n, m = self.n_w, self.n_g
+        H = sparse.csc_matrix((h_values, self.h[0], self.h[1]), shape=(n, n))
+        P = sparse.csc_matrix((h_values[self.upper], self.p_row, self.p_col), shape=(n, n))
+        data = np.empty(self.c_row.size)
+        data[self.a_at] = a_values
+        data[self.eye_at] = 1.0
+        C = sparse.csc_matrix((data, self.c_row, self.c_col), shape=(m + n, n))
+        return H, P, C
+
+
 class _FreshOSQP:
     """The tracking QP solved by OSQP with a fresh workspace per call — a drop-in for the CasADi solver.
 
@@ -358,6 +397,7 @@ class _FreshOSQP:
         self._fn = ca.Function("qp_data", [p], [H, q, A, ca.substitute(g, w, zero), ca.substitute(f, w, zero)])
         self.n_w, self.n_g = int(w.numel()), int(g.numel())
         self.settings = dict(settings)
+        self._layout = _QPLayout(self._fn.sparsity_out(0), self._fn.sparsity_out(2), self.n_w)
         self._stats: dict = {}
 
     def stats(self) -> dict:
@@ -365,20 +405,16 @@ class _FreshOSQP:
 
     def __call__(self, *, p, lbx, ubx, lbg, ubg, x0=None, lam_x0=None, lam_g0=None) -> dict:
         import osqp
-        from scipy import sparse
 
         H, q, A, g0, f0 = self._fn(np.asarray(p, dtype=float))
-        Hs = sparse.csc_matrix(H.sparse())
-        P = sparse.triu(Hs, format="csc")
-        Ag = sparse.csc_matrix(A.sparse())
+        Hs, P, Aall = self._layout.matrices(np.asarray(H.nonzeros(), float), np.asarray(A.nonzeros(), float))
         q = np.asarray(q, dtype=float).ravel()
         g0 = np.asarray(g0, dtype=float).ravel()
-        Aall = sparse.vstack([Ag, sparse.identity(self.n_w, format="csc")], format="csc")
         lo = np.concatenate([np.asarray(lbg, float) - g0, np.asarray(lbx, float)])
         hi = np.concatenate([np.asarray(ubg, float) - g0, np.asarray(ubx, float)])
         lo = np.where(np.isfinite(lo), lo, -np.inf)
         hi = np.where(np.isfinite(hi), hi, np.inf)
-        prob = osqp.OSQP()
+        prob = osqp.OSQP(algebra="builtin")  # named: the default probes for osqp_cuda/osqp_mkl on every call
         prob.setup(P, q, Aall, lo, hi, verbose=False, **self.settings)
         if x0 is not None:
             y0 = None

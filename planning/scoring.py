@@ -26,7 +26,6 @@ from planning.reference import Box, PlanRequest, Reference, Sphere
 from planning.risk import (
     deviation_summary,
     halfspace_violation_probability,
-    mahalanobis,
     probability_outside_ellipsoid,
     risk_per_sample,
 )
@@ -170,6 +169,7 @@ def score_trajectory(
     limits: Limits | None = None,
     violations: list[dict[str, Any]] | None = None,
     ground: float | None = None,
+    per_sample: dict[str, np.ndarray] | None = None,
 ) -> tuple[RiskSummary, list[str]]:
     """Risk summary and checks of a trajectory against the learned distribution, its obstacles and its limits.
 
@@ -194,6 +194,10 @@ def score_trajectory(
     violations : list, optional
         When given, one dict per violated check is appended (``constraint``, ``count`` of samples or axes,
         ``first_t``, ``max_probability`` for obstacles) — the same checks as ``reasons``, for ``/risk``.
+    per_sample : dict, optional
+        When given, filled with the per-sample arrays the summary was made of: ``mahalanobis``,
+        ``probability_outside`` (of the envelope's ellipsoid) and ``inside_envelope`` (so :func:`score` need
+        not compute them again).
 
     Returns
     -------
@@ -246,7 +250,7 @@ def score_trajectory(
     inside = np.all(np.abs(position - reference_mean) <= envelope_k * std + 1e-9, axis=1)
     conf_ell = float(special.chdtr(1, envelope_k**2))
     p_out = probability_outside_ellipsoid(position, reference_mean, covariance + 1e-9 * np.eye(d), conf_ell)
-    m2 = mahalanobis(position, reference_mean, covariance, regularisation=1e-9) ** 2
+    m2 = dev.per_sample**2  # the same mahalanobis(…, regularisation=1e-9), squared
     inside_joint = m2 <= float(special.chdtri(d, 1.0 - conf_ell))  # χ²_d quantile at the band's confidence
     risk = RiskSummary(
         max_mahalanobis=dev.max,
@@ -262,6 +266,8 @@ def score_trajectory(
         fraction_inside_joint_region=float(inside_joint.mean()),
         max_mahalanobis_t=float(t[int(np.argmax(m2))]) if t.size else float("nan"),
     )
+    if per_sample is not None:
+        per_sample.update(mahalanobis=dev.per_sample, probability_outside=p_out, inside_envelope=inside)
     return risk, reasons
 
 
@@ -376,16 +382,15 @@ def score(
     eps = risk_per_sample(request.risk, phase, t.size)
     eps_ref = risk_per_sample(request.risk, ref.phase, T_ref)
     violations: list[dict[str, Any]] = []
+    arrays: dict[str, np.ndarray] = {}
     summary, reasons = score_trajectory(
         t, position, velocity, acceleration, mean, cov, phase, eps, list(request.obstacles),
         clearance=tool_clearance(request, clearance), envelope_k=envelope_k, risk_level=float(np.max(eps_ref)),
         limits=request.limits, violations=violations, ground=request.ground_height(position.shape[1]),
+        per_sample=arrays,
     )  # fmt: skip
     use, use_t = reference_limit_use(ref, request.limits)
     summary = dataclasses.replace(summary, reference_limit_use=use, reference_limit_use_t=use_t)
-    d = position.shape[1]
-    std = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None))
-    conf_ell = float(special.chdtr(1, envelope_k**2))
     return Score(
         risk=summary,
         reasons=reasons,
@@ -394,7 +399,7 @@ def score(
         covariance=cov,
         phase=phase,
         eps=eps,
-        mahalanobis=mahalanobis(position, mean, cov, regularisation=1e-9),
-        probability_outside=probability_outside_ellipsoid(position, mean, cov + 1e-9 * np.eye(d), conf_ell),
-        inside_envelope=np.all(np.abs(position - mean) <= envelope_k * std + 1e-9, axis=1),
+        mahalanobis=arrays["mahalanobis"],
+        probability_outside=arrays["probability_outside"],
+        inside_envelope=arrays["inside_envelope"],
     )
