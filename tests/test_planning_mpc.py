@@ -315,3 +315,27 @@ def test_joint_space_tracking_follows_cartesian_mean_through_fk() -> None:
     assert err.max() < 0.01  # linearised at an offset point, still within 1 cm through the real FK
     assert arm.within_limits(q)
     assert np.all(np.abs(res.x[:, arm.nq :]) <= arm.velocity_limit + 1e-6)
+
+
+def test_the_cached_qp_layout_gives_the_arrays_of_the_scipy_conversions() -> None:
+    """_QPLayout places the values into a structure built once; OSQP must get exactly what
+    triu(csc(H)) and vstack([csc(A), I]) give (values, row indices, column pointers, explicit zeros too)."""
+    from scipy import sparse
+
+    from planning.mpc import TripleIntegrator, get_formulation
+
+    rng = np.random.default_rng(3)
+    for model, nh in ((DoubleIntegrator(2), 0), (TripleIntegrator(3), 2)):
+        solver = get_formulation(model, 12, 0.1, n_halfspaces=nh, solver="osqp")._solver
+        p = rng.normal(size=solver._fn.size_in(0))
+        H, _, A, _, _ = solver._fn(p)
+        H_old = sparse.csc_matrix(H.sparse())
+        expected = (H_old, sparse.triu(H_old, format="csc"),
+                    sparse.vstack([sparse.csc_matrix(A.sparse()), sparse.identity(solver.n_w, format="csc")],
+                                  format="csc"))  # fmt: skip
+        got = solver._layout.matrices(np.asarray(H.nonzeros(), float), np.asarray(A.nonzeros(), float))
+        for old, new in zip(expected, got):
+            assert old.shape == new.shape
+            np.testing.assert_array_equal(old.indptr, new.indptr)
+            np.testing.assert_array_equal(old.indices, new.indices)
+            np.testing.assert_array_equal(old.data, new.data)
