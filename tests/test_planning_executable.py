@@ -121,7 +121,9 @@ def test_showcase_stays_in_the_2sigma_envelope_where_obstacles_allow(showcase) -
     # the conditioned mean does not start or end at rest (|v| ≈ 0.15 m/s) while the envelope there is only a
     # few mm wide; the executable trajectory starts and ends at rest, so the first and last 0.3 s are excluded
     free &= (tr.t > 0.3) & (tr.t < tr.t[-1] - 0.3)
-    assert free.mean() > 0.2  # the check below must cover a real share of the trajectory
+    # the check below must cover a real share of the trajectory: 11.6 % of its 395 samples since the calibrated
+    # envelopes (cross-validated, σ ≈ 0.10–0.13 m here) widen each obstacle's reach to ~0.8 m (was > 20 %)
+    assert free.mean() > 0.1
     inside = np.all(np.abs(tr.position - tr.reference_mean) <= k * tr.std + 1e-9, axis=1)
     assert inside[free].all(), np.nonzero(free & ~inside)[0]
     assert tr.risk.fraction_inside_envelope >= inside[free].sum() / tr.t.size - 1e-12
