@@ -13,7 +13,10 @@ validity function) from ``μ_{i0}`` to ``μ_{i1}``:
 - **planner**: RRT*-family (``InformedRRTstar``, ``RRTstar``) or ``BITstar`` (``plan``'s default: it found
   exact detours most reliably within 0.05–0.3 s in our measurements); PRM/PRM* are refused
   (they hang with a Python objective, see STACK.md);
-- the returned path is interpolated and **re-checked** densely (OMPL's motion checks are discrete);
+- **work budget**: planner iterations with a stall rule (:mod:`planning.ompl_budget`), which does not end the
+  search on a detour too long to fly in the stretch's time (``DetourProblem.max_travel``);
+- the found path is shortened by OMPL's cost-aware simplifier (seeded), then interpolated and **re-checked**
+  densely (OMPL's motion checks are discrete);
 - :func:`retime_detour` maps it onto the Skill's timing of the stretch (arc-length fractions), ready for the
   MPC.
 
