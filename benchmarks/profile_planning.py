@@ -176,8 +176,34 @@ def profile_planning(quick: bool = True, skill_json: str | None = None) -> dict[
     return out
 
 
-def profile_panda_sphere(n_positions: int = 100, radius: float = 0.03) -> dict[str, Any]:
-    """The demo's Panda request with one sphere moved along the learned path; feasibility and planning time."""
+#: failure classes of the Panda sphere case, by the planner's first reason (first match wins)
+PANDA_FAILURE_CLASSES = (
+    ("start in collision", "start configuration"),
+    ("IK tracking", "could not be followed"),
+    ("arm collision", "collides with the arm"),
+    ("arm collision", "comes within the arm's margin"),
+    ("joint limits", "on the interpolation the controller follows"),
+    ("tool limits", "after the joint-space change"),
+)
+
+
+def panda_failure_class(reason: str) -> str:
+    """The class of a failed Panda plan from its first reason (:data:`PANDA_FAILURE_CLASSES`, else "other")."""
+    for name, key in PANDA_FAILURE_CLASSES:
+        if key in reason:
+            return name
+    return "other"
+
+
+def profile_panda_sphere(
+    n_positions: int = 100, radius: float = 0.03, indices: list[int] | None = None
+) -> dict[str, Any]:
+    """The demo's Panda request with one sphere moved along the learned path; feasibility and planning time.
+
+    ``indices`` plans only those of the ``n_positions`` positions (to iterate on a subset).  A request whose
+    start configuration is inside the sphere's margin for every posture the arm planner tries is infeasible by
+    definition: it is counted as a failure, and also reported separately (``success_rate_excluding_start``).
+    """
     from core.datasets import load_hammer
     from tools.demo import panda_request
 
@@ -188,10 +214,12 @@ def profile_panda_sphere(n_positions: int = 100, radius: float = 0.03) -> dict[s
     mean = np.asarray(gen.mean, dtype=float)
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(mean, axis=0), axis=1))])
     fractions = np.linspace(0.1, 0.9, int(n_positions))
-    times, feasible, routes, reasons = [], [], {}, []
-    for f in fractions:
+    chosen = range(len(fractions)) if indices is None else sorted(set(int(i) for i in indices))
+    times, feasible, routes, reasons, classes, rows = [], [], {}, [], {}, []
+    for i in chosen:
+        f = fractions[i]
         # the point at arc-length fraction f of the conditioned mean (the motion dwells at its ends)
-        centre = np.array([np.interp(f * arc[-1], arc, mean[:, i]) for i in range(mean.shape[1])])
+        centre = np.array([np.interp(f * arc[-1], arc, mean[:, j]) for j in range(mean.shape[1])])
         request = dataclasses.replace(base, obstacles=(Sphere(center=tuple(centre), radius=radius),))
         s = time.perf_counter()
         tr = plan(skill, request)
@@ -199,24 +227,45 @@ def profile_panda_sphere(n_positions: int = 100, radius: float = 0.03) -> dict[s
         feasible.append(bool(tr.feasible))
         route = str(tr.diagnostics.get("arm_status", tr.diagnostics.get("stage")))
         routes[route] = routes.get(route, 0) + 1
+        row = {"index": int(i), "fraction": float(f), "feasible": bool(tr.feasible), "time_s": times[-1],
+               "route": route}  # fmt: skip
         if not tr.feasible:
-            reasons.append(f"sphere at {f:.0%} of the path: {tr.reasons[0] if tr.reasons else '?'}")
+            first = tr.reasons[0] if tr.reasons else "?"
+            kind = panda_failure_class(first)
+            classes[kind] = classes.get(kind, 0) + 1
+            reasons.append(f"sphere at {f:.0%} of the path [{kind}]: {first}")
+            row["reason"] = first
+        rows.append(row)
+    n_start = classes.get("start in collision", 0)
+    n = len(feasible)
     return {
-        "n_positions": int(n_positions),
+        "n_positions": int(n),
         "radius_m": radius,
-        "success_rate": float(np.mean(feasible)),
+        "success_rate": float(np.mean(feasible)) if n else float("nan"),
+        "success_rate_excluding_start": float(np.sum(feasible) / (n - n_start)) if n > n_start else float("nan"),
+        "start_in_collision": int(n_start),
         **_stats(times),
         "routes": routes,
+        "failure_classes": classes,
         "failures": reasons,
+        "positions": rows,
     }
 
 
-def figures(quick: bool = False, skill_json: str | None = None, panda_positions: int | None = None) -> dict[str, Any]:
+def figures(
+    quick: bool = False,
+    skill_json: str | None = None,
+    panda_positions: int | None = None,
+    panda_only: bool = False,
+    panda_indices: list[int] | None = None,
+) -> dict[str, Any]:
     """The part's figures for ``cadence bench profile --out``: :func:`profile_planning`, the Panda sphere case
-    (``panda_positions``, default 20 quick / 100 full; 0 skips it) and the CPU model."""
-    res = profile_planning(quick=quick, skill_json=skill_json)
+    (``panda_positions``, default 20 quick / 100 full; 0 skips it; ``panda_indices`` a subset of them;
+    ``panda_only`` skips the UAV part) and the CPU model."""
+    res: dict[str, Any] = {} if panda_only else profile_planning(quick=quick, skill_json=skill_json)
     n_pos = panda_positions if panda_positions is not None else (20 if quick else 100)
-    res["panda_sphere"] = profile_panda_sphere(n_pos) if n_pos > 0 else None  # 0: skip the Panda case
+    # 0: skip the Panda case
+    res["panda_sphere"] = profile_panda_sphere(n_pos, indices=panda_indices) if n_pos > 0 else None
     res["cpu"] = cpu_model()
     return res
 
@@ -224,6 +273,8 @@ def figures(quick: bool = False, skill_json: str | None = None, panda_positions:
 def print_table(res: dict[str, Any]) -> int:
     """Print the part's table from :func:`figures`' dict; 0."""
     print(f"CPU: {res['cpu']}")
+    if "skill" not in res:  # --panda-only
+        return _print_panda(res["panda_sphere"])
     print(
         f"skill: {res['skill']} (learned in {res['learn_time_s']:.1f} s); "
         f"{res['duration_s']:.2f} s at 50 Hz, "
@@ -248,7 +299,10 @@ def print_table(res: dict[str, Any]) -> int:
         "(target median ≤ 10)"
         f"  solver {m['solver_median_ms']:.2f} ms  failures {m['failures']}"
     )
-    pa = res["panda_sphere"]
+    return _print_panda(res["panda_sphere"])
+
+
+def _print_panda(pa: dict[str, Any] | None) -> int:
     if pa is None:
         print(f"{'panda_sphere':20s} skipped (--panda-positions 0)")
         return 0
@@ -256,7 +310,12 @@ def print_table(res: dict[str, Any]) -> int:
         f"{'panda_sphere':20s} median {pa['median_ms']:7.1f} ms  p95 {pa['p95_ms']:7.1f} ms  "
         f"feasible {pa['success_rate']:.0%} of {pa['n_positions']} sphere positions (target ≥ 95 %)"
     )
+    print(
+        f"    start in collision (infeasible by definition): {pa['start_in_collision']}; "
+        f"feasible among the others {pa['success_rate_excluding_start']:.0%}"
+    )
     print("    routes: " + ", ".join(f"{k}: {v}" for k, v in pa["routes"].items()))
+    print("    failures: " + (", ".join(f"{k}: {v}" for k, v in pa["failure_classes"].items()) or "none"))
     for line in pa["failures"]:
         print(f"    infeasible: {line}")
     return 0
@@ -268,8 +327,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="print the raw dict as JSON")
     parser.add_argument("--skill", default=None, help="a saved Skill JSON instead of learning one")
     parser.add_argument("--panda-positions", type=int, default=None, help="Panda case sphere positions (0: skip)")
+    parser.add_argument("--panda-only", action="store_true", help="only the Panda sphere case")
+    parser.add_argument(
+        "--panda-indices", default=None, help="comma-separated indices of the Panda positions to plan (a subset)"
+    )
     args = parser.parse_args(argv)
-    res = figures(quick=args.quick, skill_json=args.skill, panda_positions=args.panda_positions)
+    indices = [int(x) for x in args.panda_indices.split(",")] if args.panda_indices else None
+    res = figures(quick=args.quick, skill_json=args.skill, panda_positions=args.panda_positions,
+                  panda_only=args.panda_only, panda_indices=indices)  # fmt: skip
     if args.json:
         print(json.dumps(res, indent=2))
         return 0

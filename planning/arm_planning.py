@@ -1049,7 +1049,7 @@ def plan_arm_trajectory(
     checker = ArmCollisionChecker(obstacles, resolution=resolution)
     diag: dict = {"_margins": (m, S)}  # for refine_arm_trajectory's continuous-time check (popped there)
     t0 = time.perf_counter()
-    report = checker.check_trajectory(Q, m, S)
+    report = report_ik = checker.check_trajectory(Q, m, S)
     diag["time_arm_check"] = time.perf_counter() - t0
     diag["arm_min_clearance_ik"] = report.min_clearance
     qd0 = np.zeros(Q.shape[1])
@@ -1094,7 +1094,7 @@ def plan_arm_trajectory(
         )  # fmt: skip
     # 2. posture optimisation: all samples of the colliding stretch at once (sequential QP), tool on its path,
     # from the IK joints (smoother than the sweep's)
-    posture = _optimise_posture_stage(t, P, Q, checker, m, S, arm, rotations, buffer, posture_time)
+    posture = _optimise_posture_stage(t, P, Q, checker, m, S, arm, rotations, buffer, posture_time, seed=seed)
     diag.update(posture.diagnostics)
     if posture.success:
         diag["arm_status"] = "posture optimisation: collision-free with the tool on its path"
@@ -1205,6 +1205,11 @@ def plan_arm_trajectory(
         # moved off its path where the bounds did not let it follow: the tool follows fk(joints), scored again
         Q_new, paths, windows, reasons, used_ns = Q_ns.copy(), [], [], [], True
         statuses.append(f"null-space posture instead (tool off its path by up to {1000 * tool_err:.1f} mm)")
+    if reasons:
+        start = _start_blocked(report_ik, report_ns, posture.report, checker, t)
+        if start:
+            reasons.insert(0, start)
+            diag["arm_start_in_collision"] = True
     diag["time_arm_ompl"] = time.perf_counter() - t1
     diag["arm_ompl_status"] = "; ".join(statuses)
     diag["arm_ompl_iterations"] = iterations_used
@@ -1256,6 +1261,20 @@ def plan_arm_trajectory(
     )
 
 
+def _start_blocked(report_ik, report_ns, report_posture, checker, t) -> str:
+    """A reason when the first sample is inside an obstacle's margin for every start posture tried (the IK's, the
+    null-space sweep's, which places sample 0 freely, and the posture optimisation's), else ``""``."""
+    if not (report_ik.clearance[0] < 0.0 and report_ns.clearance[0] < 0.0 and report_posture.clearance[0] < 0.0):
+        return ""
+    best = max((report_ik, report_ns, report_posture), key=lambda r: r.clearance[0])
+    return (
+        f"the start configuration is inside the margin of obstacle {int(best.obstacle[0])} "
+        f"({checker.capsules.names[int(best.shape[0])]}, distance {best.distance[0]:.3f} m, short by "
+        f"{-best.clearance[0]:.3f} m) in every start posture tried (IK, null-space sweep, posture optimisation) at "
+        f"t = {t[0]:.2f} s: the request is infeasible where it starts; move the obstacle or the start"
+    )
+
+
 @dataclass(frozen=True)
 class _PostureStage:
     success: bool
@@ -1265,33 +1284,64 @@ class _PostureStage:
     diagnostics: dict
 
 
-def _optimise_posture_stage(t, P, Q, checker, m, S, arm, rotations, buffer: float, time_cap: float) -> _PostureStage:
+def _optimise_posture_stage(
+    t, P, Q, checker, m, S, arm, rotations, buffer: float, time_cap: float, seed: int = 0, starts: int = 3
+) -> _PostureStage:
     """:func:`planning.arm_posture.optimise_posture` on the stretch where the arm is within ``buffer`` of its
     margins (padded by 2 s), checked densely, within the joint position/velocity/acceleration limits (finite
-    differences) and with the tool within 1 mm and 0.5° of its planned pose."""
+    differences) and with the tool within 1 mm and 0.5° of its planned pose.
+
+    The QP is local: when it stalls from the IK joints ``Q`` it is started again (up to ``starts`` in all) from
+    the joints the IK gives from other start postures (IK seeds drawn from ``seed``; the tool followed within
+    1 mm); the first collision-free result wins, else the one with the largest clearance."""
     from planning.arm_posture import optimise_posture
 
     started = time.perf_counter()
-    close = np.flatnonzero(checker.clearance(Q, m, S) < float(buffer) + checker.resolution)
-    if close.size == 0:
-        close = np.flatnonzero(checker.check_trajectory(Q, m, S).clearance < 0.0)
     dt = float(np.median(np.diff(t)))
     pad = int(np.ceil(2.0 / dt))
-    window = (max(0, int(close.min()) - pad), min(t.size - 1, int(close.max()) + pad))
-    po = optimise_posture(t, P, Q, checker, m, S, arm, window=window, rotations=rotations,
-                          target=float(buffer) + checker.resolution, time_cap=time_cap)  # fmt: skip
-    report = checker.check_trajectory(po.joints, m, S)
-    ve, ae = joint_limit_violations(t, po.joints, arm.velocity_limit, arm.acceleration_limit)
-    usable = ve <= 1e-6 and ae <= 1e-6 and arm.within_limits(po.joints) and po.tool_error <= 1e-3
-    usable = usable and po.orientation_error_deg <= 0.5
-    diag = {
-        "time_arm_posture": time.perf_counter() - started,
-        "arm_posture_status": f"{po.status} after {po.rounds} rounds",
-        "arm_posture_window": (float(t[window[0]]), float(t[window[1]])),
-        "arm_min_clearance_posture": report.min_clearance,
-        "arm_posture_tool_error": po.tool_error,
-    }
-    return _PostureStage(bool(usable and report.collision_free), bool(usable), po.joints, report, diag)
+    rng = np.random.default_rng([int(seed), 4099])
+    best: _PostureStage | None = None
+    tried: list[str] = []
+    for attempt in range(max(1, int(starts))):
+        if attempt > 0:
+            first = arm.ik(P[0], None if rotations is None else rotations[0], q0=rng.uniform(arm.lower, arm.upper),
+                           restarts=0, seed=seed)  # fmt: skip
+            if not first.success:
+                tried.append("IK seed without a solution")
+                continue
+            jt = arm.cartesian_to_joint(t, P, rotations=rotations, q0=first.q, seeds=0, seed=seed)
+            if not jt.success:
+                tried.append("IK seed whose joints cannot follow the tool")
+                continue
+            Q = jt.q
+        close = np.flatnonzero(checker.clearance(Q, m, S) < float(buffer) + checker.resolution)
+        if close.size == 0:
+            close = np.flatnonzero(checker.check_trajectory(Q, m, S).clearance < 0.0)
+        if close.size == 0:
+            close = np.array([0, t.size - 1])
+        window = (max(0, int(close.min()) - pad), min(t.size - 1, int(close.max()) + pad))
+        po = optimise_posture(t, P, Q, checker, m, S, arm, window=window, rotations=rotations,
+                              target=float(buffer) + checker.resolution,
+                              time_cap=max(1.0, time_cap - (time.perf_counter() - started)))  # fmt: skip
+        report = checker.check_trajectory(po.joints, m, S)
+        ve, ae = joint_limit_violations(t, po.joints, arm.velocity_limit, arm.acceleration_limit)
+        usable = ve <= 1e-6 and ae <= 1e-6 and arm.within_limits(po.joints) and po.tool_error <= 1e-3
+        usable = usable and po.orientation_error_deg <= 0.5
+        tried.append(f"{po.status} after {po.rounds} rounds")
+        cand = _PostureStage(bool(usable and report.collision_free), bool(usable), po.joints, report, {
+            "arm_posture_window": (float(t[window[0]]), float(t[window[1]])),
+            "arm_min_clearance_posture": report.min_clearance,
+            "arm_posture_tool_error": po.tool_error,
+            "arm_posture_start": attempt,
+        })  # fmt: skip
+        if best is None or (cand.usable, cand.report.min_clearance) > (best.usable, best.report.min_clearance):
+            best = cand
+        if cand.success or time.perf_counter() - started > time_cap:
+            break
+    assert best is not None  # attempt 0 always runs
+    best.diagnostics["arm_posture_status"] = "; ".join(tried)
+    best.diagnostics["time_arm_posture"] = time.perf_counter() - started
+    return best
 
 
 def _pull_to_original(

@@ -14,8 +14,9 @@ subject to, at every free sample ``k`` (linearised at the current iterate ``Q``)
 - the whole-arm clearance ``c_{kgo}(Q_k) + ∇c_{kgo}·δ_k + s_{kgo} ≥ m_k + target``, ``s ≥ 0`` for every shape ``g`` and
   obstacle ``o`` nearer than ``target + band`` (``c`` the signed distance minus the directional chance margin
   ``√(nᵀS_k n)`` of :class:`planning.arm_planning.ArmCollisionChecker`, gradients by forward differences);
-- joint positions inside the limits, finite-difference velocities, accelerations and jerks inside
-  ``rate_scale`` of the joint limits (head-room for the spline the controller follows);
+- joint positions inside the limits, finite-difference velocities, accelerations and jerks inside ``rate_scale`` of
+  the joint limits; once clear, a few polishing rounds bound the accelerations and jerks of the cubic spline
+  through the knots (the controller's reference) to ``spline_scale`` of them instead;
 - a trust region ``|δ| ≤ r``.
 
 ``D₂`` is the second-difference operator (smooth joint motion), ``Q⁰`` the initial posture, ``ρ`` the exact (L1)
@@ -34,6 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 import scipy.sparse as sp
+
+from planning.joint_limits import check_joint_limits
 
 __all__ = ["PostureResult", "optimise_posture"]
 
@@ -109,6 +112,9 @@ def optimise_posture(
     position_margin: float = 2e-3,
     stall_rounds: int = 3,
     stall_gain: float = 1e-3,
+    spline_rates: bool = True,
+    spline_scale: float = 0.75,
+    polish_rounds: int = 3,
 ) -> PostureResult:
     """Move the arm's posture clear of the obstacles with the tool kept on its path (see the module docstring).
 
@@ -140,6 +146,13 @@ def optimise_posture(
         Work bound: QP rounds, and a wall-clock safety cap (s) checked between rounds.
     stall_rounds, stall_gain : int, float
         Stop when the smallest knot clearance has not grown by ``stall_gain`` (m) in ``stall_rounds`` rounds.
+    spline_rates, polish_rounds : bool, int
+        Once clear, while the cubic spline through the knots (the controller's reference) uses more than 82 % of
+        an acceleration or jerk limit, up to ``polish_rounds`` more rounds bound its accelerations and jerks to
+        ``spline_scale`` of the limits instead of the finite differences (its knot accelerations ``M`` are
+        extra QP variables tied to the knots by the spline's tridiagonal equations; finite differences let a
+        zig-zag through: the spline's acceleration is up to 3x theirs).  A polish that loses the clearance is
+        dropped.
     smoothing, regularisation, slack_weight : float
         Weights of ``‖D₂q‖²``, ``‖q − Q⁰‖²`` and of the L1 clearance slack.
     position_margin : float
@@ -200,7 +213,8 @@ def optimise_posture(
     clear = False
     c_knots = checker.clearance(Q, margin, spread)
     history: list[float] = []
-    for rounds in range(1, max_rounds + 1):
+    use_spline, polished, Q_clear = False, 0, None
+    for rounds in range(1, max_rounds + polish_rounds + 1):
         Qw = Q[free]
         # clearance and its forward-difference gradient, per shape and obstacle
         batch = np.concatenate([Qw[None], Qw[None] + h * np.eye(nq)[:, None, :]], axis=0).reshape(-1, nq)
@@ -211,17 +225,26 @@ def optimise_posture(
         grad = (dist[1:] - c0[None]) / h  # (nq, n, G, O)
         c_knots = checker.clearance(Q, margin, spread)
         near_ext = slice(e_lo, e_hi + 1)
-        if rounds > 1 and c_knots[free].min() >= 0.0 and checker.check_trajectory(
-            Q[near_ext], margin[near_ext], spread[near_ext]
-        ).collision_free:
-            clear = True
-            status = "clear"
+        clear_now = (rounds > 1 and c_knots[free].min() >= 0.0
+                     and checker.check_trajectory(Q[near_ext], margin[near_ext], spread[near_ext]).collision_free)
+        if clear_now:
+            use = check_joint_limits(t, Q, arm)
+            if spline_rates and polished < polish_rounds and max(use.acceleration, use.jerk) > 0.82:
+                # clear: polish the spline's accelerations and jerks with the clearance rows kept
+                use_spline, polished, Q_clear = True, polished + 1, Q.copy()
+            else:
+                clear = True
+                status = "clear" if not polished else f"clear, spline polished in {polished} rounds"
+                break
+        elif use_spline:  # the polish lost the clearance: the last clear knots
+            Q, clear, status = Q_clear, True, "clear (spline polish abandoned)"
             break
         if time.perf_counter() - started > time_cap:
             status = f"time cap {time_cap:g} s reached"
             break
         history.append(float(c_knots[free].min()))
-        if len(history) > stall_rounds and history[-1] < history[-1 - stall_rounds] + stall_gain:
+        stalled = len(history) > stall_rounds and history[-1] < history[-1 - stall_rounds] + stall_gain
+        if stalled and not use_spline:
             status = f"stalled (clearance gained < {1000 * stall_gain:g} mm in {stall_rounds} rounds)"
             break
         near = np.argwhere(c0 < band)  # (m, 3): sample, shape, obstacle
@@ -253,7 +276,7 @@ def optimise_posture(
         q_ext = Q[ext].reshape(-1)
         q_free = Qw.reshape(-1)
         blocks, lows, ups = [], [], []
-        for o in (1, 2, 3):
+        for o in (1,) if use_spline else (1, 2, 3):
             base = D[o] @ q_ext + Df[o] @ d0f
             lim = np.tile(rate_scale * rates[o], D[o].shape[0] // nq)
             blocks.append(Df[o] @ Bblk)
@@ -264,16 +287,39 @@ def optimise_posture(
         lows.append(np.minimum(np.maximum(np.tile(lower, n) - q_free, -trust) - d0f, 0.0))
         ups.append(np.maximum(np.minimum(np.tile(upper, n) - q_free, trust) - d0f, 0.0))
         A_z = sp.vstack(blocks, format="csr")
-        A = sp.vstack([sp.hstack([A_z, sp.csr_matrix((A_z.shape[0], m_rows))]), A_clear,
-                       sp.hstack([sp.csr_matrix((m_rows, nz)), sp.identity(m_rows)])], format="csc")  # fmt: skip
+        nM = E * nq if use_spline else 0
+        A = sp.vstack([sp.hstack([A_z, sp.csr_matrix((A_z.shape[0], m_rows + nM))]),
+                       sp.hstack([A_clear, sp.csr_matrix((m_rows, nM))]),
+                       sp.hstack([sp.csr_matrix((m_rows, nz)), sp.identity(m_rows), sp.csr_matrix((m_rows, nM))])],
+                      format="csc")  # fmt: skip
         l = np.concatenate(lows + [l_clear, np.zeros(m_rows)])
         u = np.concatenate(ups + [np.full(m_rows, np.inf), np.full(m_rows, np.inf)])
+        if use_spline:
+            # the knot accelerations M of the cubic spline through the knots (what the controller follows):
+            # h²(M_{i−1} + 4M_i + M_{i+1})/6 = q_{i−1} − 2q_i + q_{i+1} at the inner knots of the extended range
+            # (the spline is global; its coupling to knots outside decays by 0.27 per knot, and the caller's
+            # exact check and repair see the rest); |M| and the jerks |ΔM|/h bounded on the free knots
+            Tm = sp.kron(sp.diags([np.full(E - 2, 1.0), np.full(E - 2, 4.0), np.full(E - 2, 1.0)], [0, 1, 2],
+                                  shape=(E - 2, E)), I_nq, format="csr")  # fmt: skip
+            eq_base = D[2] @ q_ext + Df[2] @ d0f
+            rows_eq = sp.hstack([-(Df[2] @ Bblk), sp.csr_matrix((Tm.shape[0], m_rows)), Tm], format="csr")
+            sel = sp.identity(nM, format="csr")[free_cols]
+            # the variables are M·h²/6 (radians, like the knots: a well-scaled QP)
+            amax_rows = np.tile(spline_scale * arm.acceleration_limit * dt**2 / 6.0, n)
+            rows_acc = sp.hstack([sp.csr_matrix((n * nq, nz + m_rows)), sel], format="csr")
+            seg = sp.kron(_difference(n, 1), I_nq, format="csr") @ sel
+            jmax_rows = np.tile(spline_scale * arm.jerk_limit * dt**3 / 6.0, n - 1)
+            rows_jerk = sp.hstack([sp.csr_matrix((seg.shape[0], nz + m_rows)), seg], format="csr")
+            A = sp.vstack([A, rows_eq, rows_acc, rows_jerk], format="csc")
+            l = np.concatenate([l, eq_base, -amax_rows, -jmax_rows])
+            u = np.concatenate([u, eq_base, amax_rows, jmax_rows])
         # ½δᵀH₂δ + fᵀδ with δ = δ⁰ + Bz
         f = smoothing * (Df[2].T @ (D[2] @ q_ext)) + regularisation * (q_free - Q0[free].reshape(-1))
         Hz = Bblk.T @ H2 @ Bblk
         fz = Bblk.T @ (f + H2 @ d0f)
-        Hfull = sp.block_diag([Hz, slack_weight * sp.identity(m_rows)], format="csc")  # strictly convex
-        q_lin = np.concatenate([fz, np.full(m_rows, slack_weight)])
+        Hfull = sp.block_diag([Hz, slack_weight * sp.identity(m_rows), 1e-6 * sp.identity(nM)],
+                              format="csc")  # strictly convex  # fmt: skip
+        q_lin = np.concatenate([fz, np.full(m_rows, slack_weight), np.zeros(nM)])
         prob = osqp.OSQP()
         prob.setup(Hfull, q_lin, A, l, u, verbose=False, polishing=False, eps_abs=1e-3, eps_rel=1e-3,
                    max_iter=2000)  # fmt: skip
@@ -295,6 +341,8 @@ def optimise_posture(
             Qn[k] = _project(arm, Qn[k], P[k], None if R is None else R[k], arm.lower, arm.upper)
         Q = Qn
         status = "iteration limit"
+    if use_spline and not clear and Q_clear is not None:
+        Q, clear, status = Q_clear, True, "clear (spline polish unfinished)"
     c_knots = checker.clearance(Q, margin, spread)
     if not clear:
         clear = checker.check_trajectory(Q[e_lo : e_hi + 1], margin[e_lo : e_hi + 1],

@@ -85,3 +85,21 @@ def test_a_window_too_short_is_returned_unchanged(arm, sweep):
     res = optimise_posture(t, tool, joints, checker, np.full(T, 0.01), np.zeros((T, 3, 3)), arm, window=(5, 7))
     assert res.rounds == 0 and not res.clear and "not optimised" in res.status
     np.testing.assert_array_equal(res.joints, joints)
+
+
+def test_an_obstacle_on_the_hand_at_the_start_is_reported_as_a_start_in_collision(arm, sweep):
+    """With the pose held the hand is fixed to the tool: a sphere through the hand at t = 0 cannot be avoided by
+    any posture, and the planner says the request is infeasible where it starts (not a detour failure)."""
+    from planning.arm_planning import plan_arm_trajectory
+
+    t, tool, joints = sweep
+    R = np.array([arm.fk(q).rotation for q in joints])
+    checker = ArmCollisionChecker(())
+    a, b = checker.segments(joints[:1])
+    g = checker.capsules.names.index("panda_hand_0")
+    centre = 0.5 * (a[0, g] + b[0, g])
+    res = plan_arm_trajectory(t, tool, joints, [Sphere(center=tuple(centre), radius=0.02)], rotations=R,
+                              max_iterations=200, attempts=1)  # fmt: skip
+    assert not res.success
+    assert res.reasons[0].startswith("the start configuration is inside the margin of obstacle 0"), res.reasons
+    assert res.diagnostics.get("arm_start_in_collision") is True
