@@ -1,0 +1,38 @@
+"""The Panda sphere benchmark's failure classes (benchmarks.profile_planning): each reason the planner gives
+lands in its class, the start-in-collision reason before the collision it also names."""
+
+from __future__ import annotations
+
+from benchmarks.profile_planning import _print_panda, panda_failure_class
+
+
+def test_failure_classes_of_the_planners_reasons():
+    assert panda_failure_class(
+        "the start configuration is inside the margin of obstacle 0 (panda_hand_0, distance 0.010 m, short by "
+        "0.020 m) in every start posture tried (IK, null-space sweep, posture optimisation) at t = 0.00 s: the "
+        "request is infeasible where it starts; move the obstacle or the start"
+    ) == "start in collision"
+    assert panda_failure_class(
+        "obstacle 0 collides with the arm (panda_link4_0) at t = 4.15 s (distance 0.142 m, short of its tightened "
+        "margin by 0.002 m); no collision-free configuration before/after it to detour from"
+    ) == "arm collision"
+    assert panda_failure_class(
+        "joint 5 reaches 2.37x its acceleration limit at t = 4.60 s on the interpolation the controller follows "
+        "(allowed 0.85x); increase duration_scale"
+    ) == "joint limits"
+    assert panda_failure_class("after the joint-space change: jerk on axis 0 reaches 21.92 > limit 20") == "tool limits"
+    assert panda_failure_class(
+        "29 reachable samples could not be followed within 1.0 mm under the joint velocity/acceleration limits"
+    ) == "IK tracking"
+    assert panda_failure_class("something new") == "other"
+
+
+def test_the_table_prints_both_rates(capsys):
+    res = {"median_ms": 1000.0, "p95_ms": 2000.0, "success_rate": 0.9, "n_positions": 10, "start_in_collision": 1,
+           "success_rate_excluding_start": 1.0, "routes": {"ok": 9, "failed": 1},
+           "failure_classes": {"start in collision": 1}, "failures": ["sphere at 10% of the path [start ...]: x"]}
+    assert _print_panda(res) == 0
+    out = capsys.readouterr().out
+    assert "feasible 90% of 10 sphere positions" in out
+    assert "start in collision (infeasible by definition): 1; feasible among the others 100%" in out
+    assert "failures: start in collision: 1" in out
