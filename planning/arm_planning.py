@@ -1305,7 +1305,7 @@ def _optimise_posture_stage(
     for attempt in range(max(1, int(starts))):
         if attempt > 0:
             first = arm.ik(P[0], None if rotations is None else rotations[0], q0=rng.uniform(arm.lower, arm.upper),
-                           restarts=0, seed=seed)  # fmt: skip
+                           restarts=2, seed=seed + attempt)  # fmt: skip
             if not first.success:
                 tried.append("IK seed without a solution")
                 continue

@@ -14,9 +14,9 @@ subject to, at every free sample ``k`` (linearised at the current iterate ``Q``)
 - the whole-arm clearance ``c_{kgo}(Q_k) + ∇c_{kgo}·δ_k + s_{kgo} ≥ m_k + target``, ``s ≥ 0`` for every shape ``g`` and
   obstacle ``o`` nearer than ``target + band`` (``c`` the signed distance minus the directional chance margin
   ``√(nᵀS_k n)`` of :class:`planning.arm_planning.ArmCollisionChecker`, gradients by forward differences);
-- joint positions inside the limits, finite-difference velocities, accelerations and jerks inside ``rate_scale`` of
-  the joint limits; once clear, a few polishing rounds bound the accelerations and jerks of the cubic spline
-  through the knots (the controller's reference) to ``spline_scale`` of them instead;
+- joint positions inside the limits, finite-difference velocities inside ``velocity_scale``, accelerations and jerks
+  inside ``rate_scale`` of the joint limits; once clear, a few polishing rounds bound the accelerations and jerks
+  of the cubic spline through the knots (the controller's reference) to ``spline_scale`` of them instead;
 - a trust region ``|δ| ≤ r``.
 
 ``D₂`` is the second-difference operator (smooth joint motion), ``Q⁰`` the initial posture, ``ρ`` the exact (L1)
@@ -103,6 +103,7 @@ def optimise_posture(
     target: float = 0.015,
     band: float = 0.03,
     rate_scale: float = 0.8,
+    velocity_scale: float = 0.75,
     trust: float = 0.15,
     max_rounds: int = 20,
     time_cap: float = 60.0,
@@ -138,8 +139,10 @@ def optimise_posture(
         Tool orientations to keep too (the full pose: a 1-D self-motion).
     target, band : float
         Clearance (m) beyond the margins to reach; shapes within ``target + band`` are constrained.
-    rate_scale : float
-        Fraction of the joint velocity, acceleration and jerk limits the finite differences may use.
+    rate_scale, velocity_scale : float
+        Fractions of the joint acceleration and jerk limits, and of the velocity limits, the finite differences
+        may use (the spline through the knots overshoots its knots' velocities a little: 0.75 keeps it within
+        85 % of the velocity limits).
     trust : float
         Trust-region radius (rad) of one round.
     max_rounds, time_cap : int, float
@@ -278,7 +281,7 @@ def optimise_posture(
         blocks, lows, ups = [], [], []
         for o in (1,) if use_spline else (1, 2, 3):
             base = D[o] @ q_ext + Df[o] @ d0f
-            lim = np.tile(rate_scale * rates[o], D[o].shape[0] // nq)
+            lim = np.tile((velocity_scale if o == 1 else rate_scale) * rates[o], D[o].shape[0] // nq)
             blocks.append(Df[o] @ Bblk)
             lows.append(np.minimum(-lim - base, 0.0))
             ups.append(np.maximum(lim - base, 0.0))

@@ -772,7 +772,7 @@ class ArmKinematics:
             rng = np.random.default_rng([int(seed), 7013])
             best = (int(np.sum(err > tolerance)), float(err.max()))
             for _ in range(int(seeds)):
-                start = self.ik(P[0], None if R is None else R[0], q0=rng.uniform(self.lower, self.upper), restarts=0,
+                start = self.ik(P[0], None if R is None else R[0], q0=rng.uniform(self.lower, self.upper), restarts=2,
                                 seed=seed)  # fmt: skip
                 if not start.success:
                     continue
