@@ -1,0 +1,242 @@
+"""Coverage report: leave-one-out coverage of the skills' 2σ regions, per axis, joint and angular, on three sets.
+
+``python -m benchmarks.coverage_report --out docs/coverage.json`` runs :func:`planning.coverage.loo_coverage`
+(positions: ProMP and GMR; orientations: the ProMP and GMR tangent-space models) on
+
+- ``hammer`` — the bundled hammering demonstrations (M = 6, orientation as poses), N = 4 (the tests' setting);
+- ``letters`` — all 15 handwritten "S" of :func:`core.datasets.load_letters` (2-D), N = 5 (the tests' setting);
+- ``simulator`` — :mod:`benchmarks.domains.phased` family ``orientation-twist`` (positions and orientations,
+  M = 8–16), the true N given: the dev seeds (``DEV_SEEDS``: the calibration was chosen on these) and test
+  seeds drawn when the report runs (their entropy is written, ``--entropy`` repeats a draw).
+
+Every region is computed from each fold's training demonstrations only, under the calibrations of
+:data:`planning.coverage.CALIBRATIONS`; ``"cross-validated"`` is what :func:`core.skill.learn.learn_skill` gives
+a skill (:data:`core.skill.envelopes.DEFAULT_CALIBRATION`).  The folds of one (set, target, model) run in one
+process; ``--jobs`` spreads those runs over processes.  The JSON carries the CPU model, Python, the date and the
+wall time of every run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import textwrap
+import time
+from concurrent.futures import ProcessPoolExecutor
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FAMILY = "orientation-twist"
+HAMMER_N, LETTERS_N = 4, 5
+
+
+def _suite(name: str) -> tuple[list[Any], int]:
+    """Demonstrations and N of one set name: "hammer", "letters" or "simulator:<seed>"."""
+    if name == "hammer":
+        from core.datasets import load_hammer
+
+        return load_hammer(orientation="pose"), HAMMER_N
+    if name == "letters":
+        from core.datasets import load_letters
+
+        return load_letters("S"), LETTERS_N
+    from benchmarks.domains.phased import phased_suite
+
+    suite = phased_suite(FAMILY, int(name.split(":", 1)[1]))
+    return list(suite.demos), int(suite.n_phases)
+
+
+def _run(task: tuple[str, str, str]) -> dict[str, Any]:
+    """One (set, target, model): segmentation (seeded, weights not learned) and the leave-one-out coverage."""
+    from core.segmentation import segment
+    from planning.coverage import loo_coverage
+
+    name, target, primitive = task
+    demos, n_phases = _suite(name)
+    start = time.perf_counter()
+    cpu = time.process_time()
+    seg = segment(demos, n_phases, learn_weights=False, random_state=0)
+    rep = loo_coverage(demos, primitive=primitive, target=target, segmentation=seg, random_state=0)
+    out = rep.to_dict()
+    out.update(set=name, wall_s=time.perf_counter() - start, cpu_s=time.process_time() - cpu)
+    return out
+
+
+def tasks_for(names: list[str]) -> list[tuple[str, str, str]]:
+    tasks = []
+    for name in names:
+        targets = ("position",) if name == "letters" else ("position", "orientation")
+        for target in targets:
+            for primitive in ("promp", "gmr"):
+                tasks.append((name, target, primitive))
+    return tasks
+
+
+def run(names: list[str], jobs: int = 1, log: Any = print) -> list[dict[str, Any]]:
+    tasks = tasks_for(names)
+    if jobs <= 1:
+        results = []
+        for t in tasks:
+            results.append(_run(t))
+            log(_line(results[-1]))
+        return results
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        results = []
+        for r in pool.map(_run, tasks):
+            results.append(r)
+            log(_line(r))
+    return results
+
+
+def _line(r: dict[str, Any]) -> str:
+    pa, jt = r["per_axis"], r["joint"]
+    cells = "  ".join(f"{c} {100 * pa[c]:5.1f}/{100 * jt[c]:5.1f}" for c in pa)
+    return f"{r['set']:18s} {r['target']:11s} {r['primitive']:5s} M={r['n_demos']:2d} N={r['n_phases']}  {cells}  " \
+           f"({r['wall_s']:.0f} s)"
+
+
+def summary(results: list[dict[str, Any]], dev: list[str], test: list[str]) -> dict[str, Any]:
+    """Per (set group, target, model) the pooled per-axis and joint coverage of every calibration.
+
+    The simulator's dev and test seeds are pooled per group by sample (the folds' sample counts), so a suite with
+    more demonstrations weighs more, as in one larger leave-one-out.
+    """
+    groups = {"hammer": ["hammer"], "letters": ["letters"], "simulator-dev": dev, "simulator-test": test}
+    out: dict[str, Any] = {}
+    for group, names in groups.items():
+        for r in results:
+            if r["set"] not in names:
+                continue
+            key = f"{group}/{r['target']}/{r['primitive']}"
+            acc = out.setdefault(key, {"sets": [], "per_axis": {}, "joint": {}, "_w": {}})
+            acc["sets"].append(r["set"])
+            samples = np.array([f["samples"] for f in r["folds"]], dtype=float)
+            for c in r["per_axis"]:
+                ax = np.array([f[c]["per_axis"] for f in r["folds"]])
+                jt = np.array([f[c]["joint"] for f in r["folds"]])
+                w = acc["_w"].get(c, 0.0)
+                acc["per_axis"][c] = (acc["per_axis"].get(c, 0.0) * w + float(ax @ samples)) / (w + samples.sum())
+                acc["joint"][c] = (acc["joint"].get(c, 0.0) * w + float(jt @ samples)) / (w + samples.sum())
+                acc["_w"][c] = w + float(samples.sum())
+    for acc in out.values():
+        del acc["_w"]
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    from benchmarks.domains.phased import DEV_SEEDS, draw_test_seeds
+    from benchmarks.evaluation import cpu_model
+    from core.skill.envelopes import DEFAULT_CALIBRATION
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=None, help="write the report as JSON")
+    parser.add_argument("--jobs", type=int, default=1, help="processes for the (set, target, model) runs")
+    parser.add_argument("--entropy", type=int, default=None, help="repeat an earlier run's test seeds")
+    parser.add_argument("--test-seeds", type=int, default=2, help="simulator test seeds to draw")
+    parser.add_argument("--readme", type=Path, default=None,
+                        help="rewrite the coverage block of this README (with --from: without re-running)")
+    parser.add_argument("--from", dest="from_json", type=Path, default=None, help="an earlier report's JSON")
+    parser.add_argument("--sets", default="hammer,letters,dev,test",
+                        help="comma-separated subset of hammer, letters, dev, test")
+    args = parser.parse_args(argv)
+    if args.from_json is not None:
+        report = json.loads(args.from_json.read_text())
+        print(table(report))
+        if args.readme is not None:
+            write_readme(args.readme, report)
+        return 0
+    chosen = set(args.sets.split(","))
+    test_seeds, entropy = draw_test_seeds(args.test_seeds, entropy=args.entropy)
+    dev = [f"simulator:{s}" for s in DEV_SEEDS] if "dev" in chosen else []
+    test = [f"simulator:{s}" for s in test_seeds] if "test" in chosen else []
+    names = dev + [n for n in ("hammer", "letters") if n in chosen] + test  # dev first: chosen on them
+    started = datetime.now(UTC)
+    t0 = time.perf_counter()
+    results = run(names, args.jobs, log=lambda s: print(s, flush=True))
+    report = {
+        "cpu": cpu_model(), "python": platform.python_version(), "date": started.strftime("%Y-%m-%d %H:%M UTC"),
+        "wall_s": time.perf_counter() - t0, "jobs": int(args.jobs), "skill_calibration": DEFAULT_CALIBRATION,
+        "family": FAMILY, "dev_seeds": list(DEV_SEEDS) if dev else [], "test_seeds": test_seeds if test else [],
+        "test_entropy": entropy, "confidence": results[0]["confidence"] if results else None,
+        "summary": summary(results, dev, test), "runs": results,
+    }
+    print(table(report))
+    if args.out is not None:
+        args.out.write_text(json.dumps(report, indent=1) + "\n")
+    if args.readme is not None:
+        write_readme(args.readme, report)
+    return 0
+
+
+BEGIN, END = "<!-- coverage:begin -->", "<!-- coverage:end -->"
+
+
+def _cell(report: dict[str, Any], key: str) -> str:
+    acc = report["summary"].get(key)
+    if acc is None:
+        return "–"
+    c = report["skill_calibration"]
+    return f"{100 * acc['per_axis'][c]:.1f} / {100 * acc['joint'][c]:.1f}"
+
+
+def readme_block(report: dict[str, Any]) -> str:
+    """The README's coverage block (between ``BEGIN`` and ``END``), generated from a report."""
+    groups = (("hammer", "hammer (M = 6, N = 4)"), ("letters", "letters “S” (M = 15, N = 5)"),
+              ("simulator-test", f"{report['family']}, test seeds {', '.join(map(str, report['test_seeds']))}"),
+              ("simulator-dev", f"{report['family']}, dev seeds {', '.join(map(str, report['dev_seeds']))}"))
+    c = report["skill_calibration"]
+    outside = []
+    for key, _ in groups:
+        for t in ("position", "orientation"):
+            for p in ("promp", "gmr"):
+                acc = report["summary"].get(f"{key}/{t}/{p}")
+                for region in ("per_axis", "joint"):
+                    if acc is not None and not 0.94 <= acc[region][c] <= 0.96:
+                        name = {"gmr": "GMR", "promp": "ProMP"}[p]
+                        outside.append(f"{key} {name} {t} {region.replace('_', ' ')} {100 * acc[region][c]:.1f}")
+    text = (
+        f"Leave-one-demonstration-out coverage of the skills' 2σ regions (nominal {100 * report['confidence']:.2f} %),"
+        f" each fold's model calibrated on its own training demonstrations ({c}, what `learn_skill` does); per axis"
+        " / joint (the ellipsoid of the full covariance), in %.  Generated by `python -m benchmarks.coverage_report"
+        f" --out docs/coverage.json --readme README.md` on {report['date']} ({report['cpu']}); the calibration was "
+        "chosen on the dev seeds.  Outside 94–96 %: " + ("; ".join(outside) if outside else "none") + "."
+    )
+    lines = [BEGIN, *textwrap.wrap(text, 115, break_on_hyphens=False), "",
+             "| data | ProMP position | GMR position | ProMP orientation | GMR orientation |", "|---|---|---|---|---|"]
+    for key, label in groups:
+        cells = [_cell(report, f"{key}/{t}/{p}") for t in ("position", "orientation") for p in ("promp", "gmr")]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    lines.append(END)
+    return "\n".join(lines)
+
+
+def write_readme(path: Path, report: dict[str, Any]) -> None:
+    text = path.read_text()
+    if BEGIN not in text or END not in text:
+        raise SystemExit(f"{path} has no {BEGIN} … {END} block")
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    path.write_text(head + readme_block(report) + tail)
+
+
+def table(report: dict[str, Any]) -> str:
+    """Markdown table of the summary: the skill's calibration first, the others after it."""
+    skill = report["skill_calibration"]
+    lines = [f"Leave-one-out coverage of the 2σ regions (nominal {100 * report['confidence']:.2f} %), per axis / "
+             f"joint; CPU {report['cpu']}, {report['date']}",
+             "", "| set / target / model | skill (" + skill + ") | student-t | previous | plug-in |",
+             "|---|---|---|---|---|"]
+    for key, acc in report["summary"].items():
+        cells = [f"{100 * acc['per_axis'][c]:.1f} / {100 * acc['joint'][c]:.1f}"
+                 for c in (skill, "student-t", "previous", "plug-in") if c in acc["per_axis"]]
+        lines.append(f"| {key} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
