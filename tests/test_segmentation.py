@@ -95,12 +95,12 @@ def test_segment_recovers_the_phases_of_a_known_hsmm() -> None:
     their velocity is a train of spikes, not kinematics), the pipeline recovers N = 4 and the boundaries.
 
     These samples are independent given the phase, which the default effective-sample BIC does not assume (it
-    counts one observation per 2 s, right for smooth demonstrations): with it N* = 3 here; the paper's J(N) finds
-    4, so this test selects with J."""
+    counts one observation per second, right for smooth demonstrations); with a correlation time of 2 s it chose
+    N* = 3 here, with 1 s it finds 4, as the paper's J(N) does."""
     demos, truth = _known_hsmm_demos()
     tol = boundary_tolerance(DT)
     options = dict(observation=("positions", "saliency"), selection_criterion="j")
-    assert segment(demos, n_phases="auto", random_state=SEED, observation=options["observation"]).n_phases == 3
+    assert segment(demos, n_phases="auto", random_state=SEED, observation=options["observation"]).n_phases == 4
     for n_phases in (4, "auto"):
         seg = segment(demos, n_phases=n_phases, random_state=SEED, **options)  # type: ignore[arg-type]
         assert isinstance(seg, Segmentation)
