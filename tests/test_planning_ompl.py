@@ -36,7 +36,7 @@ def _problem(**overrides) -> DetourProblem:
         margins=np.array([0.15]),
         lower=np.array([-0.5, -1.5, -0.5]),
         upper=np.array([2.5, 1.5, 2.5]),
-        planning_time=0.3,
+        planning_time=30.0,  # a safety cap only: the work budget ends every search here
         planner="BITstar",
         check_resolution=0.01,
         seed=SEED,
@@ -60,7 +60,8 @@ def test_detour_avoids_inflated_obstacle_and_connects_ends() -> None:
 
 
 def test_box_obstacle_and_rrtstar() -> None:
-    pb = _problem(obstacles=(Box([1.0, 0.0, 1.0], [0.2, 0.5, 0.5]).to_dict(),), planner="RRTstar")
+    pb = _problem(obstacles=(Box([1.0, 0.0, 1.0], [0.2, 0.5, 0.5]).to_dict(),), planner="RRTstar",
+                  max_iterations=500)  # RRT* refines until its budget: a work budget, not the clock
     res = solve_detour(pb)
     assert res.success, res.status
     assert np.all(Box([1.0, 0.0, 1.0], [0.2, 0.5, 0.5]).signed_distance(res.path) > 0.15)
@@ -125,7 +126,9 @@ def test_worker_process_gives_a_valid_detour() -> None:
 def test_simplifying_the_found_detour_never_costs_more_and_is_reproducible() -> None:
     """The cost-aware simplifier (seeded with the solve) only keeps a path that passes the dense re-check and is
     no costlier than the planner's own; the same problem and seed give the same path."""
-    pb = _problem(obstacles=(Box([1.0, 0.0, 1.0], [0.2, 1.0, 0.6]).to_dict(),), stall_iterations=300)
+    # the work budget (stall rule) ends the search, not the wall clock: a 0.3 s cap was hit under load
+    pb = _problem(obstacles=(Box([1.0, 0.0, 1.0], [0.2, 1.0, 0.6]).to_dict(),), stall_iterations=300,
+                  planning_time=30.0)
     raw = solve_detour(dataclasses.replace(pb, simplify=False))
     short = solve_detour(pb)
     assert raw.success and short.success
