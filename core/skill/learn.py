@@ -13,6 +13,7 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from core.alignment import duration_statistics
 from core.demos import Demonstration, PreparedDemonstration
@@ -119,6 +120,31 @@ def learn_skill(
     -------
     Skill
     """
+    # the fits and the envelope calibration's refits are many small dense problems: on a 2-core machine BLAS
+    # threads spinning against each other (and against other processes) cost several times the work itself
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _learn_skill(demos, n_phases=n_phases, primitive=primitive, learn_weights=learn_weights,
+                            random_state=random_state, executor=executor, progress=progress,
+                            primitive_options=primitive_options, segmentation=segmentation,
+                            orientation_options=orientation_options, envelope_calibration=envelope_calibration,
+                            **options)
+
+
+def _learn_skill(
+    demos: Sequence[Demonstration] | Sequence[PreparedDemonstration],
+    *,
+    n_phases: int | str,
+    primitive: str,
+    learn_weights: bool,
+    random_state: int,
+    executor: Any,
+    progress: Callable[..., Any] | None,
+    primitive_options: Mapping[str, Any] | None,
+    segmentation: Any,
+    orientation_options: Mapping[str, Any] | None,
+    envelope_calibration: str | None,
+    **options: Any,
+) -> Skill:
     from core.segmentation import segment
 
     if primitive not in PRIMITIVES:
