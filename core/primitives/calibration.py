@@ -47,7 +47,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import special, stats
+from scipy import special
 
 from core.errors import ConfigurationError
 
@@ -69,6 +69,11 @@ def _check_confidence(confidence: float) -> float:
     return c
 
 
+def _chi2_ppf(q: float, d: int) -> float:
+    """The χ²_d quantile through the ufunc (``scipy.stats`` argument checking costs more than the evaluation)."""
+    return float(special.chdtri(d, 1.0 - q))
+
+
 def _z(confidence: float) -> float:
     return float(special.ndtri(0.5 + 0.5 * confidence))
 
@@ -80,7 +85,7 @@ def student_t_band(n: int, confidence: float = Q2) -> float:
     if n < 2:
         raise ConfigurationError(f"a prediction interval needs at least 2 demonstrations, got {n}")
     c = _check_confidence(confidence)
-    return float(stats.t.ppf(0.5 + 0.5 * c, n - 1)) * math.sqrt(1.0 + 1.0 / n)
+    return float(special.stdtrit(n - 1, 0.5 + 0.5 * c)) * math.sqrt(1.0 + 1.0 / n)
 
 
 def hotelling_r2(n: int, d: int, confidence: float = Q2) -> float:
@@ -95,7 +100,7 @@ def hotelling_r2(n: int, d: int, confidence: float = Q2) -> float:
         raise ConfigurationError(f"Hotelling's prediction ellipsoid needs more demonstrations than dimensions "
                                  f"(n = {n}, d = {d})")
     c = _check_confidence(confidence)
-    return d * (n - 1) * (n + 1) / (n * (n - d)) * float(stats.f.ppf(c, d, n - d))
+    return d * (n - 1) * (n + 1) / (n * (n - d)) * float(special.fdtri(d, n - d, c))
 
 
 def normalised_errors(error: np.ndarray, covariance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -147,7 +152,7 @@ class RegionCalibration:
         c = _check_confidence(confidence)
         if abs(c - self.confidence) < 1e-12:
             return self.joint_r2
-        return self.joint_r2 * float(stats.chi2.ppf(c, self.n_dims) / stats.chi2.ppf(self.confidence, self.n_dims))
+        return self.joint_r2 * float(_chi2_ppf(c, self.n_dims) / _chi2_ppf(self.confidence, self.n_dims))
 
     def to_dict(self) -> dict[str, Any]:
         return {"method": self.method, "n_demos": int(self.n_demos), "n_dims": int(self.n_dims),
@@ -166,9 +171,9 @@ def student_t_calibration(n: int, d: int, confidence: float = Q2) -> RegionCalib
     c = _check_confidence(confidence)
     n, d = int(n), int(d)
     if n < 2:
-        return RegionCalibration("student-t", n, d, c, 1.0, float(stats.chi2.ppf(c, d)))
+        return RegionCalibration("student-t", n, d, c, 1.0, _chi2_ppf(c, d))
     kappa = (student_t_band(n, c) / _z(c)) ** 2
-    r2 = hotelling_r2(n, d, c) / kappa if n > d else float(stats.chi2.ppf(c, d))
+    r2 = hotelling_r2(n, d, c) / kappa if n > d else _chi2_ppf(c, d)
     return RegionCalibration("student-t", n, d, c, float(kappa), float(r2))
 
 

@@ -35,7 +35,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from scipy import linalg, stats
+from scipy import linalg, special
 
 from core.errors import ConfigurationError, NotFittedError
 
@@ -48,7 +48,7 @@ __all__ = [
     "ProMP",
 ]
 
-_Q2 = float(stats.norm.cdf(2.0))
+_Q2 = float(special.ndtr(2.0))
 
 
 def predictive_inflation(n_demos: int) -> float:
@@ -61,7 +61,7 @@ def predictive_inflation(n_demos: int) -> float:
     m = int(n_demos)
     if m < 2:
         return 1.0
-    ratio = float(stats.t.ppf(_Q2, df=m - 1)) / 2.0
+    ratio = float(special.stdtrit(m - 1, _Q2)) / 2.0
     return (1.0 + 1.0 / m) * ratio * ratio
 
 
