@@ -915,6 +915,14 @@ def continuous_joint_limits(res: ArmPlanResult, t, arm, checker, m, S, rotations
         broken = fix.before.reasons(JOINT_LIMIT_SCALE, velocity_scale=JOINT_VELOCITY_SCALE)
         reasons.extend(f"{r}; increase duration_scale" for r in broken)
     report = checker.check_trajectory(Q, m, S, t=t)
+    if not report.collision_free and res.success and fix.changed:
+        # the repair may move the tool 0.5 mm, and the arm with it, into the margin: once more at 0.2 mm
+        tight = repair_joint_limits(t, res.joints, res.position, arm, rotations=rotations, tool_tolerance=2e-4)
+        report_tight = checker.check_trajectory(tight.joints, m, S, t=t) if tight.success else report
+        diag["arm_joint_limit_repair"] += f"; collided, again at 0.2 mm: {tight.status}"
+        if tight.success and report_tight.collision_free:
+            fix, Q, report = tight, tight.joints, report_tight
+            diag["arm_joint_limit_use"] = max(fix.after.velocity, fix.after.acceleration, fix.after.jerk)
     diag["arm_min_clearance"] = report.min_clearance
     if not report.collision_free and res.success:
         k = int(np.argmin(report.clearance))
