@@ -6,6 +6,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
+from _arm import WRIST_OBSTACLE, joint_one_sweep
 
 from planning import PlanRequest
 from planning.arm_planning import (
@@ -30,19 +31,9 @@ def arm():
 
 @pytest.fixture(scope="module")
 def sweep(arm):
-    """Joint 1 swings the home configuration through 2.4 rad in 6 s; the tool path and its IK joints."""
-    t = np.arange(0.0, 6.0 + 1e-9, 0.05)
-    s = 0.5 - 0.5 * np.cos(np.pi * t / t[-1])
-    qa, qb = arm.home.copy(), arm.home.copy()
-    qa[0] -= 1.2
-    qb[0] += 1.2
-    tool = arm.tool_positions(qa + s[:, None] * (qb - qa))
-    joints = arm.cartesian_to_joint(t, tool).q
-    return t, tool, joints
+    return joint_one_sweep(arm)
 
 
-# an obstacle on top of link 7 half way through the sweep: it touches the arm, never the tool path
-WRIST_OBSTACLE = Sphere(center=(0.297, 0.022, 0.776), radius=0.03)
 
 
 def test_batched_fk_matches_pinocchio(arm):

@@ -5,14 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _arm import WRIST_OBSTACLE, joint_one_sweep
 
 from planning.arm_planning import ArmCollisionChecker, joint_limit_violations
 from planning.arm_posture import _difference, optimise_posture
 from planning.reference import Sphere
 from robots.kinematics import ArmKinematics
-
-# on top of link 7 half way through the sweep (tests/test_arm_planning.py): it touches the arm, never the tool path
-WRIST_OBSTACLE = Sphere(center=(0.297, 0.022, 0.776), radius=0.03)
 
 
 @pytest.fixture(scope="module")
@@ -22,14 +20,7 @@ def arm():
 
 @pytest.fixture(scope="module")
 def sweep(arm):
-    """Joint 1 swings the home configuration through 2.4 rad in 6 s; the tool path and its IK joints."""
-    t = np.arange(0.0, 6.0 + 1e-9, 0.05)
-    s = 0.5 - 0.5 * np.cos(np.pi * t / t[-1])
-    qa, qb = arm.home.copy(), arm.home.copy()
-    qa[0] -= 1.2
-    qb[0] += 1.2
-    tool = arm.tool_positions(qa + s[:, None] * (qb - qa))
-    return t, tool, arm.cartesian_to_joint(t, tool).q
+    return joint_one_sweep(arm)
 
 
 def test_difference_operators_by_hand():
