@@ -68,7 +68,8 @@ def _stage_segmentation(out: Path) -> dict[str, Any]:
     demos = load_hammer()
     seg = segment(demos, n_phases="auto", random_state=0)
     _say(f"[2] segmentation: joint HSMM over {len(demos)} demos, N* = {seg.n_phases} "
-         f"(J(N) over N = {', '.join(str(int(n)) for n in seg.selection.n_values)})")
+         f"(effective-sample BIC over N = {', '.join(str(int(n)) for n in seg.selection.n_values)}, "
+         f"transitional phases refused)")
     dt = seg.inputs.dt
     for p, b in zip(seg.inputs.demos, seg.boundaries):
         _say(f"    {p.name}: boundaries at samples {b.tolist()}  (= {np.round(b * dt, 1).tolist()} s)")

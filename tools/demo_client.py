@@ -296,9 +296,10 @@ def _exercise(
             )
         }
         _plot_simulation(out_dir / f"{name}_simulation.png", report)
+        rmse_mm = 1e3 * float(report.get("tracking_rmse", float("nan")))
         notes.append(
             f"  [{name}] simulation on {robot}: success={report.get('success')}, "
-            f"collisions={report.get('collisions')}, tracking RMSE={report.get('tracking_rmse')}"
+            f"collisions={report.get('collisions')}, tracking RMSE {rmse_mm:.1f} mm"
         )
     saved = save_view(client, skill, out_dir / f"{name}_view.html")
     entry["view_url"] = skill.get("view_url")
