@@ -27,6 +27,12 @@ from core.skill.skill import PREPROCESS_KEYS, Skill
 __all__ = ["learn_skill", "fit_primitive", "fit_orientation"]
 
 
+# A fit is many small dense problems (and the envelope calibration refits it K times): on a 2-core machine BLAS
+# threads spinning against each other and against other processes cost several times the work itself.
+_ONE_BLAS_THREAD = threadpool_limits.wrap(limits=1, user_api="blas")
+
+
+@_ONE_BLAS_THREAD
 def fit_primitive(
     kind: str,
     positions: Sequence[np.ndarray],
@@ -120,31 +126,6 @@ def learn_skill(
     -------
     Skill
     """
-    # the fits and the envelope calibration's refits are many small dense problems: on a 2-core machine BLAS
-    # threads spinning against each other (and against other processes) cost several times the work itself
-    with threadpool_limits(limits=1, user_api="blas"):
-        return _learn_skill(demos, n_phases=n_phases, primitive=primitive, learn_weights=learn_weights,
-                            random_state=random_state, executor=executor, progress=progress,
-                            primitive_options=primitive_options, segmentation=segmentation,
-                            orientation_options=orientation_options, envelope_calibration=envelope_calibration,
-                            **options)
-
-
-def _learn_skill(
-    demos: Sequence[Demonstration] | Sequence[PreparedDemonstration],
-    *,
-    n_phases: int | str,
-    primitive: str,
-    learn_weights: bool,
-    random_state: int,
-    executor: Any,
-    progress: Callable[..., Any] | None,
-    primitive_options: Mapping[str, Any] | None,
-    segmentation: Any,
-    orientation_options: Mapping[str, Any] | None,
-    envelope_calibration: str | None,
-    **options: Any,
-) -> Skill:
     from core.segmentation import segment
 
     if primitive not in PRIMITIVES:
@@ -205,6 +186,7 @@ def orientation_kind(primitive: str) -> str:
     return "promp" if primitive == "promp" else "gmr"
 
 
+@_ONE_BLAS_THREAD
 def fit_orientation(
     primitive: str,
     orientations: Sequence[np.ndarray],
