@@ -7,7 +7,7 @@ For every family of :mod:`benchmarks.domains.phased` and every dev seed it runs 
 :func:`core.segment` once (diagonal covariances, candidates 2..8) and keeps, per candidate N, the log-likelihood,
 the parameter count, the model steps, the decimation and the smallest :func:`core.selection.state_separation`.
 The correlation time only enters the choice, not the fits, so one sweep serves the whole grid: each cell
-(c, s) re-chooses N* with :func:`core.selection.effective_bic` and :func:`core.selection.admitted_candidates`,
+(c, s) re-chooses N* with :func:`core.selection.effective_bic` and :func:`core.selection.choose_admitted`,
 exactly as :func:`core.selection.select_n_phases` does, and counts the suites where N* is the true N.  Seeds 0..7
 are dev seeds (``DEV_SEEDS`` and the next five; test seeds are drawn from 10 000 up).  The
 pipeline's ``SELECTION_CORRELATION_S`` and ``SELECTION_MIN_SEPARATION`` are the best cell
@@ -29,7 +29,7 @@ import numpy as np
 
 from benchmarks.domains.phased import FAMILIES, phased_suite
 from benchmarks.evaluation import cpu_model
-from core.selection import admitted_candidates, effective_bic, state_separation
+from core.selection import choose_admitted, effective_bic, state_separation
 
 __all__ = ["CORRELATION_TIMES", "SEPARATIONS", "sweep_rows", "choose", "grid", "run", "main"]
 
@@ -71,8 +71,8 @@ def choose(row: dict[str, Any], correlation_time: float, min_separation: float |
                       correlation_time / (row["dt"] * c["decimation"]))
         for c in cands
     ])
-    admitted = admitted_candidates(np.array([c["separation"] for c in cands]), min_separation)
-    return int(cands[int(np.argmin(np.where(admitted, bic_eff, np.inf)))]["n"])
+    chosen, _ = choose_admitted(bic_eff, np.array([c["separation"] for c in cands]), min_separation)
+    return int(cands[chosen]["n"])
 
 
 def grid(rows: Sequence[dict[str, Any]], correlation_times: Sequence[float] = CORRELATION_TIMES,

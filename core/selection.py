@@ -65,7 +65,7 @@ __all__ = [
     "fit_candidate",
     "common_decimation",
     "state_separation",
-    "admitted_candidates",
+    "choose_admitted",
     "select_n_phases",
 ]
 
@@ -101,16 +101,19 @@ def state_separation(means: np.ndarray) -> np.ndarray:
     return out
 
 
-def admitted_candidates(separation: np.ndarray, min_separation: float | None) -> np.ndarray:
-    """(C,) bool: candidates whose smallest state separation is ≥ ``min_separation`` (all when None); when none
-    passes, the first (smallest N) alone."""
+def choose_admitted(
+    bic_eff: np.ndarray, separation: np.ndarray, min_separation: float | None
+) -> tuple[int, np.ndarray]:
+    """The index of the smallest BIC_eff among the admitted candidates, and the (C,) admitted mask.
+
+    Admitted: the smallest state separation is ≥ ``min_separation`` (all when None); when none passes, the first
+    candidate (smallest N) alone.
+    """
     sep = np.asarray(separation, dtype=float)
-    if min_separation is None:
-        return np.ones(sep.shape, dtype=bool)
-    admitted = sep >= min_separation
+    admitted = np.ones(sep.shape, dtype=bool) if min_separation is None else sep >= min_separation
     if not admitted.any():
         admitted[0] = True
-    return admitted
+    return int(np.argmin(np.where(admitted, np.asarray(bic_eff, dtype=float), np.inf))), admitted
 
 
 def normalise_curve(values: Sequence[float] | np.ndarray, eps: float = EPSILON) -> np.ndarray:
@@ -337,9 +340,9 @@ def select_n_phases(
         float(np.min(state_separation(r.model.means_), initial=np.inf)) for r in results
     ])
     ordered = options.get("topology", "left-to-right") == "left-to-right"  # neighbours exist in a fixed order
-    admitted = admitted_candidates(separation, min_separation if ordered else None)
+    chosen, admitted = choose_admitted(bic_eff, separation, min_separation if ordered else None)
     best_j = int(n_arr[int(np.argmin(j))])  # argmin returns the first (smallest N) on ties
-    best_bic_eff = int(n_arr[int(np.argmin(np.where(admitted, bic_eff, np.inf)))])
+    best_bic_eff = int(n_arr[chosen])
     best = best_bic_eff if criterion == "effective-bic" else best_j
     logger.info("model selection: BIC_eff(N) = %s, separation(N) = %s, J(N) = %s -> N* = %d",
                 np.round(bic_eff, 1).tolist(), np.round(separation, 2).tolist(), np.round(j, 3).tolist(), best)
