@@ -17,6 +17,7 @@ from core.selection import (
     effective_bic,
     fit_candidate,
     joint_criterion,
+    merge_weakest_state,
     normalise_curve,
     select_n_phases,
     state_separation,
@@ -87,7 +88,7 @@ def test_executor_runs_the_sweep_and_the_worker_pickles() -> None:
     obs, _ = _three_phase_data(3)
     ex = CountingExecutor()
     res = select_n_phases(obs, (2, 3), hsmm_options={"n_init": 1, "max_iter": 5}, executor=ex)
-    assert ex.calls == 1 and ex.items == 2
+    assert ex.calls == 2 and ex.items == 3  # the sweep, then the merged restart of N = 2 from N = 3
     serial = select_n_phases(obs, (2, 3), hsmm_options={"n_init": 1, "max_iter": 5})
     np.testing.assert_allclose(res.bic, serial.bic)
     np.testing.assert_allclose(res.ae, serial.ae)
@@ -202,3 +203,36 @@ def test_min_separation_refuses_ramp_states() -> None:
     assert res.to_dict()["admitted"] == res.admitted.tolist()
     with pytest.raises(ConfigurationError, match="min_separation"):
         select_n_phases(obs, (2, 3), hsmm_options=options, min_separation=-1.0)
+
+
+def test_merge_weakest_state_by_hand() -> None:
+    # state 1 lies 0.01 off the segment from state 0 to state 2 and nearer state 0: boundary 0 goes
+    means = np.array([[0.0, 0.0], [0.4, 0.01], [1.0, 0.0], [3.0, 3.0]])
+    merged = merge_weakest_state(means, [np.array([10, 20, 30]), np.array([12, 25, 33])])
+    assert [b.tolist() for b in merged] == [[20, 30], [25, 33]]
+    # nearer the right neighbour: the boundary between them goes
+    means = np.array([[0.0, 0.0], [0.8, 0.01], [1.0, 0.0], [3.0, 3.0]])
+    assert merge_weakest_state(means, [np.array([10, 20, 30])])[0].tolist() == [10, 30]
+    # the weakest of two interior states is merged (state 2 repeats state 3, so it joins state 3)
+    means = np.array([[0.0, 0.0], [2.0, 5.0], [4.0, 0.0], [4.0, 0.0]])
+    assert merge_weakest_state(means, [np.array([10, 20, 30])])[0].tolist() == [10, 20]
+    with pytest.raises(ConfigurationError, match="at least 3"):
+        merge_weakest_state(np.zeros((2, 2)), [np.array([5])])
+
+
+def test_merged_restarts_never_lower_a_candidates_likelihood() -> None:
+    obs = _ramp_data(seed=11)
+    options = {"n_init": 1, "random_state": 0, "covariance": "diag"}
+    values = (2, 3, 4, 5)
+    once = select_n_phases(obs, values, hsmm_options=options, correlation_time=1.0, refit_merged=False)
+    both = select_n_phases(obs, values, hsmm_options=options, correlation_time=1.0)
+    assert np.all(both.log_likelihood >= once.log_likelihood)
+    assert np.any(both.log_likelihood > once.log_likelihood)  # seed 11: the merged restart of N = 4 is likelier
+    assert both.log_likelihood[-1] == once.log_likelihood[-1]  # the largest N has no (N + 1)-state fit to merge
+    # every kept restart is the fit from the merged (N + 1)-state boundaries, reproduced by hand
+    for i, n in enumerate(values[:-1]):
+        start = merge_weakest_state(once.candidate(n + 1).model.means_, once.candidate(n + 1).boundaries)
+        task_options = dict(options, decimation=once.candidate(n).model.decimation_)
+        refit = fit_candidate(CandidateTask(n, obs, start, task_options, 1.0))
+        expected = max(refit.log_likelihood, once.log_likelihood[i])
+        assert both.log_likelihood[i] == pytest.approx(expected, rel=1e-12)
