@@ -1,0 +1,132 @@
+"""Stage 4 of the arm planner: joint-space detours around what the posture stages could not clear, and the fallback
+to the swept posture when no detour is found.
+
+Each colliding window ``[a, b]`` of the detour start (padded, widened until both ends are valid for the planner,
+:mod:`planning.arm.windows`) is re-planned with an OMPL optimising planner in joint space from ``q_a`` to ``q_b``
+(:mod:`planning.arm.ompl_detour`) and spliced in (:mod:`planning.arm.retime`).  A detour that cannot be re-timed
+within the joint limits (or smoothed clear of the margin) is planned again with the next seed; the last attempt is
+bidirectional (``RRTConnect``, no objective).  A window that cannot be solved is a reason naming the obstacle, the
+arm shape and the time; its joints are left unchanged, never replaced by a guess.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from planning.arm.problem import ArmProblem, ArmState
+from planning.arm.retime import fit_window, pull_to_original, retime
+from planning.arm.windows import WindowEnds, colliding_windows, collision_at
+
+__all__ = ["detour_windows", "fall_back_to_sweep"]
+
+
+def detour_windows(problem: ArmProblem, state: ArmState) -> ArmState:
+    """Find the colliding windows of ``state.joints`` and detour around each in joint space."""
+    opt, checker, arm = problem.options, problem.checker, problem.arm
+    Q, report = state.joints, state.report
+    assert report is not None
+    bad = report.clearance < 0.0
+    # a window end must be clear by the window's margin plus the planner's buffer (its own validity test)
+    ends = WindowEnds(
+        checker, Q, problem.spread, bad, float(opt.check.clearance) + opt.check.buffer + checker.resolution
+    )
+    state.windows = colliding_windows(bad, ends.ok, opt.detour.pad)
+    state.planned = Q.copy()
+    bounds = (arm.lower.copy(), arm.upper.copy())  # IK configurations may sit exactly on a limit
+    state.detour_started = time.perf_counter()
+    for a, b in state.windows:
+        where = collision_at(problem.t, report, checker.capsules.names, a, b)
+        if not (ends.ok(a, [a, b]) and ends.ok(b, [a, b])):
+            state.reasons.append(f"{where}; no collision-free configuration before/after it to detour from")
+            state.statuses.append("blocked ends")
+            continue
+        if b - a < 4:
+            state.reasons.append(f"{where}; the colliding window is too short to re-plan")
+            state.statuses.append("window too short")
+            continue
+        spliced, path, failure = _detour(problem, state, a, b, ends.spread_of([a, b]), bounds, where)
+        if spliced is None:
+            state.reasons.append(failure)
+            continue
+        state.planned = spliced
+        state.paths.append(path)
+    return state
+
+
+def _detour(problem: ArmProblem, state: ArmState, a: int, b: int, spread: np.ndarray, bounds, where: str):
+    """Up to ``attempts`` searches for window ``[a, b]`` (seeds ``seed + 7919·attempt + 104729·searches so far``);
+    returns ``(spliced joints or None, the OMPL path, why it failed)``."""
+    from planning.arm.ompl_detour import solve_joint_detour
+
+    opt, check, checker = problem.options.detour, problem.options.check, problem.checker
+    Q, t, m, S = state.joints, problem.t, problem.margin, problem.spread
+    spliced, path, failure = None, None, ""
+    for attempt in range(max(1, int(opt.attempts))):
+        algo_name = "RRTConnect" if attempt == opt.attempts - 1 and opt.attempts > 1 else opt.planner
+        path, status, outcome = solve_joint_detour(
+            checker, Q[a], Q[b], float(check.clearance) + check.buffer, spread, bounds[0], bounds[1],
+            problem.mean[a : b + 1], problem.covariance[a : b + 1], budget=opt.budget(), planner=algo_name,
+            deviation_weight=opt.deviation_weight, regularisation=opt.regularisation,
+            seed=int(problem.options.seed) + 7919 * attempt + 104729 * len(state.statuses),
+            motion_resolution=max(checker.resolution, 2.0 * check.buffer),
+        )  # fmt: skip
+        state.statuses.append(status)
+        state.iterations += outcome.iterations
+        state.time_capped = state.time_capped or outcome.time_capped
+        if path is None:
+            failure = (
+                f"{where}; OMPL found no collision-free joint-space detour in {outcome.iterations} iterations "
+                f"({outcome.stopped_by}, {status}); move the obstacle"
+            )
+            continue
+        target = retime(path, Q[a : b + 1])
+        pulled = pull_to_original(target, Q[a : b + 1], checker, float(check.clearance) + check.buffer, S[a : b + 1])
+        spliced, why = fit_window(t, state.planned, a, b, pulled, checker, m, S, problem.arm, problem.tool)
+        if spliced is None:  # the pulled path did not survive smoothing: the planner's own path
+            spliced, why = fit_window(t, state.planned, a, b, target, checker, m, S, problem.arm, problem.tool)
+        failure = f"{where}; the joint-space detour {why}"
+        if spliced is not None:
+            break
+    return spliced, path, failure
+
+
+def fall_back_to_sweep(problem: ArmProblem, state: ArmState) -> ArmState:
+    """No joint-space detour, but the posture sweep is collision-free within the joint limits with the tool moved
+    off its path where the bounds did not let it follow: the tool follows ``fk(joints)`` (scored again by the
+    caller).  Otherwise, when every start posture tried has the first sample in the margin, that is the reason."""
+    sweep, diag = state.sweep, state.diagnostics
+    if state.reasons and sweep.report.collision_free and sweep.within_limits and sweep.smooth:
+        state.planned, state.paths, state.windows, state.reasons = sweep.joints.copy(), [], [], []
+        state.used_posture = True
+        state.statuses.append(
+            f"null-space posture instead (tool off its path by up to {1000 * sweep.tool_error:.1f} mm)"
+        )
+    if state.reasons:
+        start = _start_blocked(state, problem)
+        if start:
+            state.reasons.insert(0, start)
+            diag["arm_start_in_collision"] = True
+    diag["time_arm_ompl"] = time.perf_counter() - state.detour_started
+    diag["arm_ompl_status"] = "; ".join(state.statuses)
+    diag["arm_ompl_iterations"] = state.iterations
+    diag["arm_ompl_time_capped"] = state.time_capped
+    t = problem.t
+    diag["arm_windows"] = str([(float(t[a]), float(t[b])) for a, b in state.windows])
+    return state
+
+
+def _start_blocked(state: ArmState, problem: ArmProblem) -> str:
+    """A reason when the first sample is inside an obstacle's margin for every start posture tried (the IK's, the
+    null-space sweep's, which places sample 0 freely, and the posture optimisation's), else ``""``."""
+    reports = (state.report_ik, state.sweep.report, state.posture.report)
+    if not all(r.clearance[0] < 0.0 for r in reports):
+        return ""
+    best = max(reports, key=lambda r: r.clearance[0])
+    return (
+        f"the start configuration is inside the margin of obstacle {int(best.obstacle[0])} "
+        f"({problem.checker.capsules.names[int(best.shape[0])]}, distance {best.distance[0]:.3f} m, short by "
+        f"{-best.clearance[0]:.3f} m) in every start posture tried (IK, null-space sweep, posture optimisation) at "
+        f"t = {problem.t[0]:.2f} s: the request is infeasible where it starts; move the obstacle or the start"
+    )
