@@ -10,7 +10,8 @@ ompl_budget  reproducible OMPL solves: re-seeded per solve, iteration budgets, a
 ompl_planner detours around obstacles with OMPL (Mahalanobis objective), in worker processes
 limits       velocity/acceleration/jerk limits with Community Ruckig (chained state-to-state segments)
 scoring      the one scoring function (plan()'s checks, the service's /risk)
-arm_planning whole-arm collision checks, null-space posture, joint-space detours (Panda)
+arm          the Panda's whole-arm planner as stages: collision checks, null-space posture, joint-space
+             detours, knot repair (``arm_planning`` re-exports it)
 stages       the pipeline of plan(): ``PlanState`` through reject → grid → detours → optimise → limits → score → arm
 executable   ``plan(skill, request) -> ExecutableTrajectory``, ``PlanOptions``
 
