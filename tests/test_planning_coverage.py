@@ -15,10 +15,13 @@ from core.primitives.calibration import (
     MAX_FOLDS,
     Q2,
     RegionCalibration,
+    _f_loglik,
     calibrate,
     cross_validated_calibration,
+    fit_scaled_f,
     fold_assignment,
     hotelling_r2,
+    joint_quantile,
     normalised_errors,
     student_t_band,
     student_t_calibration,
@@ -71,7 +74,14 @@ def test_closed_forms_by_hand():
     assert cal.variance_factor == pytest.approx(predictive_inflation(6), rel=1e-12)  # κ is the old c(M)
     assert cal.variance_factor * cal.joint_r2 == pytest.approx(hotelling_r2(6, 3), rel=1e-12)
     assert cal.joint_r2_at(Q2) == cal.joint_r2
-    assert cal.joint_r2_at(0.5) == pytest.approx(cal.joint_r2 * stats.chi2.ppf(0.5, 3) / stats.chi2.ppf(Q2, 3))
+    # at another confidence the joint region keeps Hotelling's F_{3,3} shape (ν = n − 1 = 5): κ·r²(c) is
+    # Hotelling's ellipsoid at c; a calibration stored without its dof falls back on the χ² shape
+    assert cal.joint_dof == 5.0
+    assert cal.variance_factor * cal.joint_r2_at(0.5) == pytest.approx(hotelling_r2(6, 3, 0.5), rel=1e-10)
+    assert cal.variance_factor * cal.joint_r2_at(0.99) == pytest.approx(hotelling_r2(6, 3, 0.99), rel=1e-10)
+    old = RegionCalibration.from_dict({k: v for k, v in cal.to_dict().items() if k != "joint_dof"})
+    assert old.joint_dof is None
+    assert old.joint_r2_at(0.5) == pytest.approx(cal.joint_r2 * stats.chi2.ppf(0.5, 3) / stats.chi2.ppf(Q2, 3))
     # the previous statement: Student-t κ, Gaussian χ² radius
     a, r2 = region_quantiles("previous", 6, 3)
     assert a == pytest.approx(2 * np.sqrt(predictive_inflation(6)))
@@ -107,11 +117,12 @@ def test_normalised_errors_match_a_direct_solve_and_reject_bad_covariances():
 def test_cross_validated_factors_recover_the_student_t_ones_on_gaussian_draws():
     """Demonstrations of T independent Gaussian samples, the 'model' their per-sample mean and covariance: the
     leave-one-out quantiles of a model on n − 1 are a_t(n − 1) (per axis) and Hotelling(n − 1) (joint), so the
-    carried per-axis factor is the Student-t κ(n) and new draws are covered at the nominal rate per axis."""
+    carried per-axis factor is the Student-t κ(n), the fitted joint law is Hotelling's of n − 1 draws (ν = n − 2)
+    and its carry Hotelling's ellipsoid of n, and new draws are covered at the nominal rate both ways."""
     rng = np.random.default_rng(SEED + 1)
     n, d, t, reps = 7, 2, 400, 30
     x = _draws(rng, reps, n, d, t)
-    kappas, inside_axis, inside_joint = [], [], []
+    kappas, thresholds, dofs, inside_axis, inside_joint = [], [], [], [], []
     for r in range(reps):
         demos = x[r, :n]
         errors = []
@@ -122,20 +133,71 @@ def test_cross_validated_factors_recover_the_student_t_ones_on_gaussian_draws():
         cal = cross_validated_calibration(errors, n)
         assert cal.method == "cross-validated" and cal.n_demos == n and cal.n_dims == d
         kappas.append(cal.variance_factor)
+        thresholds.append(cal.variance_factor * cal.joint_r2)
+        dofs.append(cal.joint_dof)
         mean, cov = _mean_cov(demos[None])
         za, m2 = normalised_errors(x[r, n] - mean[0], cov[0])
         inside_axis.append(np.mean(za <= 2 * np.sqrt(cal.variance_factor)))
         inside_joint.append(np.mean(m2 <= cal.variance_factor * cal.joint_r2))
     assert np.median(kappas) == pytest.approx(student_t_calibration(n, d).variance_factor, rel=0.05)
+    assert np.median(dofs) == pytest.approx(n - 1, rel=0.1)  # the fit's ν (n − 2) carried by one draw
+    assert np.median(thresholds) == pytest.approx(hotelling_r2(n, d), rel=0.1)
     # 30 × 400 samples, but each repeat's 400 share one estimated covariance: ±1.5 % is ~3 standard errors
     assert abs(float(np.mean(inside_axis)) - Q2) < 0.015
-    # jointly the carry by the per-axis ratio is conservative next to Hotelling's: at least nominal, a few % over
-    assert Q2 - 0.015 < float(np.mean(inside_joint)) < 0.995
+    assert abs(float(np.mean(inside_joint)) - Q2) < 0.015
+
+
+@pytest.mark.parametrize("d, k", [(1, 3.0), (3, 2.0), (3, 10.0)])
+def test_scaled_f_fit_recovers_scale_and_degrees_of_freedom(d, k):
+    """Maximum likelihood on 20 000 seeded draws of c·F_{d,k}: c and k within a few %; the analytic gradient
+    of the log-likelihood matches central differences."""
+    rng = np.random.default_rng(SEED + 5)
+    c = 2.5
+    x = c * stats.f.rvs(d, k, size=20_000, random_state=rng)
+    c_hat, k_hat = fit_scaled_f(x, d)
+    assert c_hat == pytest.approx(c, rel=0.05)
+    assert k_hat == pytest.approx(k, rel=0.1)
+    theta = np.array([0.4, np.log(k) + 0.3])
+    ll, grad = _f_loglik(theta, x, d)
+    assert ll == pytest.approx(float(np.mean(stats.f.logpdf(x / np.exp(0.4), d, np.exp(theta[1])) - 0.4)))
+    for i in range(2):
+        step = np.zeros(2)
+        step[i] = 1e-6
+        fd = (_f_loglik(theta + step, x, d)[0] - _f_loglik(theta - step, x, d)[0]) / 2e-6
+        assert grad[i] == pytest.approx(fd, rel=1e-5, abs=1e-8)
+    # a Gaussian shape: k runs to its upper end and c·F_{d,k} is χ²_d/d scaled
+    c_g, k_g = fit_scaled_f(c * stats.chi2.rvs(d, size=20_000, random_state=rng) / d, d)
+    assert k_g > 50 and c_g == pytest.approx(c, rel=0.05)
+    with pytest.raises(ConfigurationError):
+        fit_scaled_f(np.zeros(10), d)
+    with pytest.raises(ConfigurationError):
+        fit_scaled_f(np.array([1.0, -1.0, 2.0]), d)
+
+
+def test_joint_quantile_carries_hotellings_region_by_one_draw():
+    """For the sample covariance of n_j draws (ν = n_j − 1, k = n_j − d, c = (1 + 1/n_j)·dν/k) the carried
+    quantile is Hotelling's ellipsoid of n draws, exactly; with n = n_j the fitted law's own quantile."""
+    for n, d in [(5, 3), (8, 3), (12, 2), (6, 1)]:
+        for n_j in (n - 1, n - 2):
+            if n_j <= d:
+                continue
+            nu, k = n_j - 1, n_j - d
+            c = (1 + 1 / n_j) * d * nu / k
+            assert joint_quantile(c, k, d, n, n_j) == pytest.approx(hotelling_r2(n, d), rel=1e-10)
+            assert joint_quantile(c, k, d, n_j, n_j) == pytest.approx(hotelling_r2(n_j, d), rel=1e-10)
+            assert joint_quantile(c, k, d, n, n_j, 0.5) == pytest.approx(hotelling_r2(n, d, 0.5), rel=1e-10)
+    # a Gaussian shape (k → ∞) carries only the mean's (1 + 1/n)
+    assert joint_quantile(1.0, 1e12, 3, 10, 9) == pytest.approx(stats.chi2.ppf(Q2, 3) / 3 * (1.1 / (1 + 1 / 9)),
+                                                               rel=1e-6)
+    with pytest.raises(ConfigurationError):
+        joint_quantile(1.0, 3.0, 3, 5, 6)
 
 
 def test_region_calibration_round_trip_and_calibrate_dispatch():
     cal = RegionCalibration("cross-validated", 6, 3, Q2, 1.9, 28.0)
     assert RegionCalibration.from_dict(json.loads(json.dumps(cal.to_dict()))) == cal
+    cal_dof = RegionCalibration("cross-validated", 6, 3, Q2, 1.9, 28.0, 7.5)
+    assert RegionCalibration.from_dict(json.loads(json.dumps(cal_dof.to_dict()))) == cal_dof
     assert cal.joint_radius == pytest.approx(np.sqrt(28.0))
     # below 3 demonstrations the cross-validated method has no spread to learn from: the Student-t one
     assert calibrate("cross-validated", 2, 3).method == "student-t"

@@ -20,20 +20,35 @@ Two derivations, neither tuned to a data set:
 
 ``"cross-validated"`` — the factors are learned from the training demonstrations themselves: the n are split
     into ``K = min(n, MAX_FOLDS)`` interleaved folds (K = n: a leave-one-out), the primitive is refitted without
-    each fold and the fold's demonstrations are read against it.  A held-out error of a model fitted on ``n_j``
-    is carried to a model fitted on all n by the ratio ``a_t(n)/a_t(n_j)`` of the Student-t band
-    ``a_t(n) = t_{n−1}((1+q)/2)·√(1 + 1/n)`` (squared for the joint statistic: one variance factor for both
-    statements, the whole ``Σ̂`` is the same estimate); the ``q``-quantiles of the carried ``|e_i| / σ̂_i`` (all
-    samples and axes) and ``eᵀ Σ̂⁻¹ e`` (all samples) are the per-axis half-width ``z_q·√κ`` and the joint
-    ``κ·r²``.  This holds whatever ``Σ̂`` is — a regularised basis projection, a mixture's conditional
-    covariance, a heteroscedastic noise pooled over phases — because it measures the primitive's own errors;
-    it needs n ≥ 3.  ``MAX_FOLDS`` (12) caps the cost at twelve extra fits per model (a leave-one-out at M = 24
-    cost 8 s of CPU in ``learn_skill`` on UAV-Sim, against 0.3 s for the one fit); up to 12 demonstrations it is
-    a leave-one-out.  The carry is the per-axis one, and it matters little only while ``n − n_j`` is small next
-    to ``n``: with six folds (``n = 9``, ``n_j = 7–8``) the joint region covered 99.8 % on a dev suite where
-    the leave-one-out gave 97.2 % (Hotelling's ratio for the joint statistic shrinks far more, but with
-    ``n − d`` of 1–2 it is dominated by the F tail a regularised ``Σ̂`` does not have: 70 % on the hammer
-    data in an earlier session).
+    each fold and the fold's demonstrations are read against it.  The held-out errors come from models of
+    ``n_j < n`` demonstrations and must be carried to the model of all n:
+
+    - **per axis**: the q-quantile of ``|e_i| / σ̂_i`` (all samples and axes), each error carried by the ratio
+      ``a_t(n)/a_t(n_j)`` of the Student-t band ``a_t(n) = t_{n−1}((1+q)/2)·√(1 + 1/n)``, is ``z_q·√κ``;
+    - **joint**: the squared Mahalanobis distances ``m² = eᵀ Σ̂⁻¹ e`` of all held-out samples are fitted, by
+      maximum likelihood, with the distribution a Gaussian predictive with an estimated covariance gives them:
+      ``m² ~ c·F_{d,k}`` — Hotelling's T², a multivariate t in e — with its *own* scale c and degrees of
+      freedom ``k = ν − d + 1`` (:func:`fit_scaled_f`; for a sample covariance of ``n_j`` draws
+      ``ν = n_j − 1``, ``k = n_j − d``, ``c = (1 + 1/n_j)·dν/k``).  Every further demonstration adds one degree
+      of freedom to the covariance, so the model of n has ``ν' = ν + (n − n_j)`` and its q-quantile is
+      ``c·(1 + 1/n)/(1 + 1/n_j)·(ν'/ν)·(k/k')·F_{d,k'}(q)`` (:func:`joint_quantile`) = ``κ·r²``.
+
+    Why the joint statistic needs its own distribution and its own carry: the per-axis variances of a primitive
+    fitted on a few demonstrations are estimated well, but its thinnest directions — where the demonstrations
+    hardly differ and the covariance is close to its noise floor — are estimated from the same few deviations,
+    and underestimated; ``m²`` is dominated by them.  Its tail is far heavier than ``χ²_d`` and shrinks much
+    faster with n than a per-axis band: on the simulator dev seeds the fitted k of the position models was 2–7
+    at ``n_j`` = 8–13 (``χ²_d``: k = ∞), and the held-out distances of models fitted on one demonstration fewer
+    were up to 4× larger.  The former carry — the *per-axis* ratio squared, one factor for both statements, and
+    an empirical quantile — kept most of that excess: the joint region covered 96.7 % on the dev seeds and
+    98.3 % (ProMP) / 99.2 % (GMR) on the hammer data (n = 5, ``n_j`` = 4), while an exact Hotelling carry with
+    the raw counts over-shrinks a regularised ``Σ̂`` (k = n − d of 1–2).  The fitted k measures how much of
+    Hotelling's effect the primitive's own ``Σ̂`` has; on Gaussian draws with the sample covariance it recovers
+    Hotelling's region exactly (tests).  Neither statement is tuned to a data set; it needs n ≥ 3.
+
+    ``MAX_FOLDS`` (12) caps the cost at twelve extra fits per model (a leave-one-out at M = 24 cost 8 s of CPU
+    in ``learn_skill`` on UAV-Sim, against 0.3 s for the one fit); up to 12 demonstrations it is a
+    leave-one-out.
 
 The held-out demonstration of a leave-one-out evaluation is never used: inside each fold the calibration is
 computed from that fold's training demonstrations only (:func:`planning.coverage.loo_coverage`).
@@ -47,13 +62,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import special
+from scipy import optimize, special
 
 from core.errors import ConfigurationError
 
 __all__ = ["Q2", "METHODS", "MAX_FOLDS", "RegionCalibration", "student_t_band", "hotelling_r2", "normalised_errors",
            "student_t_calibration", "cross_validated_calibration", "fold_assignment", "calibrate",
-           "calibration_from_dict", "variance_factor"]
+           "calibration_from_dict", "variance_factor", "fit_scaled_f", "joint_quantile"]
 
 #: nominal confidence of the "2σ" region, P(|Z| ≤ 2)
 Q2 = float(special.ndtr(2.0) - special.ndtr(-2.0))
@@ -103,6 +118,75 @@ def hotelling_r2(n: int, d: int, confidence: float = Q2) -> float:
     return d * (n - 1) * (n + 1) / (n * (n - d)) * float(special.fdtri(d, n - d, c))
 
 
+#: bounds of the fitted F's denominator degrees of freedom k (k = 10⁵ is χ²_d to four digits)
+K_MIN, K_MAX = 0.05, 1e5
+
+
+def _f_loglik(theta: np.ndarray, x: np.ndarray, d: int) -> tuple[float, np.ndarray]:
+    """Mean log-likelihood of ``x ~ c·F_{d,k}`` at ``θ = (log c, log k)`` and its gradient in θ."""
+    c, k = math.exp(float(theta[0])), math.exp(float(theta[1]))
+    y = x / c
+    g = d * y / k
+    log1p = np.log1p(g)
+    w = g / (1.0 + g)
+    h = 0.5 * d
+    const = special.gammaln(h + 0.5 * k) - special.gammaln(h) - special.gammaln(0.5 * k) + h * math.log(d / k)
+    ll = const + (h - 1.0) * np.log(y) - (h + 0.5 * k) * log1p - math.log(c)
+    d_logc = float(np.mean(-h + (h + 0.5 * k) * w))
+    dconst = 0.5 * special.digamma(h + 0.5 * k) - 0.5 * special.digamma(0.5 * k) - h / k
+    d_k = dconst - 0.5 * log1p + (h + 0.5 * k) * w / k
+    return float(np.mean(ll)), np.array([d_logc, k * float(np.mean(d_k))])
+
+
+def fit_scaled_f(m2: np.ndarray, d: int) -> tuple[float, float]:
+    """Maximum-likelihood ``(c, k)`` of squared Mahalanobis distances ``m² ~ c·F_{d,k}`` (Hotelling's T² family).
+
+    ``c·F_{d,k}`` is the law of ``eᵀ Σ̂⁻¹ e`` when ``e`` is Gaussian and ``Σ̂`` a Wishart estimate of its
+    covariance (up to scale) with ``ν = k + d − 1`` degrees of freedom; ``k → ∞`` is ``c/d·χ²_d``.  The samples
+    are taken as independent (a composite likelihood: the samples of one demonstration are not, which widens the
+    estimate's spread, not its centre).  ``k`` is kept in ``[K_MIN, K_MAX]``.
+
+    Parameters
+    ----------
+    m2 : ndarray (N,)   non-negative distances (N ≥ 2, not all zero).
+    d : int             dimension of the vectors they come from.
+    """
+    x = np.asarray(m2, dtype=float).ravel()
+    d = int(d)
+    if d < 1:
+        raise ConfigurationError(f"dimension must be ≥ 1, got {d}")
+    if x.size < 2 or not np.all(np.isfinite(x)) or np.any(x < 0):
+        raise ConfigurationError(f"need at least 2 finite non-negative distances, got {x.size}")
+    med = float(np.median(x))
+    if not med > 0:
+        raise ConfigurationError("the held-out distances are (mostly) zero: no spread to fit")
+    x = np.maximum(x, 1e-12 * med)  # an exact zero has density 0 or ∞ (d ≠ 2), not information
+    k0 = 10.0
+    theta0 = np.array([math.log(med / float(special.fdtri(d, k0, 0.5))), math.log(k0)])
+    res = optimize.minimize(lambda t: tuple(-v for v in _f_loglik(t, x, d)), theta0, jac=True, method="L-BFGS-B",
+                            bounds=[(None, None), (math.log(K_MIN), math.log(K_MAX))])
+    c, k = math.exp(float(res.x[0])), math.exp(float(res.x[1]))
+    if not (math.isfinite(c) and c > 0):
+        raise ConfigurationError("the F fit of the held-out distances failed")
+    return c, k
+
+
+def joint_quantile(c: float, k: float, d: int, n: int, n_j: float, confidence: float = Q2) -> float:
+    """q-quantile of ``m²`` for a model of n demonstrations, from the fit ``m² ~ c·F_{d,k}`` of models of ``n_j``.
+
+    With ``ν = k + d − 1`` and ``c = (1 + 1/n_j)·s·dν/k`` (s: the scale of the primitive's ``Σ̂`` against the
+    true covariance), n demonstrations give ``ν' = ν + (n − n_j)``, ``k' = k + (n − n_j)`` and the quantile
+    ``s·(1 + 1/n)·dν'/k'·F_{d,k'}(q)``.  With ``n = n_j`` it is the fitted distribution's own quantile.
+    """
+    conf = _check_confidence(confidence)
+    if n_j > n or n_j < 1:
+        raise ConfigurationError(f"a held-out model has 1..n demonstrations, got n_j = {n_j} for n = {n}")
+    nu = k + d - 1
+    k2, nu2 = k + (n - n_j), nu + (n - n_j)
+    scale = c * (1.0 + 1.0 / n) / (1.0 + 1.0 / n_j) * (nu2 / nu) * (k / k2)
+    return float(scale * special.fdtri(d, k2, conf))
+
+
 def normalised_errors(error: np.ndarray, covariance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``|e_i| / σ_i`` (T, d) and squared Mahalanobis distances ``eᵀ Σ⁻¹ e`` (T,) of errors (T, d) under Σ (T, d, d)."""
     e = np.asarray(error, dtype=float)
@@ -132,6 +216,9 @@ class RegionCalibration:
     confidence : float           the nominal confidence both statements were calibrated at.
     variance_factor : float      κ.
     joint_r2 : float             r², so the joint region is ``(x − μ)ᵀ Σ⁻¹ (x − μ) ≤ r²``.
+    joint_dof : float or None    ν of the joint statistic's law ``∝ F_{d, ν−d+1}`` (Student-t: n − 1; the
+                                 cross-validated fit's carried ν'); None (stored before it existed, or no
+                                 Hotelling region): the Gaussian ``χ²_d`` shape.
     """
 
     method: str
@@ -140,6 +227,7 @@ class RegionCalibration:
     confidence: float
     variance_factor: float
     joint_r2: float
+    joint_dof: float | None = None
 
     @property
     def joint_radius(self) -> float:
@@ -147,23 +235,32 @@ class RegionCalibration:
         return math.sqrt(self.joint_r2)
 
     def joint_r2_at(self, confidence: float) -> float:
-        """r² at another confidence: the calibrated r² scaled by the ratio of the χ²_d quantiles (exact at the
-        calibrated confidence, the Gaussian shape elsewhere)."""
+        """r² at another confidence: the calibrated r² scaled by the ratio of the quantiles of the joint
+        statistic's law — ``F_{d, ν−d+1}`` with ``joint_dof`` ν, else ``χ²_d`` — exact at the calibrated
+        confidence (the Student-t calibration: Hotelling's at every confidence)."""
         c = _check_confidence(confidence)
         if abs(c - self.confidence) < 1e-12:
             return self.joint_r2
-        return self.joint_r2 * float(_chi2_ppf(c, self.n_dims) / _chi2_ppf(self.confidence, self.n_dims))
+        d = self.n_dims
+        if self.joint_dof is not None and math.isfinite(self.joint_dof):
+            k = self.joint_dof - d + 1
+            return self.joint_r2 * float(special.fdtri(d, k, c) / special.fdtri(d, k, self.confidence))
+        return self.joint_r2 * float(_chi2_ppf(c, d) / _chi2_ppf(self.confidence, d))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"method": self.method, "n_demos": int(self.n_demos), "n_dims": int(self.n_dims),
-                "confidence": float(self.confidence), "variance_factor": float(self.variance_factor),
-                "joint_r2": float(self.joint_r2)}
+        out: dict[str, Any] = {"method": self.method, "n_demos": int(self.n_demos), "n_dims": int(self.n_dims),
+                               "confidence": float(self.confidence), "variance_factor": float(self.variance_factor),
+                               "joint_r2": float(self.joint_r2)}
+        if self.joint_dof is not None:
+            out["joint_dof"] = float(self.joint_dof)
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RegionCalibration:
         return cls(method=str(data["method"]), n_demos=int(data["n_demos"]), n_dims=int(data["n_dims"]),
                    confidence=float(data["confidence"]), variance_factor=float(data["variance_factor"]),
-                   joint_r2=float(data["joint_r2"]))
+                   joint_r2=float(data["joint_r2"]),
+                   joint_dof=None if data.get("joint_dof") is None else float(data["joint_dof"]))
 
 
 def student_t_calibration(n: int, d: int, confidence: float = Q2) -> RegionCalibration:
@@ -173,8 +270,9 @@ def student_t_calibration(n: int, d: int, confidence: float = Q2) -> RegionCalib
     if n < 2:
         return RegionCalibration("student-t", n, d, c, 1.0, _chi2_ppf(c, d))
     kappa = (student_t_band(n, c) / _z(c)) ** 2
-    r2 = hotelling_r2(n, d, c) / kappa if n > d else _chi2_ppf(c, d)
-    return RegionCalibration("student-t", n, d, c, float(kappa), float(r2))
+    if n > d:
+        return RegionCalibration("student-t", n, d, c, float(kappa), hotelling_r2(n, d, c) / kappa, float(n - 1))
+    return RegionCalibration("student-t", n, d, c, float(kappa), _chi2_ppf(c, d))
 
 
 def cross_validated_calibration(
@@ -186,8 +284,10 @@ def cross_validated_calibration(
     ----------
     errors : sequence of (error (T_j, d), plug-in covariance (T_j, d, d), n_j)
         One triple per held-out training demonstration, read against a model fitted on n_j < n of the others
-        (n − 1 in a leave-one-out).  Each one's normalised errors are carried to a model of n demonstrations by
-        the Student-t ratio ``a_t(n)/a_t(n_j)`` (squared for the joint statistic) before the quantiles are taken.
+        (n − 1 in a leave-one-out).  Per axis each one's normalised errors are carried to a model of n
+        demonstrations by the Student-t ratio ``a_t(n)/a_t(n_j)`` before the quantile is taken; jointly the
+        distances of all of them are fitted with ``c·F_{d,k}`` (:func:`fit_scaled_f`) and carried by
+        :func:`joint_quantile` from the mean ``n_j`` (the folds differ by at most one demonstration).
     n : int
         Demonstrations of the model being calibrated (n ≥ 3).
     confidence : float
@@ -198,20 +298,23 @@ def cross_validated_calibration(
         raise ConfigurationError(f"the cross-validated calibration needs at least 3 demonstrations, got {n}")
     if not errors:
         raise ConfigurationError("the cross-validated calibration needs held-out errors")
-    axis, joint = [], []
+    axis, joint, sizes = [], [], []
     a_n = student_t_band(n, c)
     for e, cov, n_j in errors:
         if not 2 <= int(n_j) < n:
             raise ConfigurationError(f"a held-out error needs a model of 2..{n - 1} demonstrations, got {n_j}")
         za, m2 = normalised_errors(e, cov)
-        carry = a_n / student_t_band(int(n_j), c)
-        axis.append(za.ravel() * carry)
-        joint.append(m2 * carry**2)
+        axis.append(za.ravel() * (a_n / student_t_band(int(n_j), c)))
+        joint.append(m2)
+        sizes.append(np.full(m2.size, float(n_j)))
     d = int(np.asarray(errors[0][0]).shape[1])
     q_axis = float(np.quantile(np.concatenate(axis), c))
-    q_joint = float(np.quantile(np.concatenate(joint), c))
     kappa = (q_axis / _z(c)) ** 2
-    return RegionCalibration("cross-validated", n, d, c, float(kappa), float(q_joint / kappa))
+    scale, k = fit_scaled_f(np.concatenate(joint), d)
+    n_j = float(np.mean(np.concatenate(sizes)))
+    q_joint = joint_quantile(scale, k, d, n, n_j, c)
+    nu = k + d - 1 + (n - n_j)
+    return RegionCalibration("cross-validated", n, d, c, float(kappa), float(q_joint / kappa), float(nu))
 
 
 def fold_assignment(n: int, max_folds: int = MAX_FOLDS) -> list[list[int]]:
