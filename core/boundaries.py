@@ -11,44 +11,192 @@ boundary between a stationary phase (still or working in place) and a transport 
 - the **boundary** into the transport is the first sample at which λ ≥ ``settle`` (2 %) for good (after the
   last crossing before the transport's half-way sample), the boundary out of it the first sample at which
   λ > 1 − ``settle``;
-- the **onset** (the other instant) is where λ leaves the stationary neighbour's own fluctuation (3 standard
-  deviations of λ over the middle half of the neighbour, between 0.1 % and ``settle``): the earliest sample at
-  which the motion shows above the noise; symmetrically the arrival.
+- the **onset** (the other instant, where the motion leaves rest) is the change point τ of a two-regime
+  least-squares fit of λ from the middle of the stationary neighbour up to the first sample past ``ONSET_RISE``
+  (30 %) of the way (:func:`rest_departure`): rest is a constant level plus, when the neighbour works in place,
+  its dominant periodic component (:func:`dominant_frequency`, kept only where a sinusoid explains ≥
+  ``PERIODIC_R2`` of the neighbour's variance) that stops at τ; the motion is A (t − τ)₊^p, A ≥ 0, with the
+  exponent p free in ``EXPONENTS`` (1…8) — the leading-order growth of any motion that leaves rest, whatever its
+  velocity profile (p = 1 for a step in speed, 2 for a step in acceleration, 3 for a step in jerk, higher for
+  slower starts).  The arrival is the same fit on 1 − λ run backwards from the middle of the next neighbour.  The
+  onset is never later than the boundary, the arrival never earlier.
 
 Every other boundary (between two stationary phases, a channel-only change, two transports) keeps its Viterbi
-instant for both.  The rule reads positions only, so it holds for any velocity profile.
+instant for both.  The rule reads positions only.
 
 Why 2 % (``SETTLE``): a boundary must be a definite instant of the motion whatever the velocity profile.  The
 mathematical onset (0 %) of a smooth move is invisible (a minimum-jerk move has covered 0.1 % of its way 5 % of
 its duration after it started) and the instant of peak speed depends on the profile; "has covered 2 % of its way"
-is measurable from positions for every profile and sits 0–0.3 s after the onset.  ``benchmarks.domains.phased``
-records both instants as ground truth, and the reports score both.  A local L2 change-point search around each
-Viterbi boundary (±0.6 s) was tried before this rule and dropped: on the dev seeds it moved boundaries away from
-both instants (mean F1@2 % 0.997 with it, 0.999 without).
+is measurable from positions for every profile and sits 0–0.3 s after the onset.  The onset is an estimate by
+extrapolation, not a measurement; ``benchmarks.domains.phased`` records both instants as ground truth, the reports
+score both, and :mod:`benchmarks.onset_study` compares onset rules on the dev seeds (docs/onset_study.json; the
+constants above were chosen there, on dev seeds only).  A threshold rule (λ leaves 3 σ of the neighbour's own λ,
+at most 2 %) came before the fit and is kept in the study as ``threshold``.  A local L2 change-point search around
+each Viterbi boundary (±0.6 s) was tried before the covered-fraction rule and dropped.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
-__all__ = ["SETTLE", "transport_instants", "boundary_instants"]
+from core.errors import ConfigurationError
+
+__all__ = [
+    "SETTLE",
+    "ONSET_RISE",
+    "EXPONENTS",
+    "PERIODIC_R2",
+    "dominant_frequency",
+    "rest_departure",
+    "transport_instants",
+    "boundary_instants",
+]
 
 SETTLE = 0.02
+ONSET_RISE = 0.3
+EXPONENTS = np.arange(1.0, 8.0 + 1e-9, 0.25)
+PERIODIC_R2 = 0.6
 
 
-def _fluctuation(
-    P: np.ndarray, begin: int, end: int, origin: np.ndarray, chord: np.ndarray, dist: float, settle: float
-) -> float:
-    """3 standard deviations of λ over the middle half of a stationary phase [begin, end), in [1e-3, settle]."""
-    q = (end - begin) // 4
-    lam = (P[begin + q : end - q] - origin) @ chord / dist**2
-    if lam.size < 3:
-        return settle
-    return min(settle, max(3.0 * float(np.std(lam)), 1e-3))
+def dominant_frequency(X: np.ndarray, *, min_r2: float = PERIODIC_R2, min_cycles: float = 1.0) -> float | None:
+    """The angular frequency (rad per sample) of the sinusoid that best explains a stationary piece, or None.
+
+    Parameters
+    ----------
+    X : ndarray (n,) or (n, d)
+        Samples of one stationary phase (positions, or one coordinate).
+    min_r2 : float
+        Fraction of the variance about a linear trend that one sinusoid (its amplitude and phase free per column,
+        one frequency shared) must explain; below it the piece is not periodic and None is returned.
+    min_cycles : float
+        The lowest frequency considered, in cycles over the piece.
+
+    Returns
+    -------
+    float or None
+        ω in (0, π) rad per sample from a zero-padded periodogram, refined on a fine grid around its peak.
+    """
+    A = np.asarray(X, dtype=float)
+    if A.ndim == 1:
+        A = A[:, None]
+    if A.ndim != 2:
+        raise ConfigurationError(f"X must be (n,) or (n, d), got shape {A.shape}")
+    if not 0.0 < min_r2 <= 1.0:
+        raise ConfigurationError(f"min_r2 must be in (0, 1], got {min_r2}")
+    n = A.shape[0]
+    if n < 8 or not np.all(np.isfinite(A)):
+        return None
+    t = np.arange(n, dtype=float)
+    trend = np.stack([np.ones(n), t - t.mean()], axis=1)
+    coef, *_ = np.linalg.lstsq(trend, A, rcond=None)
+    R = A - trend @ coef
+    base = float((R**2).sum())
+    if base <= 0.0:
+        return None
+    n_fft = 8 * int(2 ** np.ceil(np.log2(n)))
+    power = (np.abs(np.fft.rfft(R, n=n_fft, axis=0)) ** 2).sum(axis=1)
+    omega = 2.0 * np.pi * np.arange(power.size) / n_fft
+    allowed = (omega >= 2.0 * np.pi * min_cycles / n) & (omega < np.pi * 0.95)
+    if not allowed.any():
+        return None
+    w0 = float(omega[np.flatnonzero(allowed)[np.argmax(power[allowed])]])
+    step = 2.0 * np.pi / n_fft
+    best_gain, best_w = 0.0, w0
+    for w in np.linspace(max(w0 - step, 1e-6), w0 + step, 9):
+        B = np.stack([np.ones(n), t - t.mean(), np.cos(w * t), np.sin(w * t)], axis=1)
+        c, *_ = np.linalg.lstsq(B, A, rcond=None)
+        gain = base - float(((A - B @ c) ** 2).sum())
+        if gain > best_gain:
+            best_gain, best_w = gain, float(w)
+    return best_w if best_gain >= min_r2 * base else None
 
 
+def rest_departure(
+    y: np.ndarray, latest: int | None = None, *, omega: float | None = None, exponents: np.ndarray = EXPONENTS
+) -> int:
+    """Where a signal leaves rest: the change point of a two-regime least-squares fit.
+
+    The model is y(t) = c + [a cos ωt + b sin ωt]·1(t < τ) + A (t − τ)₊^p with A ≥ 0: a constant level (plus a
+    periodic fluctuation at ω when given, which stops at τ) and then a rise that grows like a power of the time
+    since τ, p ∈ ``exponents``.  τ runs over the samples 2..``latest``; c, a, b, A are linear and solved exactly for
+    every (τ, p) (prefix sums and one product, no loop over τ).
+
+    Parameters
+    ----------
+    y : ndarray (T,)
+        The signal, at rest first and rising at the end (e.g. a transport's covered fraction λ up to 30 %).
+    latest : int, optional
+        The latest admissible τ (default T − 3).
+    omega : float, optional
+        Angular frequency (rad per sample) of the rest regime's periodic fluctuation (:func:`dominant_frequency`).
+    exponents : ndarray
+        Candidate growth exponents p > 0.
+
+    Returns
+    -------
+    int
+        τ̂, the first sample of the rising regime; ``latest`` when no rising fit beats rest alone.
+    """
+    y = np.asarray(y, dtype=float)
+    p = np.asarray(exponents, dtype=float).ravel()
+    if y.ndim != 1:
+        raise ConfigurationError(f"y must be one-dimensional, got shape {y.shape}")
+    if not np.all(np.isfinite(y)):
+        raise ConfigurationError("y must be finite (fill gaps before calling rest_departure)")
+    if p.size == 0 or np.any(p <= 0):
+        raise ConfigurationError("exponents must be positive")
+    T = y.size
+    hi = T - 3 if latest is None else min(int(latest), T - 3)
+    if hi < 2:
+        return max(0, min(T - 1, hi if latest is not None else T - 1))
+    taus = np.arange(2, hi + 1)
+    t = np.arange(T, dtype=float)
+    u = (t / T)[:, None] ** p[None, :]  # (T, P): the rise's shape at u = t − τ samples, scaled to ≤ 1
+    m = T - taus  # samples in the rising regime
+    sx = np.concatenate([np.zeros((1, p.size)), np.cumsum(u, axis=0)])[m]  # Σ x, (nτ, P)
+    sxx = np.concatenate([np.zeros((1, p.size)), np.cumsum(u * u, axis=0)])[m]  # Σ x²
+    hankel = np.lib.stride_tricks.sliding_window_view(np.concatenate([y, np.zeros(T)]), T)[taus]  # y[τ + u]
+    sxy = hankel @ u  # Σ x y
+    # rest regime: columns 1 and, when periodic, cos ωt, sin ωt on t < τ (disjoint from the rise's support, so
+    # only the constant couples to x): its normal matrix M(τ) and right-hand side r(τ), then the Schur complement
+    cols = [np.ones(T)] if omega is None else [np.ones(T), np.cos(omega * t), np.sin(omega * t)]
+    k = len(cols)
+    M = np.empty((taus.size, k, k))
+    r = np.empty((taus.size, k))
+    for i in range(k):
+        r[:, i] = y.sum() if i == 0 else np.concatenate([[0.0], np.cumsum(cols[i] * y)])[taus]
+        for j in range(i, k):
+            v = float(T) if i == j == 0 else np.concatenate([[0.0], np.cumsum(cols[i] * cols[j])])[taus]
+            M[:, i, j] = M[:, j, i] = v
+    M += 1e-9 * np.maximum(np.einsum("nii->ni", M), 1e-12)[:, :, None] * np.eye(k)
+    Minv = np.linalg.inv(M)
+    h = np.einsum("nij,nj->ni", Minv, r)  # the rest regime's coefficients without the rise
+    rest = float(y @ y) - np.einsum("ni,ni->n", h, r)  # rss of rest alone, (nτ,)
+    num = sxy - sx * h[:, :1]  # x's correlation with the residual of rest
+    den = sxx - sx * sx * Minv[:, :1, 0]
+    gain = np.where((num > 0) & (den > 0), num * num / np.where(den > 0, den, 1.0), -np.inf)
+    rss = rest[:, None] - gain
+    if not np.isfinite(rss).any():
+        return int(hi)
+    return int(taus[int(np.argmin(rss)) // rss.shape[1]])
+
+
+def _middle(P: np.ndarray, begin: int, end: int) -> np.ndarray:
+    """The piece [begin, end) without its first and last eighths (where a phase meets its neighbours)."""
+    q = (end - begin) // 8
+    return P[begin + q : end - q]
+
+
+@threadpool_limits.wrap(limits=1, user_api="blas")  # small products: one BLAS thread is faster on a busy machine
 def transport_instants(
-    positions: np.ndarray, boundaries: np.ndarray, *, settle: float = SETTLE
+    positions: np.ndarray,
+    boundaries: np.ndarray,
+    *,
+    settle: float = SETTLE,
+    rise: float = ONSET_RISE,
+    periodic_r2: float = PERIODIC_R2,
+    exponents: np.ndarray = EXPONENTS,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The boundary and onset instants of one demonstration (module docstring).
 
@@ -60,6 +208,9 @@ def transport_instants(
         The (refined) boundaries.
     settle : float
         Covered fraction that defines a boundary into / out of a transport (``SETTLE`` = 0.02).
+    rise, periodic_r2, exponents
+        The onset fit's options (``ONSET_RISE``, ``PERIODIC_R2``, ``EXPONENTS``; :mod:`benchmarks.onset_study`
+        varies them); they never move the boundaries.
 
     Returns
     -------
@@ -69,6 +220,10 @@ def transport_instants(
     b = np.asarray(boundaries, dtype=np.int64)
     n_phases = b.size + 1
     out, ons = b.copy(), b.copy()
+    if not 0.0 < rise < 0.5:
+        raise ConfigurationError(
+            f"rise must be in (0, 0.5) (the fit stops before the transport's half-way), got {rise}"
+        )
     if n_phases < 3:
         return out, ons
     edges = np.concatenate([[0], b, [P.shape[0]]]).astype(np.int64)
@@ -93,16 +248,24 @@ def transport_instants(
         start = int(below[-1]) + 1 if below.size else 0
         above = np.flatnonzero(lam[t50:] > 1.0 - settle)
         end = t50 + int(above[0]) if above.size else hi - lo - 1
-        # onsets: where λ leaves the neighbour's own fluctuation (its middle half), at most settle
-        level_in = _fluctuation(P, edges[k - 1], edges[k], a, chord, dist, settle)
-        quiet = np.flatnonzero(lam[:t50] <= level_in)
-        onset = int(quiet[-1]) + 1 if quiet.size else start
-        level_out = _fluctuation(P, edges[k + 1], edges[k + 2], a, chord, dist, settle)
-        arrived = np.flatnonzero(lam[t50:] >= 1.0 - level_out)
-        arrival = t50 + int(arrived[0]) if arrived.size else end
         out[k - 1], out[k] = lo + start, lo + end
+        # onsets: the two-regime fit on λ (departure) and on 1 − λ backwards (arrival)
+        w_in = dominant_frequency(_middle(P, edges[k - 1], edges[k]), min_r2=periodic_r2)
+        w_out = dominant_frequency(_middle(P, edges[k + 1], edges[k + 2]), min_r2=periodic_r2)
+        onset = _departure(lam[:t50], start, w_in, rise, exponents)
+        back = (1.0 - lam[t50:])[::-1]
+        arrival = lam.size - 1 - _departure(back, lam.size - 1 - end, w_out, rise, exponents)
         ons[k - 1], ons[k] = lo + min(onset, start), lo + max(arrival, end)
     return _strictly_increasing(out, P.shape[0]), _strictly_increasing(ons, P.shape[0])
+
+
+def _departure(lam: np.ndarray, start: int, omega: float | None, rise: float, exponents: np.ndarray) -> int:
+    """:func:`rest_departure` of λ (at rest first) fitted up to the first sample past ``rise`` for good, τ ≤ start."""
+    low = np.flatnonzero(lam < rise)
+    n = min(int(low[-1]) + 2, lam.size) if low.size else lam.size
+    if n < 6 or start < 2:
+        return start
+    return rest_departure(lam[:n], min(start, n - 3), omega=omega, exponents=exponents)
 
 
 def _strictly_increasing(b: np.ndarray, n_samples: int) -> np.ndarray:

@@ -32,9 +32,12 @@ def test_boundaries_are_the_first_samples_past_two_and_ninety_eight_percent(prof
     for viterbi in ([first + 3, last - 4], [first - 5, last + 4]):  # wherever the HSMM put them nearby
         settled, onsets = transport_instants(pos, np.array(viterbi))
         assert settled.tolist() == [expected_in, expected_out]
-        # noise-free: the onset is the first sample whose λ exceeds 1e-3, the arrival the first beyond 1 − 1e-3
-        assert onsets[0] == int(np.flatnonzero(lam > 1e-3)[0])
-        assert onsets[1] == int(np.flatnonzero(lam >= 1 - 1e-3)[0])
+        # noise-free: the onset is the last sample at rest (λ = 0, the move starts there), the arrival the first
+        # sample at λ = 1; exact where the move starts or ends with a step in speed (p = 1 is a candidate), within
+        # 5 % of the move for minimum jerk (its quintic is fitted by one power up to 30 % of the way)
+        slack = 3 if profile == "minjerk" else 0
+        assert abs(onsets[0] - (first - 1)) <= slack, (onsets, first - 1)
+        assert abs(onsets[1] - int(np.flatnonzero(lam >= 1.0)[0])) <= slack, (onsets, last)
         assert onsets[0] <= settled[0] and onsets[1] >= settled[1]
 
 
