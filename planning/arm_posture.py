@@ -29,6 +29,7 @@ wall-clock safety cap (reported).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -165,12 +166,114 @@ def optimise_posture(
     -------
     PostureResult
     """
-    import osqp
-
     started = time.perf_counter()
-    t = np.asarray(t, dtype=float)
-    P = np.asarray(position, dtype=float)
     Q0 = np.asarray(joints, dtype=float)
+    cfg = _Settings(target, band, rate_scale, velocity_scale, trust, max_rounds, time_cap, smoothing, regularisation,
+                    slack_weight, position_margin, stall_rounds, stall_gain, spline_rates, spline_scale,
+                    polish_rounds)  # fmt: skip
+    win = _window_operators(np.asarray(t, dtype=float), Q0, window, arm, cfg)
+    if win is None:
+        c = checker.clearance(Q0, margin, spread)
+        return PostureResult(Q0.copy(), bool(c.min() >= target), float(c.min()), 0.0, 0.0, 0,
+                             "not optimised (needs a window of ≥ 5 uniformly spaced samples)")  # fmt: skip
+    R = None if rotations is None else np.asarray(rotations, dtype=float)
+    ctx = _Context(np.asarray(t, dtype=float), np.asarray(position, dtype=float), Q0, R, checker, margin, spread, arm,
+                   cfg, win)  # fmt: skip
+    Q = Q0.copy()
+    for k in win.free:  # start on the path exactly
+        Q[k] = _project(arm, Q[k], ctx.P[k], ctx.rotation(k), arm.lower, arm.upper)
+    run = _Run(Q)
+    for run.rounds in range(1, max_rounds + polish_rounds + 1):
+        c0, grad = _clearance_rows(ctx, run.Q)
+        if _stop(ctx, run, started):
+            break
+        Qn = _qp_round(ctx, run, c0, grad)
+        if Qn is None:
+            break
+        run.Q, run.status = Qn, "iteration limit"
+    return _result(ctx, run)
+
+
+@dataclass(frozen=True)
+class _Settings:
+    """The keyword options of :func:`optimise_posture`."""
+
+    target: float
+    band: float
+    rate_scale: float
+    velocity_scale: float
+    trust: float
+    max_rounds: int
+    time_cap: float
+    smoothing: float
+    regularisation: float
+    slack_weight: float
+    position_margin: float
+    stall_rounds: int
+    stall_gain: float
+    spline_rates: bool
+    spline_scale: float
+    polish_rounds: int
+
+
+@dataclass(frozen=True)
+class _Window:
+    """The free samples, the extended range (up to three fixed neighbours each side), the difference operators on
+    it (``D`` on the extended range, ``Df`` its columns of the free samples), the rate bounds per step and the
+    fixed Hessian ``H₂``."""
+
+    free: np.ndarray
+    e_lo: int
+    e_hi: int
+    free_cols: np.ndarray
+    D: dict
+    Df: dict
+    rates: dict
+    H2: sp.csr_matrix
+    dt: float
+
+    @property
+    def n(self) -> int:
+        return int(self.free.size)
+
+    @property
+    def ext(self) -> np.ndarray:
+        return np.arange(self.e_lo, self.e_hi + 1)
+
+
+@dataclass(frozen=True)
+class _Context:
+    t: np.ndarray
+    P: np.ndarray
+    Q0: np.ndarray
+    R: np.ndarray | None
+    checker: object
+    margin: np.ndarray
+    spread: np.ndarray
+    arm: object
+    cfg: _Settings
+    win: _Window
+
+    def rotation(self, k: int) -> np.ndarray | None:
+        return None if self.R is None else self.R[k]
+
+
+@dataclass
+class _Run:
+    """The iteration's state: the knots, the status, whether clear, the spline polish and the clearance history."""
+
+    Q: np.ndarray
+    status: str = "no rounds"
+    rounds: int = 0
+    clear: bool = False
+    use_spline: bool = False
+    polished: int = 0
+    Q_clear: np.ndarray | None = None
+    history: list = dataclasses.field(default_factory=list)
+
+
+def _window_operators(t: np.ndarray, Q0: np.ndarray, window, arm, cfg: _Settings) -> _Window | None:
+    """The free window inside the run of uniform steps around its middle, and its operators (``None``: too short)."""
     T, nq = Q0.shape
     dt_all = np.diff(t)
     dt = float(np.median(dt_all)) if T > 1 else 0.0
@@ -187,171 +290,201 @@ def optimise_posture(
     lo_w = max(lo_w, run_lo + (3 if run_lo > 0 else 0))
     hi_w = min(hi_w, run_hi - (3 if run_hi < T - 1 else 0))
     if T < 5 or hi_w - lo_w < 4:
-        c = checker.clearance(Q0, margin, spread)
-        return PostureResult(Q0.copy(), bool(c.min() >= target), float(c.min()), 0.0, 0.0, 0,
-                             "not optimised (needs a window of ≥ 5 uniformly spaced samples)")  # fmt: skip
+        return None
     free = np.arange(lo_w, hi_w + 1)
     n = free.size
-    # the extended range: the free samples and up to three fixed neighbours on each side (difference operators)
     e_lo, e_hi = max(0, lo_w - 3), min(T - 1, hi_w + 3)
-    ext = np.arange(e_lo, e_hi + 1)
-    E = ext.size
+    E = e_hi - e_lo + 1
     free_cols = np.concatenate([np.arange(nq) + nq * (k - e_lo) for k in free])
     I_nq = sp.identity(nq, format="csr")
     D = {o: sp.kron(_difference(E, o), I_nq, format="csr") for o in (1, 2, 3)}
     Df = {o: D[o][:, free_cols] for o in D}
-    lower = arm.lower + position_margin
-    upper = arm.upper - position_margin
     rates = {1: arm.velocity_limit * dt, 2: arm.acceleration_limit * dt**2, 3: arm.jerk_limit * dt**3}
     # objective ½δᵀHδ + fᵀδ (+ ρΣs); H fixed
-    H2 = (Df[2].T @ Df[2]) * smoothing + regularisation * sp.identity(n * nq)
-    Q = Q0.copy()
-    R = None if rotations is None else np.asarray(rotations, dtype=float)
-    for k in free:  # start on the path exactly
-        Q[k] = _project(arm, Q[k], P[k], None if R is None else R[k], arm.lower, arm.upper)
+    H2 = (Df[2].T @ Df[2]) * cfg.smoothing + cfg.regularisation * sp.identity(n * nq)
+    return _Window(free, e_lo, e_hi, free_cols, D, Df, rates, H2, dt)
+
+
+def _clearance_rows(ctx: _Context, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Clearance beyond ``margin + target`` (n, G, O) of every shape and obstacle at the free samples, and its
+    forward-difference gradient (nq, n, G, O)."""
     h = 1e-5
+    free, nq, checker = ctx.win.free, Q.shape[1], ctx.checker
+    Qw = Q[free]
+    batch = np.concatenate([Qw[None], Qw[None] + h * np.eye(nq)[:, None, :]], axis=0).reshape(-1, nq)
+    a, b = checker.segments(batch)
+    sp_b = np.tile(ctx.spread[free], (nq + 1, 1, 1))
     G = checker.capsules.radius.size
-    status = "no rounds"
-    rounds = 0
-    clear = False
-    c_knots = checker.clearance(Q, margin, spread)
-    history: list[float] = []
-    use_spline, polished, Q_clear = False, 0, None
-    for rounds in range(1, max_rounds + polish_rounds + 1):
-        Qw = Q[free]
-        # clearance and its forward-difference gradient, per shape and obstacle
-        batch = np.concatenate([Qw[None], Qw[None] + h * np.eye(nq)[:, None, :]], axis=0).reshape(-1, nq)
-        a, b = checker.segments(batch)
-        sp_b = np.tile(spread[free], (nq + 1, 1, 1))
-        dist = checker._tightened(a, b, sp_b).reshape(nq + 1, n, G, -1) - (margin[free] + target)[None, :, None, None]
-        c0 = dist[0]  # (n, G, O)
-        grad = (dist[1:] - c0[None]) / h  # (nq, n, G, O)
-        c_knots = checker.clearance(Q, margin, spread)
-        near_ext = slice(e_lo, e_hi + 1)
-        clear_now = (rounds > 1 and c_knots[free].min() >= 0.0
-                     and checker.check_trajectory(Q[near_ext], margin[near_ext], spread[near_ext]).collision_free)
-        if clear_now:
-            use = check_joint_limits(t, Q, arm)
-            if spline_rates and polished < polish_rounds and max(use.acceleration, use.jerk) > 0.82:
-                # clear: polish the spline's accelerations and jerks with the clearance rows kept
-                use_spline, polished, Q_clear = True, polished + 1, Q.copy()
-            else:
-                clear = True
-                status = "clear" if not polished else f"clear, spline polished in {polished} rounds"
-                break
-        elif use_spline:  # the polish lost the clearance: the last clear knots
-            Q, clear, status = Q_clear, True, "clear (spline polish abandoned)"
-            break
-        if time.perf_counter() - started > time_cap:
-            status = f"time cap {time_cap:g} s reached"
-            break
-        history.append(float(c_knots[free].min()))
-        stalled = len(history) > stall_rounds and history[-1] < history[-1 - stall_rounds] + stall_gain
-        if stalled and not use_spline:
-            status = f"stalled (clearance gained < {1000 * stall_gain:g} mm in {stall_rounds} rounds)"
-            break
-        near = np.argwhere(c0 < band)  # (m, 3): sample, shape, obstacle
-        m_rows = near.shape[0]
-        # δ_k = δ⁰_k + B_k z_k: δ⁰ the least-squares step onto the task, B_k an orthonormal basis of the task
-        # Jacobian's null space (the self-motion); the task is then met to first order by construction
-        d0 = np.empty((n, nq))
-        basis = []
-        for i, k in enumerate(free):
-            e, J, _, _ = arm._error(Q[k], P[k], None if R is None else R[k], 1.0)
-            _, sv, Vt = np.linalg.svd(J)
-            rank = int(np.sum(sv > 1e-6 * sv[0]))
-            d0[i] = -np.linalg.pinv(J, rcond=1e-6) @ e
-            basis.append(Vt[rank:].T)
-        r_k = np.array([Bk.shape[1] for Bk in basis])
-        offs = np.concatenate([[0], np.cumsum(r_k)])
-        nz = int(offs[-1])
-        Bblk = sp.block_diag(basis, format="csr")  # (n·nq, nz)
-        d0f = d0.reshape(-1)
-        # variables x = (z, s): one slack per clearance row
-        rows_c = np.repeat(np.arange(m_rows), nq)
-        cols_c = (near[:, 0][:, None] * nq + np.arange(nq)[None, :]).reshape(-1)
-        vals_c = grad[:, near[:, 0], near[:, 1], near[:, 2]].T.reshape(-1)
-        G_c = sp.csr_matrix((vals_c, (rows_c, cols_c)), shape=(m_rows, n * nq))
-        A_clear = sp.hstack([G_c @ Bblk, sp.identity(m_rows, format="csr")], format="csr")
-        l_clear = -c0[near[:, 0], near[:, 1], near[:, 2]] - G_c @ d0f
-        # rates of the extended trajectory: D_o (q_ext + scatter δ) within the limits (an already-broken rate may
-        # not get worse)
-        q_ext = Q[ext].reshape(-1)
-        q_free = Qw.reshape(-1)
-        blocks, lows, ups = [], [], []
-        for o in (1,) if use_spline else (1, 2, 3):
-            base = D[o] @ q_ext + Df[o] @ d0f
-            lim = np.tile((velocity_scale if o == 1 else rate_scale) * rates[o], D[o].shape[0] // nq)
-            blocks.append(Df[o] @ Bblk)
-            lows.append(np.minimum(-lim - base, 0.0))
-            ups.append(np.maximum(lim - base, 0.0))
-        # positions and the trust region in one box on δ
-        blocks.append(Bblk)
-        lows.append(np.minimum(np.maximum(np.tile(lower, n) - q_free, -trust) - d0f, 0.0))
-        ups.append(np.maximum(np.minimum(np.tile(upper, n) - q_free, trust) - d0f, 0.0))
-        A_z = sp.vstack(blocks, format="csr")
-        nM = E * nq if use_spline else 0
-        A = sp.vstack([sp.hstack([A_z, sp.csr_matrix((A_z.shape[0], m_rows + nM))]),
-                       sp.hstack([A_clear, sp.csr_matrix((m_rows, nM))]),
-                       sp.hstack([sp.csr_matrix((m_rows, nz)), sp.identity(m_rows), sp.csr_matrix((m_rows, nM))])],
-                      format="csc")  # fmt: skip
-        l = np.concatenate(lows + [l_clear, np.zeros(m_rows)])
-        u = np.concatenate(ups + [np.full(m_rows, np.inf), np.full(m_rows, np.inf)])
-        if use_spline:
-            # the knot accelerations M of the cubic spline through the knots (what the controller follows):
-            # h²(M_{i−1} + 4M_i + M_{i+1})/6 = q_{i−1} − 2q_i + q_{i+1} at the inner knots of the extended range
-            # (the spline is global; its coupling to knots outside decays by 0.27 per knot, and the caller's
-            # exact check and repair see the rest); |M| and the jerks |ΔM|/h bounded on the free knots
-            Tm = sp.kron(sp.diags([np.full(E - 2, 1.0), np.full(E - 2, 4.0), np.full(E - 2, 1.0)], [0, 1, 2],
-                                  shape=(E - 2, E)), I_nq, format="csr")  # fmt: skip
-            eq_base = D[2] @ q_ext + Df[2] @ d0f
-            rows_eq = sp.hstack([-(Df[2] @ Bblk), sp.csr_matrix((Tm.shape[0], m_rows)), Tm], format="csr")
-            sel = sp.identity(nM, format="csr")[free_cols]
-            # the variables are M·h²/6 (radians, like the knots: a well-scaled QP)
-            amax_rows = np.tile(spline_scale * arm.acceleration_limit * dt**2 / 6.0, n)
-            rows_acc = sp.hstack([sp.csr_matrix((n * nq, nz + m_rows)), sel], format="csr")
-            seg = sp.kron(_difference(n, 1), I_nq, format="csr") @ sel
-            jmax_rows = np.tile(spline_scale * arm.jerk_limit * dt**3 / 6.0, n - 1)
-            rows_jerk = sp.hstack([sp.csr_matrix((seg.shape[0], nz + m_rows)), seg], format="csr")
-            A = sp.vstack([A, rows_eq, rows_acc, rows_jerk], format="csc")
-            l = np.concatenate([l, eq_base, -amax_rows, -jmax_rows])
-            u = np.concatenate([u, eq_base, amax_rows, jmax_rows])
-        # ½δᵀH₂δ + fᵀδ with δ = δ⁰ + Bz
-        f = smoothing * (Df[2].T @ (D[2] @ q_ext)) + regularisation * (q_free - Q0[free].reshape(-1))
-        Hz = Bblk.T @ H2 @ Bblk
-        fz = Bblk.T @ (f + H2 @ d0f)
-        Hfull = sp.block_diag([Hz, slack_weight * sp.identity(m_rows), 1e-6 * sp.identity(nM)],
-                              format="csc")  # strictly convex  # fmt: skip
-        q_lin = np.concatenate([fz, np.full(m_rows, slack_weight), np.zeros(nM)])
-        prob = osqp.OSQP()
-        prob.setup(Hfull, q_lin, A, l, u, verbose=False, polishing=False, eps_abs=1e-3, eps_rel=1e-3,
-                   max_iter=2000)  # fmt: skip
-        res = prob.solve(raise_error=False)
-        if res.x is None or res.info.status not in ("solved", "solved inaccurate", "maximum iterations reached"):
-            status = f"OSQP: {res.info.status}"
-            break
-        z_sol = np.asarray(res.x[:nz])
-        if not np.all(np.isfinite(z_sol)):
-            status = "OSQP: non-finite step"
-            break
-        delta = (d0f + Bblk @ z_sol).reshape(n, nq)
-        if not np.all(np.isfinite(delta)):
-            status = "OSQP: non-finite step"
-            break
-        Qn = Q.copy()
-        Qn[free] = np.clip(Qw + delta, arm.lower, arm.upper)
-        for k in free:
-            Qn[k] = _project(arm, Qn[k], P[k], None if R is None else R[k], arm.lower, arm.upper)
-        Q = Qn
-        status = "iteration limit"
-    if use_spline and not clear and Q_clear is not None:
-        Q, clear, status = Q_clear, True, "clear (spline polish unfinished)"
-    c_knots = checker.clearance(Q, margin, spread)
+    dist = checker._tightened(a, b, sp_b).reshape(nq + 1, free.size, G, -1)
+    dist = dist - (ctx.margin[free] + ctx.cfg.target)[None, :, None, None]
+    c0 = dist[0]  # (n, G, O)
+    return c0, (dist[1:] - c0[None]) / h
+
+
+def _stop(ctx: _Context, run: _Run, started: float) -> bool:
+    """Whether to stop before this round's QP: clear (after the spline polish), the polish lost the clearance, the
+    time cap, or stalled; starts the spline polish once clear when the spline uses too much of a limit."""
+    cfg, win, checker, Q = ctx.cfg, ctx.win, ctx.checker, run.Q
+    c_knots = checker.clearance(Q, ctx.margin, ctx.spread)
+    near_ext = slice(win.e_lo, win.e_hi + 1)
+    clear_now = (run.rounds > 1 and c_knots[win.free].min() >= 0.0
+                 and checker.check_trajectory(Q[near_ext], ctx.margin[near_ext], ctx.spread[near_ext]).collision_free)
+    if clear_now:
+        use = check_joint_limits(ctx.t, Q, ctx.arm)
+        if cfg.spline_rates and run.polished < cfg.polish_rounds and max(use.acceleration, use.jerk) > 0.82:
+            # clear: polish the spline's accelerations and jerks with the clearance rows kept
+            run.use_spline, run.polished, run.Q_clear = True, run.polished + 1, Q.copy()
+        else:
+            run.clear = True
+            run.status = "clear" if not run.polished else f"clear, spline polished in {run.polished} rounds"
+            return True
+    elif run.use_spline:  # the polish lost the clearance: the last clear knots
+        run.Q, run.clear, run.status = run.Q_clear, True, "clear (spline polish abandoned)"
+        return True
+    if time.perf_counter() - started > cfg.time_cap:
+        run.status = f"time cap {cfg.time_cap:g} s reached"
+        return True
+    run.history.append(float(c_knots[win.free].min()))
+    h = run.history
+    stalled = len(h) > cfg.stall_rounds and h[-1] < h[-1 - cfg.stall_rounds] + cfg.stall_gain
+    if stalled and not run.use_spline:
+        run.status = f"stalled (clearance gained < {1000 * cfg.stall_gain:g} mm in {cfg.stall_rounds} rounds)"
+        return True
+    return False
+
+
+def _self_motion(ctx: _Context, Q: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix, int]:
+    """``δ_k = δ⁰_k + B_k z_k``: ``δ⁰`` the least-squares step onto the task (flattened), ``B`` the block-diagonal
+    orthonormal bases of the task Jacobians' null spaces (the self-motion) and the number of ``z`` variables; the
+    task is then met to first order by construction."""
+    free, nq = ctx.win.free, Q.shape[1]
+    d0 = np.empty((free.size, nq))
+    basis = []
+    for i, k in enumerate(free):
+        e, J, _, _ = ctx.arm._error(Q[k], ctx.P[k], ctx.rotation(k), 1.0)
+        _, sv, Vt = np.linalg.svd(J)
+        rank = int(np.sum(sv > 1e-6 * sv[0]))
+        d0[i] = -np.linalg.pinv(J, rcond=1e-6) @ e
+        basis.append(Vt[rank:].T)
+    nz = int(np.concatenate([[0], np.cumsum([Bk.shape[1] for Bk in basis])])[-1])
+    return d0.reshape(-1), sp.block_diag(basis, format="csr"), nz
+
+
+def _qp_round(ctx: _Context, run: _Run, c0: np.ndarray, grad: np.ndarray) -> np.ndarray | None:
+    """One sequential-QP round: the step on the self-motion and the clearance slacks, applied and projected back
+    onto the tool's path; ``None`` (and ``run.status`` says why) when OSQP gives no usable step."""
+    import osqp
+
+    cfg, win, Q = ctx.cfg, ctx.win, run.Q
+    d0f, Bblk, nz = _self_motion(ctx, Q)
+    A, l, u, m_rows, nM = _constraints(ctx, run, c0, grad, d0f, Bblk, nz)
+    # ½δᵀH₂δ + fᵀδ with δ = δ⁰ + Bz
+    q_ext, q_free = Q[win.ext].reshape(-1), Q[win.free].reshape(-1)
+    f = cfg.smoothing * (win.Df[2].T @ (win.D[2] @ q_ext))
+    f = f + cfg.regularisation * (q_free - ctx.Q0[win.free].reshape(-1))
+    Hz = Bblk.T @ win.H2 @ Bblk
+    fz = Bblk.T @ (f + win.H2 @ d0f)
+    Hfull = sp.block_diag([Hz, cfg.slack_weight * sp.identity(m_rows), 1e-6 * sp.identity(nM)],
+                          format="csc")  # strictly convex  # fmt: skip
+    q_lin = np.concatenate([fz, np.full(m_rows, cfg.slack_weight), np.zeros(nM)])
+    prob = osqp.OSQP()
+    prob.setup(Hfull, q_lin, A, l, u, verbose=False, polishing=False, eps_abs=1e-3, eps_rel=1e-3,
+               max_iter=2000)  # fmt: skip
+    res = prob.solve(raise_error=False)
+    if res.x is None or res.info.status not in ("solved", "solved inaccurate", "maximum iterations reached"):
+        run.status = f"OSQP: {res.info.status}"
+        return None
+    z_sol = np.asarray(res.x[:nz])
+    delta = (d0f + Bblk @ z_sol).reshape(win.n, -1)
+    if not np.all(np.isfinite(z_sol)) or not np.all(np.isfinite(delta)):
+        run.status = "OSQP: non-finite step"
+        return None
+    Qn = Q.copy()
+    Qn[win.free] = np.clip(Q[win.free] + delta, ctx.arm.lower, ctx.arm.upper)
+    for k in win.free:
+        Qn[k] = _project(ctx.arm, Qn[k], ctx.P[k], ctx.rotation(k), ctx.arm.lower, ctx.arm.upper)
+    return Qn
+
+
+def _constraints(ctx: _Context, run: _Run, c0, grad, d0f, Bblk, nz: int):
+    """The QP's rows over ``x = (z, s[, M])``: the rates, positions and trust region, the linearised clearance with
+    its slacks ``s ≥ 0``, and with the spline polish the spline's knot accelerations ``M``; returns
+    ``(A, l, u, number of slacks, number of M variables)``."""
+    cfg, win, Q, arm = ctx.cfg, ctx.win, run.Q, ctx.arm
+    nq, n = Q.shape[1], win.n
+    near = np.argwhere(c0 < cfg.band)  # (m, 3): sample, shape, obstacle
+    m_rows = near.shape[0]
+    # one slack per clearance row
+    rows_c = np.repeat(np.arange(m_rows), nq)
+    cols_c = (near[:, 0][:, None] * nq + np.arange(nq)[None, :]).reshape(-1)
+    vals_c = grad[:, near[:, 0], near[:, 1], near[:, 2]].T.reshape(-1)
+    G_c = sp.csr_matrix((vals_c, (rows_c, cols_c)), shape=(m_rows, n * nq))
+    A_clear = sp.hstack([G_c @ Bblk, sp.identity(m_rows, format="csr")], format="csr")
+    l_clear = -c0[near[:, 0], near[:, 1], near[:, 2]] - G_c @ d0f
+    # rates of the extended trajectory: D_o (q_ext + scatter δ) within the limits (an already-broken rate may
+    # not get worse)
+    q_ext, q_free = Q[win.ext].reshape(-1), Q[win.free].reshape(-1)
+    blocks, lows, ups = [], [], []
+    for o in (1,) if run.use_spline else (1, 2, 3):
+        base = win.D[o] @ q_ext + win.Df[o] @ d0f
+        lim = np.tile((cfg.velocity_scale if o == 1 else cfg.rate_scale) * win.rates[o], win.D[o].shape[0] // nq)
+        blocks.append(win.Df[o] @ Bblk)
+        lows.append(np.minimum(-lim - base, 0.0))
+        ups.append(np.maximum(lim - base, 0.0))
+    # positions and the trust region in one box on δ
+    lower, upper = arm.lower + cfg.position_margin, arm.upper - cfg.position_margin
+    blocks.append(Bblk)
+    lows.append(np.minimum(np.maximum(np.tile(lower, n) - q_free, -cfg.trust) - d0f, 0.0))
+    ups.append(np.maximum(np.minimum(np.tile(upper, n) - q_free, cfg.trust) - d0f, 0.0))
+    A_z = sp.vstack(blocks, format="csr")
+    nM = win.ext.size * nq if run.use_spline else 0
+    A = sp.vstack([sp.hstack([A_z, sp.csr_matrix((A_z.shape[0], m_rows + nM))]),
+                   sp.hstack([A_clear, sp.csr_matrix((m_rows, nM))]),
+                   sp.hstack([sp.csr_matrix((m_rows, nz)), sp.identity(m_rows), sp.csr_matrix((m_rows, nM))])],
+                  format="csc")  # fmt: skip
+    l = np.concatenate(lows + [l_clear, np.zeros(m_rows)])
+    u = np.concatenate(ups + [np.full(m_rows, np.inf), np.full(m_rows, np.inf)])
+    if run.use_spline:
+        rows, lo, hi = _spline_rows(ctx, q_ext, d0f, Bblk, nz, m_rows)
+        A, l, u = sp.vstack([A, *rows], format="csc"), np.concatenate([l, *lo]), np.concatenate([u, *hi])
+    return A, l, u, m_rows, nM
+
+
+def _spline_rows(ctx: _Context, q_ext, d0f, Bblk, nz: int, m_rows: int):
+    """The knot accelerations M of the cubic spline through the knots (what the controller follows):
+    h²(M_{i−1} + 4M_i + M_{i+1})/6 = q_{i−1} − 2q_i + q_{i+1} at the inner knots of the extended range (the spline
+    is global; its coupling to knots outside decays by 0.27 per knot, and the caller's exact check and repair see
+    the rest); |M| and the jerks |ΔM|/h bounded on the free knots.  The variables are M·h²/6 (radians, like the
+    knots: a well-scaled QP).  Returns the row blocks and their lower and upper bounds."""
+    win, arm, cfg = ctx.win, ctx.arm, ctx.cfg
+    nq, n, E, dt = ctx.Q0.shape[1], win.n, win.ext.size, win.dt
+    I_nq = sp.identity(nq, format="csr")
+    nM = E * nq
+    Tm = sp.kron(sp.diags([np.full(E - 2, 1.0), np.full(E - 2, 4.0), np.full(E - 2, 1.0)], [0, 1, 2],
+                          shape=(E - 2, E)), I_nq, format="csr")  # fmt: skip
+    eq_base = win.D[2] @ q_ext + win.Df[2] @ d0f
+    rows_eq = sp.hstack([-(win.Df[2] @ Bblk), sp.csr_matrix((Tm.shape[0], m_rows)), Tm], format="csr")
+    sel = sp.identity(nM, format="csr")[win.free_cols]
+    amax_rows = np.tile(cfg.spline_scale * arm.acceleration_limit * dt**2 / 6.0, n)
+    rows_acc = sp.hstack([sp.csr_matrix((n * nq, nz + m_rows)), sel], format="csr")
+    seg = sp.kron(_difference(n, 1), I_nq, format="csr") @ sel
+    jmax_rows = np.tile(cfg.spline_scale * arm.jerk_limit * dt**3 / 6.0, n - 1)
+    rows_jerk = sp.hstack([sp.csr_matrix((seg.shape[0], nz + m_rows)), seg], format="csr")
+    return [rows_eq, rows_acc, rows_jerk], [eq_base, -amax_rows, -jmax_rows], [eq_base, amax_rows, jmax_rows]
+
+
+def _result(ctx: _Context, run: _Run) -> PostureResult:
+    """The knots (the last clear ones when the spline polish did not finish), checked, and the tool's errors."""
+    Q, clear, status, checker, win = run.Q, run.clear, run.status, ctx.checker, ctx.win
+    if run.use_spline and not clear and run.Q_clear is not None:
+        Q, clear, status = run.Q_clear, True, "clear (spline polish unfinished)"
+    c_knots = checker.clearance(Q, ctx.margin, ctx.spread)
     if not clear:
-        clear = checker.check_trajectory(Q[e_lo : e_hi + 1], margin[e_lo : e_hi + 1],
-                                         spread[e_lo : e_hi + 1]).collision_free  # fmt: skip
-    tool_err = float(np.linalg.norm(arm.tool_positions(Q) - P, axis=1).max())
+        ext = slice(win.e_lo, win.e_hi + 1)
+        clear = checker.check_trajectory(Q[ext], ctx.margin[ext], ctx.spread[ext]).collision_free
+    tool_err = float(np.linalg.norm(ctx.arm.tool_positions(Q) - ctx.P, axis=1).max())
     rot_err = 0.0
-    if R is not None:
-        rot_err = float(np.degrees(max(np.linalg.norm(pin.log3(arm.fk(q).rotation @ Rk.T)) for q, Rk in zip(Q, R))))
-    return PostureResult(Q, clear, float(c_knots.min()), tool_err, rot_err, rounds, status)
+    if ctx.R is not None:
+        rot_err = float(np.degrees(max(np.linalg.norm(pin.log3(ctx.arm.fk(q).rotation @ Rk.T))
+                                       for q, Rk in zip(Q, ctx.R))))  # fmt: skip
+    return PostureResult(Q, clear, float(c_knots.min()), tool_err, rot_err, run.rounds, status)
