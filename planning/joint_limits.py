@@ -141,8 +141,6 @@ def repair_joint_limits(
     -------
     JointLimitRepair
     """
-    import osqp
-
     vscale = float(velocity_scale)
     t = np.asarray(t, dtype=float).reshape(-1)
     Q0 = np.asarray(Q, dtype=float)
@@ -154,25 +152,16 @@ def repair_joint_limits(
     if T < 4 or not repair:
         why = "too few knots to repair" if repair else "not repaired (the arm plan failed already)"
         return JointLimitRepair(False, Q0, before, before, 0.0, False, why)
-    def rot_ok(Qn: np.ndarray) -> bool:
-        if rotations is None:
-            return True
-        worst = max(float(np.abs(pin.log3(arm.fk(q).rotation @ R.T)).max()) for q, R in zip(Qn, rotations))
-        return worst <= 1.5 * orientation_tolerance
-
-    ops = spline_operators(t)
     target = 0.97 * scale
-    vmax, amax, jmax = (0.97 * vscale * arm.velocity_limit, target * arm.acceleration_limit,
-                        target * arm.jerk_limit)  # fmt: skip
-    lo_q, hi_q = arm.lower + POSITION_MARGIN, arm.upper - POSITION_MARGIN
-    bad = _bad_segments(t, Q0, arm, scale, vscale)
-    free = _window(bad, T, pad)
+    task = _Task(arm, P, rotations, float(tool_tolerance), orientation_tolerance)
+    rates = (0.97 * vscale * arm.velocity_limit, target * arm.acceleration_limit, target * arm.jerk_limit)
+    bounds = _Bounds(spline_operators(t), *rates, arm.lower + POSITION_MARGIN, arm.upper - POSITION_MARGIN, pad)
+    free = _window(_bad_segments(t, Q0, arm, scale, vscale), T, pad)
     Qc = Q0.copy()
     status = "no solution"
     started = time.perf_counter()
     for _ in range(iterations):
-        idx = np.flatnonzero(free)
-        n = idx.size
+        n = int(free.sum())
         if n == 0:
             break
         if n > max_free:
@@ -181,7 +170,45 @@ def repair_joint_limits(
         if time.perf_counter() - started > time_cap:
             status = f"time cap {time_cap:g} s reached"
             break
-        near = np.convolve(free.astype(float), np.ones(2 * pad + 1), mode="same") > 0
+        delta, status = _repair_round(Qc, Q0, free, bounds, task)
+        if delta is None:
+            grown = _window(np.convolve(free[:-1].astype(float), np.ones(3), mode="same") > 0, T, pad)
+            if np.array_equal(grown | free, free):
+                break
+            free = grown | free
+            continue
+        Qc = Qc.copy()
+        Qc[np.flatnonzero(free)] += delta
+        after = check_joint_limits(t, Qc, arm)
+        tool_err = float(np.abs(arm.tool_positions(Qc) - P).max())
+        if after.within(scale, velocity_scale=vscale) and tool_err <= tool_tolerance * 1.5 and task.rotations_ok(Qc):
+            return JointLimitRepair(True, Qc, before, after, tool_err, True, status)
+        free = free | _window(_bad_segments(t, Qc, arm, scale, vscale), T, pad)
+    after = check_joint_limits(t, Qc, arm)
+    tool_err = float(np.abs(arm.tool_positions(Qc) - P).max())
+    ok = after.within(scale, velocity_scale=vscale) and tool_err <= tool_tolerance * 1.5 and task.rotations_ok(Qc)
+    return JointLimitRepair(ok, Qc if ok else Q0, before, after if ok else before, tool_err if ok else 0.0, ok,
+                            status if ok else f"not repaired ({status}; tool off by {1000 * tool_err:.2f} mm)")
+
+
+@dataclass(frozen=True)
+class _Bounds:
+    """The spline's limits as rows linear in the knots: the operators of :func:`robots.joint_spline.spline_operators`,
+    the velocity, acceleration and jerk bounds per joint, the position range and the padding of the rows."""
+
+    ops: dict
+    vmax: np.ndarray
+    amax: np.ndarray
+    jmax: np.ndarray
+    lo_q: np.ndarray
+    hi_q: np.ndarray
+    pad: int
+
+    def rows(self, Qc: np.ndarray, free: np.ndarray):
+        """Rows ``l ≤ A δ ≤ u`` of the spline's limits near the free knots, and the knots inside the range."""
+        idx = np.flatnonzero(free)
+        n, T, nq = idx.size, Qc.shape[0], Qc.shape[1]
+        near = np.convolve(free.astype(float), np.ones(2 * self.pad + 1), mode="same") > 0
         rows = np.flatnonzero(near)
         seg = rows[rows < T - 1]
         inner = (3 * seg[:, None] + np.arange(3)).reshape(-1)
@@ -190,73 +217,88 @@ def repair_joint_limits(
         for j in range(nq):
             q = Qc[:, j]
             for name, sel, lo_j, hi_j in (
-                ("velocity", rows, -vmax[j], vmax[j]),
-                ("inner_velocity", inner, -vmax[j], vmax[j]),
-                ("acceleration", rows, -amax[j], amax[j]),
-                ("jerk", seg, -jmax[j], jmax[j]),
-                ("inner_position", inner, lo_q[j], hi_q[j]),
+                ("velocity", rows, -self.vmax[j], self.vmax[j]),
+                ("inner_velocity", inner, -self.vmax[j], self.vmax[j]),
+                ("acceleration", rows, -self.amax[j], self.amax[j]),
+                ("jerk", seg, -self.jmax[j], self.jmax[j]),
+                ("inner_position", inner, self.lo_q[j], self.hi_q[j]),
             ):
-                M = ops[name][sel]
+                M = self.ops[name][sel]
                 base = M @ q
                 blocks_A.append(sp.hstack([sp.csr_matrix((sel.size, j * n)), M[:, idx],
                                            sp.csr_matrix((sel.size, (nq - 1 - j) * n))]))  # fmt: skip
                 lower_b.append(lo_j - base)
                 upper_b.append(hi_j - base)
         blocks_A.append(sp.identity(n * nq, format="csr"))  # knots inside the position range
-        lower_b.append((lo_q[None, :] - Qc[idx]).T.reshape(-1))
-        upper_b.append((hi_q[None, :] - Qc[idx]).T.reshape(-1))
-        # the tool within the tolerance of its planned position, linearised at the current knots
+        lower_b.append((self.lo_q[None, :] - Qc[idx]).T.reshape(-1))
+        upper_b.append((self.hi_q[None, :] - Qc[idx]).T.reshape(-1))
+        return blocks_A, lower_b, upper_b
+
+
+@dataclass(frozen=True)
+class _Task:
+    """The tool the knots must keep: positions within ``tool_tolerance`` (m), orientations (optional) within
+    ``orientation_tolerance`` (rad per axis of ``log3``), linearised at the current knots."""
+
+    arm: object
+    position: np.ndarray
+    rotations: np.ndarray | None
+    tool_tolerance: float
+    orientation_tolerance: float
+
+    def rows(self, Qc: np.ndarray, idx: np.ndarray):
+        """Rows ``l ≤ J δ ≤ u`` of the tool's position (and orientation) at the free knots ``idx``."""
+        arm, n, nq = self.arm, idx.size, Qc.shape[1]
+        blocks_A = [self._jacobian_rows([arm.jacobian(Qc[k])[:3] for k in idx], n, nq)]
+        off = (arm.tool_positions(Qc[idx]) - self.position[idx]).reshape(-1)
+        lower_b, upper_b = [-self.tool_tolerance - off], [self.tool_tolerance - off]
+        if self.rotations is not None:
+            Jw, e_rot = [], []
+            for k in idx:
+                Jw.append(arm.jacobian(Qc[k])[3:])
+                e_rot.append(pin.log3(arm.fk(Qc[k]).rotation @ self.rotations[k].T))
+            blocks_A.append(self._jacobian_rows(Jw, n, nq))
+            e_all = np.concatenate(e_rot)
+            lower_b.append(-self.orientation_tolerance - e_all)
+            upper_b.append(self.orientation_tolerance - e_all)
+        return blocks_A, lower_b, upper_b
+
+    @staticmethod
+    def _jacobian_rows(jacobians, n: int, nq: int) -> sp.csr_matrix:
+        """The (3n, n·nq) block of per-knot 3-row Jacobians in the joint-major variable order."""
         rr, cc, vv = [], [], []
-        for i, k in enumerate(idx):
-            J = arm.jacobian(Qc[k])[:3]
+        for i, J in enumerate(jacobians):
             for j in range(nq):
                 rr.extend(3 * i + np.arange(3))
                 cc.extend([j * n + i] * 3)
                 vv.extend(J[:, j])
-        blocks_A.append(sp.csr_matrix((vv, (rr, cc)), shape=(3 * n, n * nq)))
-        off = (arm.tool_positions(Qc[idx]) - P[idx]).reshape(-1)
-        lower_b.append(-tool_tolerance - off)
-        upper_b.append(tool_tolerance - off)
-        if rotations is not None:
-            rr, cc, vv, e_rot = [], [], [], []
-            for i, k in enumerate(idx):
-                Jw = arm.jacobian(Qc[k])[3:]
-                e_rot.append(pin.log3(arm.fk(Qc[k]).rotation @ rotations[k].T))
-                for j in range(nq):
-                    rr.extend(3 * i + np.arange(3))
-                    cc.extend([j * n + i] * 3)
-                    vv.extend(Jw[:, j])
-            blocks_A.append(sp.csr_matrix((vv, (rr, cc)), shape=(3 * n, n * nq)))
-            e_all = np.concatenate(e_rot)
-            lower_b.append(-orientation_tolerance - e_all)
-            upper_b.append(orientation_tolerance - e_all)
-        A_all = sp.vstack(blocks_A, format="csc")
-        l_all, u_all = np.concatenate(lower_b), np.concatenate(upper_b)
-        # objective: ‖Qc + δ − Q0‖² over the free knots
-        d0 = (Qc[idx] - Q0[idx]).T.reshape(-1)
-        prob = osqp.OSQP()
-        prob.setup(sp.identity(n * nq, format="csc"), d0, A_all, l_all, u_all, verbose=False, polishing=True,
-                   eps_abs=1e-5, eps_rel=1e-5, max_iter=4000)  # fmt: skip
-        res = prob.solve(raise_error=False)
-        if res.info.status not in ("solved", "solved inaccurate") or res.x is None:
-            status = f"OSQP: {res.info.status}"
-            grown = _window(np.convolve(free[:-1].astype(float), np.ones(3), mode="same") > 0, T, pad)
-            if np.array_equal(grown | free, free):
-                break
-            free = grown | free
-            continue
-        delta = res.x.reshape(nq, n).T
-        Qc = Qc.copy()
-        Qc[idx] += delta
-        after = check_joint_limits(t, Qc, arm)
-        tool_err = float(np.abs(arm.tool_positions(Qc) - P).max())
-        status = "repaired"
-        if after.within(scale, velocity_scale=vscale) and tool_err <= tool_tolerance * 1.5 and rot_ok(Qc):
-            return JointLimitRepair(True, Qc, before, after, tool_err, True, status)
-        more = _bad_segments(t, Qc, arm, scale, vscale)
-        free = free | _window(more, T, pad)
-    after = check_joint_limits(t, Qc, arm)
-    tool_err = float(np.abs(arm.tool_positions(Qc) - P).max())
-    ok = after.within(scale, velocity_scale=vscale) and tool_err <= tool_tolerance * 1.5 and rot_ok(Qc)
-    return JointLimitRepair(ok, Qc if ok else Q0, before, after if ok else before, tool_err if ok else 0.0, ok,
-                            status if ok else f"not repaired ({status}; tool off by {1000 * tool_err:.2f} mm)")
+        return sp.csr_matrix((vv, (rr, cc)), shape=(3 * n, n * nq))
+
+    def rotations_ok(self, Qn: np.ndarray) -> bool:
+        """The orientations within 1.5 times the tolerance (exactly, not linearised)."""
+        if self.rotations is None:
+            return True
+        arm = self.arm
+        worst = max(float(np.abs(pin.log3(arm.fk(q).rotation @ R.T)).max()) for q, R in zip(Qn, self.rotations))
+        return worst <= 1.5 * self.orientation_tolerance
+
+
+def _repair_round(Qc: np.ndarray, Q0: np.ndarray, free: np.ndarray, bounds: _Bounds, task: _Task):
+    """One QP: ``min ‖Qc + δ − Q0‖²`` over the free knots within the linear rows; returns ``(δ (n, nq), status)``
+    or ``(None, status)`` when OSQP has no solution."""
+    import osqp
+
+    idx = np.flatnonzero(free)
+    n, nq = idx.size, Qc.shape[1]
+    blocks_A, lower_b, upper_b = bounds.rows(Qc, free)
+    task_A, task_l, task_u = task.rows(Qc, idx)
+    A_all = sp.vstack(blocks_A + task_A, format="csc")
+    l_all, u_all = np.concatenate(lower_b + task_l), np.concatenate(upper_b + task_u)
+    d0 = (Qc[idx] - Q0[idx]).T.reshape(-1)
+    prob = osqp.OSQP()
+    prob.setup(sp.identity(n * nq, format="csc"), d0, A_all, l_all, u_all, verbose=False, polishing=True,
+               eps_abs=1e-5, eps_rel=1e-5, max_iter=4000)  # fmt: skip
+    res = prob.solve(raise_error=False)
+    if res.info.status not in ("solved", "solved inaccurate") or res.x is None:
+        return None, f"OSQP: {res.info.status}"
+    return res.x.reshape(nq, n).T, "repaired"
