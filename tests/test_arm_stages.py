@@ -126,3 +126,51 @@ def test_the_repair_tool_rows_are_the_per_knot_jacobians_in_joint_major_order():
     # and so M @ δ is the stacked J_i δ_i
     delta = np.array([0.1, -0.2, 0.3, 0.4])  # joint 0: knots (0.1, −0.2), joint 1: knots (0.3, 0.4)
     np.testing.assert_allclose(M @ delta, np.concatenate([J0 @ [0.1, 0.3], J1 @ [-0.2, 0.4]]))
+
+
+def _fake_result(success: bool, changed: bool, status: str, reason: str = "") -> arm_pkg.ArmPlanResult:
+    z = np.zeros((2, 3))
+    report = arm_pkg.CollisionReport(np.ones(2), np.ones(2), np.zeros(2, int), np.zeros(2, int), 2)
+    return arm_pkg.ArmPlanResult(success, changed, np.zeros((2, 7)), np.zeros((2, 7)), z, z, z, [], [], report,
+                                 [] if success else [reason], {"arm_status": status})  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("first", "retried"),
+    [
+        (_fake_result(False, True, "joint-space detour", "joint 2 reaches 1.02x its acceleration limit"), True),
+        (_fake_result(False, True, "posture optimisation", "obstacle 0 comes within the arm's margin"), True),
+        (_fake_result(False, False, "failed", "no collision-free configuration"), False),  # the caller widens
+        (_fake_result(False, False, "IK joint trajectory collision-free", "joint 1 reaches 1.1x"), False),
+        (_fake_result(True, True, "joint-space detour"), False),
+    ],
+)
+def test_only_a_spline_failure_of_a_changed_arm_plan_is_planned_again_with_the_wider_buffer(
+    sweep, monkeypatch, first, retried
+):
+    t, tool, joints = sweep
+    buffers: list[float] = []
+
+    def refine(problem):
+        buffers.append(problem.options.check.buffer)
+        return first if len(buffers) == 1 else _fake_result(True, True, "posture optimisation")
+
+    monkeypatch.setattr(pipeline, "_refine", refine)
+    res = pipeline.refine_arm_trajectory(t, tool, joints, ())
+    assert buffers == ([0.01, 0.02] if retried else [0.01])
+    if retried:
+        assert res.success and res.diagnostics["arm_buffer_retry"] == "0.02 m: planned"
+    else:
+        assert res is first
+    buffers.clear()
+    assert pipeline.refine_arm_trajectory(t, tool, joints, (), retry_buffer=None) is first
+
+
+def test_a_failed_retry_keeps_the_first_result_and_says_why(sweep, monkeypatch):
+    t, tool, joints = sweep
+    first = _fake_result(False, True, "joint-space detour", "joint 2 reaches 1.02x its acceleration limit")
+    again = _fake_result(False, True, "joint-space detour", "obstacle 0 comes within the arm's margin")
+    calls = iter([first, again])
+    monkeypatch.setattr(pipeline, "_refine", lambda problem: next(calls))
+    res = pipeline.refine_arm_trajectory(t, tool, joints, (), retry_buffer=0.03)
+    assert res is first and res.diagnostics["arm_buffer_retry"] == "0.03 m: obstacle 0 comes within the arm's margin"

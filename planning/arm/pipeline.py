@@ -135,10 +135,32 @@ def run_arm_stages(problem: ArmProblem) -> ArmPlanResult:
     raise AssertionError("finish() always decides")  # pragma: no cover
 
 
-def refine_arm_trajectory(t: np.ndarray, position: np.ndarray, joints: np.ndarray, obstacles, **kw) -> ArmPlanResult:
+def refine_arm_trajectory(
+    t: np.ndarray, position: np.ndarray, joints: np.ndarray, obstacles, *, retry_buffer: float | None = 0.02, **kw
+) -> ArmPlanResult:
     """:func:`plan_arm_trajectory`, then the joint limits made to hold in continuous time
-    (:func:`planning.arm.knots.continuous_joint_limits`).  Parameters as :func:`plan_arm_trajectory`."""
-    problem = _problem(t, position, joints, obstacles, **kw)
+    (:func:`planning.arm.knots.continuous_joint_limits`).
+
+    When the sampled arm plan succeeds but the spline the controller follows fails (its limits cannot be repaired,
+    or the repaired spline clips a margin between the knots), the arm is planned once more with the posture and
+    detour stages aiming ``retry_buffer`` (m) beyond the margins instead of ``buffer`` (more room for the repair);
+    the diagnostics say so (``arm_buffer_retry``: the buffer, and whether it planned).  ``None``: no retry.  (The
+    IK joints, unchanged, do not depend on the buffer: no retry then.)  Other parameters as
+    :func:`plan_arm_trajectory`."""
+    res = _refine(_problem(t, position, joints, obstacles, **kw))
+    buffer = float(kw.get("buffer", CheckOptions.buffer))
+    sampled_failed = res.diagnostics.get("arm_status") == "failed"  # the caller widens the tool's clearance then
+    if res.success or sampled_failed or not res.changed or retry_buffer is None or retry_buffer <= buffer:
+        return res
+    retry = _refine(_problem(t, position, joints, obstacles, **{**kw, "buffer": float(retry_buffer)}))
+    if not retry.success:
+        res.diagnostics["arm_buffer_retry"] = f"{float(retry_buffer):g} m: {retry.reasons[0]}"
+        return res
+    retry.diagnostics["arm_buffer_retry"] = f"{float(retry_buffer):g} m: planned"
+    return retry
+
+
+def _refine(problem: ArmProblem) -> ArmPlanResult:
     res = run_arm_stages(problem)
     return continuous_joint_limits(res, problem.t, problem.arm, problem.checker, problem.margin, problem.spread,
                                    rotations=problem.rotations)  # fmt: skip
