@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import time
 from typing import Any
 
@@ -183,6 +184,7 @@ PANDA_FAILURE_CLASSES = (
     ("arm collision", "collides with the arm"),
     ("arm collision", "comes within the arm's margin"),
     ("joint limits", "on the interpolation the controller follows"),
+    ("tool clearance", "the tightened clearance is violated"),
     ("tool limits", "after the joint-space change"),
 )
 
@@ -215,20 +217,22 @@ def profile_panda_sphere(
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(mean, axis=0), axis=1))])
     fractions = np.linspace(0.1, 0.9, int(n_positions))
     chosen = range(len(fractions)) if indices is None else sorted(set(int(i) for i in indices))
-    times, feasible, routes, reasons, classes, rows = [], [], {}, [], {}, []
+    times, cpu, feasible, routes, reasons, classes, rows = [], [], [], {}, [], {}, []
+    load_before = os.getloadavg()[0]
     for i in chosen:
         f = fractions[i]
         # the point at arc-length fraction f of the conditioned mean (the motion dwells at its ends)
         centre = np.array([np.interp(f * arc[-1], arc, mean[:, j]) for j in range(mean.shape[1])])
         request = dataclasses.replace(base, obstacles=(Sphere(center=tuple(centre), radius=radius),))
-        s = time.perf_counter()
+        s, c = time.perf_counter(), time.process_time()
         tr = plan(skill, request)
         times.append(time.perf_counter() - s)
+        cpu.append(time.process_time() - c)
         feasible.append(bool(tr.feasible))
         route = str(tr.diagnostics.get("arm_status", tr.diagnostics.get("stage")))
         routes[route] = routes.get(route, 0) + 1
         row = {"index": int(i), "fraction": float(f), "feasible": bool(tr.feasible), "time_s": times[-1],
-               "route": route}  # fmt: skip
+               "cpu_s": cpu[-1], "route": route}  # fmt: skip
         if not tr.feasible:
             first = tr.reasons[0] if tr.reasons else "?"
             kind = panda_failure_class(first)
@@ -245,6 +249,11 @@ def profile_panda_sphere(
         "success_rate_excluding_start": float(np.sum(feasible) / (n - n_start)) if n > n_start else float("nan"),
         "start_in_collision": int(n_start),
         **_stats(times),
+        # CPU time of the planning process (the tool-space OMPL workers not included): the figure to compare on a
+        # shared machine, where the wall clock also counts waiting for a core
+        "cpu_median_ms": float(np.median(cpu) * 1e3) if cpu else float("nan"),
+        "cpu_p95_ms": float(np.percentile(cpu, 95) * 1e3) if cpu else float("nan"),
+        "load_1min": [float(load_before), float(os.getloadavg()[0])],
         "routes": routes,
         "failure_classes": classes,
         "failures": reasons,
@@ -310,6 +319,9 @@ def _print_panda(pa: dict[str, Any] | None) -> int:
         f"{'panda_sphere':20s} median {pa['median_ms']:7.1f} ms  p95 {pa['p95_ms']:7.1f} ms  "
         f"feasible {pa['success_rate']:.0%} of {pa['n_positions']} sphere positions (target ≥ 95 %)"
     )
+    if "cpu_median_ms" in pa:
+        print(f"    CPU time (planning process): median {pa['cpu_median_ms']:.1f} ms  p95 {pa['cpu_p95_ms']:.1f} ms; "
+              f"1-minute load average {pa['load_1min'][0]:.1f} before, {pa['load_1min'][1]:.1f} after")  # fmt: skip
     print(
         f"    start in collision (infeasible by definition): {pa['start_in_collision']}; "
         f"feasible among the others {pa['success_rate_excluding_start']:.0%}"

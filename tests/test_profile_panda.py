@@ -24,6 +24,12 @@ def test_failure_classes_of_the_planners_reasons():
     assert panda_failure_class(
         "29 reachable samples could not be followed within 1.0 mm under the joint velocity/acceleration limits"
     ) == "IK tracking"
+    assert panda_failure_class("obstacle 0: the tightened clearance is violated by 0.000515 at t = 4.20 s") == (
+        "tool clearance"
+    )
+    assert panda_failure_class(
+        "after the joint-space change: obstacle 0: the tightened clearance is violated by 0.0003 at t = 4.30 s"
+    ) == "tool clearance"
     assert panda_failure_class("something new") == "other"
 
 
@@ -36,3 +42,13 @@ def test_the_table_prints_both_rates(capsys):
     assert "feasible 90% of 10 sphere positions" in out
     assert "start in collision (infeasible by definition): 1; feasible among the others 100%" in out
     assert "failures: start in collision: 1" in out
+
+
+def test_the_table_prints_cpu_time_and_load(capsys):
+    res = {"median_ms": 1000.0, "p95_ms": 2000.0, "success_rate": 1.0, "n_positions": 2, "start_in_collision": 0,
+           "success_rate_excluding_start": 1.0, "routes": {"ok": 2}, "failure_classes": {}, "failures": [],
+           "cpu_median_ms": 812.5, "cpu_p95_ms": 1500.25, "load_1min": [0.5, 2.25]}
+    assert _print_panda(res) == 0
+    out = capsys.readouterr().out
+    assert "CPU time (planning process): median 812.5 ms  p95 1500.2 ms" in out
+    assert "1-minute load average 0.5 before, 2.2 after" in out
