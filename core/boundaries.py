@@ -57,6 +57,7 @@ SETTLE = 0.02
 ONSET_RISE = 0.3
 EXPONENTS = np.arange(1.0, 8.0 + 1e-9, 0.25)
 PERIODIC_R2 = 0.6
+MAX_WINDOW = 1024  # samples one onset fit reads at most (the cost grows with its square)
 
 
 def dominant_frequency(X: np.ndarray, *, min_r2: float = PERIODIC_R2, min_cycles: float = 1.0) -> float | None:
@@ -260,12 +261,16 @@ def transport_instants(
 
 
 def _departure(lam: np.ndarray, start: int, omega: float | None, rise: float, exponents: np.ndarray) -> int:
-    """:func:`rest_departure` of λ (at rest first) fitted up to the first sample past ``rise`` for good, τ ≤ start."""
+    """:func:`rest_departure` of λ (at rest first) fitted up to the first sample past ``rise`` for good, τ ≤ start;
+    at most the last ``MAX_WINDOW`` samples of rest before the 2 % instant (long recordings stay cheap), and the
+    documented instant itself where there is too little to fit or λ is not finite."""
     low = np.flatnonzero(lam < rise)
     n = min(int(low[-1]) + 2, lam.size) if low.size else lam.size
-    if n < 6 or start < 2:
+    first = max(0, min(n - MAX_WINDOW, start - 16))
+    y = lam[first:n]
+    if y.size < 6 or start - first < 2 or not np.all(np.isfinite(y)):
         return start
-    return rest_departure(lam[:n], min(start, n - 3), omega=omega, exponents=exponents)
+    return first + rest_departure(y, min(start - first, y.size - 3), omega=omega, exponents=exponents)
 
 
 def _strictly_increasing(b: np.ndarray, n_samples: int) -> np.ndarray:

@@ -169,3 +169,15 @@ def test_the_onset_options_never_move_the_documented_boundary() -> None:
     with pytest.raises(ConfigurationError, match="rise"):
         transport_instants(pos, viterbi, rise=0.5)
     assert 0 < ONSET_RISE < 0.5
+
+
+def test_a_long_rest_is_read_through_a_bounded_window() -> None:
+    from core.boundaries import MAX_WINDOW
+
+    a, b = np.zeros(3), np.array([0.4, 0.0, 0.1])
+    n_rest = 3 * MAX_WINDOW
+    s = np.linspace(0.0, 1.0, 201)
+    lam = np.concatenate([np.zeros(n_rest), s**2 * (3 - 2 * s), np.ones(400)])  # smoothstep: p = 2 at both ends
+    pos = a + lam[:, None] * b + np.random.default_rng(SEED).normal(scale=2e-4, size=(lam.size, 3))
+    _, ons = transport_instants(pos, np.array([n_rest + 10, n_rest + 190]))
+    assert abs(ons[0] - n_rest) <= 2 and abs(ons[1] - (n_rest + 200)) <= 2, ons
