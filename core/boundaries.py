@@ -14,12 +14,14 @@ boundary between a stationary phase (still or working in place) and a transport 
 - the **onset** (the other instant, where the motion leaves rest) is the change point τ of a two-regime
   least-squares fit of λ from the middle of the stationary neighbour up to the first sample past ``ONSET_RISE``
   (30 %) of the way (:func:`rest_departure`): rest is a constant level plus, when the neighbour works in place,
-  its dominant periodic component (:func:`dominant_frequency`, kept only where a sinusoid explains ≥
-  ``PERIODIC_R2`` of the neighbour's variance) that stops at τ; the motion is A (t − τ)₊^p, A ≥ 0, with the
-  exponent p free in ``EXPONENTS`` (1…8) — the leading-order growth of any motion that leaves rest, whatever its
-  velocity profile (p = 1 for a step in speed, 2 for a step in acceleration, 3 for a step in jerk, higher for
-  slower starts).  The arrival is the same fit on 1 − λ run backwards from the middle of the next neighbour.  The
-  onset is never later than the boundary, the arrival never earlier.
+  its dominant periodic component (:func:`dominant_frequency` of the neighbour's positions without its first and
+  last eighths, kept only where a sinusoid explains ≥ ``PERIODIC_R2`` of their variance) that stops at τ; the
+  motion is A (t − τ)₊^p, A ≥ 0, with the exponent p free in ``EXPONENTS`` (1…8) — the leading-order growth of
+  any motion that leaves rest, whatever its velocity profile (p = 1 for a step in speed, 2 for a step in
+  acceleration, 3 for a step in jerk, higher for slower starts; one fixed exponent does much worse on the dev
+  suites, see the study below).  The arrival is the same fit on 1 − λ run backwards from the middle of the next
+  neighbour.  The onset is never later than the boundary, the arrival never earlier; one fit reads at most
+  ``MAX_WINDOW`` samples of rest.
 
 Every other boundary (between two stationary phases, a channel-only change, two transports) keeps its Viterbi
 instant for both.  The rule reads positions only.
@@ -47,6 +49,7 @@ __all__ = [
     "ONSET_RISE",
     "EXPONENTS",
     "PERIODIC_R2",
+    "MAX_WINDOW",
     "dominant_frequency",
     "rest_departure",
     "transport_instants",
