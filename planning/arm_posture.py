@@ -32,6 +32,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -247,10 +248,10 @@ class _Context:
     P: np.ndarray
     Q0: np.ndarray
     R: np.ndarray | None
-    checker: object
+    checker: Any
     margin: np.ndarray
     spread: np.ndarray
-    arm: object
+    arm: Any
     cfg: _Settings
     win: _Window
 
@@ -338,7 +339,7 @@ def _stop(ctx: _Context, run: _Run, started: float) -> bool:
             run.clear = True
             run.status = "clear" if not run.polished else f"clear, spline polished in {run.polished} rounds"
             return True
-    elif run.use_spline:  # the polish lost the clearance: the last clear knots
+    elif run.use_spline and run.Q_clear is not None:  # the polish lost the clearance: the last clear knots
         run.Q, run.clear, run.status = run.Q_clear, True, "clear (spline polish abandoned)"
         return True
     if time.perf_counter() - started > cfg.time_cap:

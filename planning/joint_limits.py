@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -240,7 +241,7 @@ class _Task:
     """The tool the knots must keep: positions within ``tool_tolerance`` (m), orientations (optional) within
     ``orientation_tolerance`` (rad per axis of ``log3``), linearised at the current knots."""
 
-    arm: object
+    arm: Any
     position: np.ndarray
     rotations: np.ndarray | None
     tool_tolerance: float
@@ -266,7 +267,9 @@ class _Task:
     @staticmethod
     def _jacobian_rows(jacobians, n: int, nq: int) -> sp.csr_matrix:
         """The (3n, n·nq) block of per-knot 3-row Jacobians in the joint-major variable order."""
-        rr, cc, vv = [], [], []
+        rr: list[int] = []
+        cc: list[int] = []
+        vv: list[float] = []
         for i, J in enumerate(jacobians):
             for j in range(nq):
                 rr.extend(3 * i + np.arange(3))

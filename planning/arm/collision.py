@@ -295,13 +295,13 @@ class ArmCollisionChecker:
             p = a + s[..., None] * ab - centre
             dist = np.sqrt((p * p).sum(axis=-1))
             out[..., self._order[col]] = dist - r - rad
-            if normals:
+            if nrm is not None:
                 nrm[..., self._order[col], :] = p / np.maximum(dist, 1e-12)[..., None]
             col += 1
         for centre, half in self._box:
             dist, s = _segment_box_distance(a, ab, centre, half)
             out[..., self._order[col]] = dist - rad
-            if normals:
+            if nrm is not None:
                 nrm[..., self._order[col], :] = _box_normal(a + s[..., None] * ab, centre, half)
             col += 1
         return (out, nrm) if normals else out

@@ -121,9 +121,10 @@ def _start_blocked(state: ArmState, problem: ArmProblem) -> str:
     """A reason when the first sample is inside an obstacle's margin for every start posture tried (the IK's, the
     null-space sweep's, which places sample 0 freely, and the posture optimisation's), else ``""``."""
     reports = (state.report_ik, state.sweep.report, state.posture.report)
-    if not all(r.clearance[0] < 0.0 for r in reports):
+    assert all(r is not None for r in reports)
+    if not all(r.clearance[0] < 0.0 for r in reports):  # type: ignore[union-attr]
         return ""
-    best = max(reports, key=lambda r: r.clearance[0])
+    best = max(reports, key=lambda r: r.clearance[0])  # type: ignore[union-attr]
     return (
         f"the start configuration is inside the margin of obstacle {int(best.obstacle[0])} "
         f"({problem.checker.capsules.names[int(best.shape[0])]}, distance {best.distance[0]:.3f} m, short by "

@@ -18,6 +18,7 @@ A stage that decides the outcome sets ``state.result`` and the rest are skipped.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -44,8 +45,6 @@ __all__ = ["ARM_STAGES", "check_ik", "finish", "plan_arm_trajectory", "refine_ar
 
 def check_ik(problem: ArmProblem, state: ArmState) -> ArmState:
     """Dense whole-arm check of the IK joints; done when they are collision-free."""
-    import time
-
     t0 = time.perf_counter()
     state.report = state.report_ik = problem.checker.check_trajectory(state.joints, problem.margin, problem.spread)
     state.diagnostics["time_arm_check"] = time.perf_counter() - t0

@@ -48,6 +48,7 @@ def choose_detour_start(problem: ArmProblem, state: ArmState) -> ArmState:
     """The detours start from the posture (optimised, else swept) that clears the arm best, when it is usable and
     better than the IK's."""
     posture, sweep = state.posture, state.sweep
+    assert state.report is not None
     if posture.usable and posture.report.min_clearance > state.report.min_clearance:
         state.joints, state.report, state.used_posture = posture.joints, posture.report, True
     if sweep.usable and sweep.report.min_clearance > state.report.min_clearance:
@@ -70,10 +71,11 @@ def posture_search(problem: ArmProblem, Q: np.ndarray) -> PostureOutcome:
     tried: list[str] = []
     for attempt in range(max(1, int(problem.options.posture.starts))):
         if attempt > 0:
-            Q, why = _other_start(problem, rng, attempt)
-            if Q is None:
+            other, why = _other_start(problem, rng, attempt)
+            if other is None:
                 tried.append(why)
                 continue
+            Q = other
         cand, status = _optimise_from(problem, Q, started, attempt)
         tried.append(status)
         if best is None or (cand.usable, cand.report.min_clearance) > (best.usable, best.report.min_clearance):

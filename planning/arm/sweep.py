@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -90,7 +91,7 @@ class _Sweep:
     checker: ArmCollisionChecker
     margin: np.ndarray
     spread: np.ndarray
-    arm: object
+    arm: Any
     rotations: np.ndarray | None
     vmax: np.ndarray
     amax: np.ndarray
