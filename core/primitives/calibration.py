@@ -311,9 +311,9 @@ def cross_validated_calibration(
     q_axis = float(np.quantile(np.concatenate(axis), c))
     kappa = (q_axis / _z(c)) ** 2
     scale, k = fit_scaled_f(np.concatenate(joint), d)
-    n_j = float(np.mean(np.concatenate(sizes)))
-    q_joint = joint_quantile(scale, k, d, n, n_j, c)
-    nu = k + d - 1 + (n - n_j)
+    n_mean = float(np.mean(np.concatenate(sizes)))
+    q_joint = joint_quantile(scale, k, d, n, n_mean, c)
+    nu = k + d - 1 + (n - n_mean)
     return RegionCalibration("cross-validated", n, d, c, float(kappa), float(q_joint / kappa), float(nu))
 
 
