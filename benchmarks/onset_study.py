@@ -192,7 +192,7 @@ def variants() -> dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]]:
     from core.boundaries import EXPONENTS
 
     out: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {}
-    for rise in (0.1, 0.2, 0.4):
+    for rise in (0.1, 0.2, 0.3, 0.4):
         out[f"rise={rise}"] = fit_rule(rise=rise)
     for r2 in (0.4, 0.8, 1.0):
         out[f"periodic_r2={r2}"] = fit_rule(periodic_r2=r2)

@@ -13,7 +13,7 @@ boundary between a stationary phase (still or working in place) and a transport 
   λ > 1 − ``settle``;
 - the **onset** (the other instant, where the motion leaves rest) is the change point τ of a two-regime
   least-squares fit of λ from the middle of the stationary neighbour up to the first sample past ``ONSET_RISE``
-  (30 %) of the way (:func:`rest_departure`): rest is a constant level plus, when the neighbour works in place,
+  (25 %) of the way (:func:`rest_departure`): rest is a constant level plus, when the neighbour works in place,
   its dominant periodic component (:func:`dominant_frequency` of the neighbour's positions without its first and
   last eighths, kept only where a sinusoid explains ≥ ``PERIODIC_R2`` of their variance) that stops at τ; the
   motion is A (t − τ)₊^p, A ≥ 0, with the exponent p free in ``EXPONENTS`` (1…8) — the leading-order growth of
@@ -57,7 +57,7 @@ __all__ = [
 ]
 
 SETTLE = 0.02
-ONSET_RISE = 0.3
+ONSET_RISE = 0.25
 EXPONENTS = np.arange(1.0, 8.0 + 1e-9, 0.25)
 PERIODIC_R2 = 0.6
 MAX_WINDOW = 1024  # samples one onset fit reads at most (the cost grows with its square)
@@ -129,7 +129,7 @@ def rest_departure(
     Parameters
     ----------
     y : ndarray (T,)
-        The signal, at rest first and rising at the end (e.g. a transport's covered fraction λ up to 30 %).
+        The signal, at rest first and rising at the end (e.g. a transport's covered fraction λ up to 25 %).
     latest : int, optional
         The latest admissible τ (default T − 3).
     omega : float, optional

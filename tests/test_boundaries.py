@@ -34,7 +34,7 @@ def test_boundaries_are_the_first_samples_past_two_and_ninety_eight_percent(prof
         assert settled.tolist() == [expected_in, expected_out]
         # noise-free: the onset is the last sample at rest (λ = 0, the move starts there), the arrival the first
         # sample at λ = 1; exact where the move starts or ends with a step in speed (p = 1 is a candidate), within
-        # 5 % of the move for minimum jerk (its quintic is fitted by one power up to 30 % of the way)
+        # 5 % of the move for minimum jerk (its quintic is fitted by one power up to 25 % of the way)
         slack = 3 if profile == "minjerk" else 0
         assert abs(onsets[0] - (first - 1)) <= slack, (onsets, first - 1)
         assert abs(onsets[1] - int(np.flatnonzero(lam >= 1.0)[0])) <= slack, (onsets, last)
