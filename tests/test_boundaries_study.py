@@ -55,3 +55,25 @@ def test_the_fit_finds_every_onset_the_cached_rule_reproduces_itself_and_the_bou
 def test_the_study_refuses_test_seeds(tmp_path) -> None:
     with pytest.raises(ValueError, match="test seed"):
         build_cache([10_000], tmp_path, log=lambda _: None, real=False)
+
+
+@pytest.mark.parametrize(
+    "family, seed", [("work-minjerk", 0), ("work-mixed", 1), ("asymmetric-still", 0), ("minjerk-still", 0)]
+)
+def test_on_dev_suites_the_fit_finds_the_onsets_the_threshold_missed(family: str, seed: int) -> None:
+    """Regression on dev seeds with the HSMM left out: the simulator's documented boundaries stand in for the
+    Viterbi ones, so only core.boundaries is measured (F1@δ against the 0 % / 100 % instants)."""
+    from benchmarks.domains.phased import phased_suite
+    from benchmarks.evaluation import pooled_f1
+    from core.demos import prepare
+    from core.metrics import boundary_tolerance
+
+    suite = phased_suite(family, seed)
+    prepared = prepare(list(suite.demos))
+    tol = boundary_tolerance(suite.dt)
+    fit = [transport_instants(d.positions, b)[1] for d, b in zip(prepared, suite.boundaries)]
+    old = [threshold_rule(d.positions, b) for d, b in zip(prepared, suite.boundaries)]
+    f_fit, f_old = pooled_f1(fit, suite.onsets, tol), pooled_f1(old, suite.onsets, tol)
+    assert f_fit >= 0.85 and f_fit >= f_old + 0.15, (suite.name, f_fit, f_old)
+    settled = [transport_instants(d.positions, b)[0] for d, b in zip(prepared, suite.boundaries)]
+    assert pooled_f1(settled, suite.boundaries, tol) == 1.0  # the documented instant is where the truth puts it
