@@ -9,7 +9,11 @@ every onset rule is then scored on the same segmentation in seconds.  Rules:
 
 - ``baseline`` — the onsets :func:`core.segment` returned when the cache was built (the code it ran);
 - ``threshold`` — the earlier rule of :mod:`core.boundaries`: λ leaves 3 σ of the neighbour's λ (capped at 2 %);
-- ``current`` — :func:`core.boundaries.boundary_instants` as the code stands now (the rule being studied).
+- ``fit`` — :func:`core.boundaries.transport_instants` as the code stands now (the two-regime fit), and its
+  variants (one option changed at a time: ``rise``, ``periodic_r2``, the exponent grid, one fixed exponent).
+
+The same rules are also scored with the HSMM left out (``summary_true_boundaries``): the simulator's documented
+boundaries stand in for the Viterbi ones, so what is left is the rule's own error.
 
 Scores are boundary F1@δ (δ = max(5 samples, 0.2 s)) pooled over demonstrations against the onset ground truth
 (0 % / 100 % of a move) and, as a check that nothing else moved, the documented instant (2 % / 98 %).  The real
@@ -251,6 +255,30 @@ def summarise(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> dict[str, 
     return out
 
 
+def true_boundary_rows(
+    seeds: Sequence[int], rules: dict[str, Callable[..., np.ndarray]] | None = None
+) -> list[dict[str, Any]]:
+    """The rules with the HSMM left out: the simulator's documented boundaries stand in for the Viterbi ones, so
+    what is left of the onset error is the rule's own (one row per dev suite; no cache, no segmentation)."""
+    from core.demos import prepare
+
+    rules = RULES if rules is None else rules
+    rows = []
+    for seed in seeds:
+        if int(seed) >= 10_000:
+            raise ValueError(f"seed {seed} is a test seed (≥ 10 000); the onset study uses dev seeds only")
+        for family in FAMILIES:
+            s = phased_suite(family, int(seed))
+            prepared = prepare(list(s.demos))
+            tol = boundary_tolerance(s.dt)
+            row: dict[str, Any] = dict(family=family, seed=int(seed), split="dev")
+            for name, rule in rules.items():
+                det = [rule(d.positions, b) for d, b in zip(prepared, s.boundaries)]
+                row[f"{name}_onset"] = pooled_f1(det, s.onsets, tol)
+            rows.append(row)
+    return rows
+
+
 def _timing(entries: Sequence[dict[str, Any]], repeats: int = 3) -> float:
     """Median over ``repeats`` runs of the seconds :func:`core.boundaries.boundary_instants` takes per
     demonstration (both instants), over every cached dev demonstration."""
@@ -278,6 +306,7 @@ def run(
     rows = score(entries, rules)
     keys = ["baseline_onset", *[f"{n}_onset" for n in rules], "baseline_settled", "current_settled"]
     core_rows = [r for r in rows if r["split"] != "dev" or r["seed"] in DEV_SEEDS]
+    oracle = true_boundary_rows(seeds)
     return dict(
         cpu=cpu_model(),
         seeds=list(seeds),
@@ -287,7 +316,9 @@ def run(
         settled_unchanged_everywhere=bool(all(r["settled_unchanged"] for r in rows)),
         summary=summarise(rows, keys),
         summary_dev_seeds=summarise(core_rows, keys),
+        summary_true_boundaries=summarise(oracle, [f"{n}_onset" for n in RULES]),
         rows=rows,
+        rows_true_boundaries=oracle,
     )
 
 
@@ -326,6 +357,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         for fam, v in s["real"].items():
             print(f"{fam:20s} " + " ".join(f"{v[k]:16.3f}" for k in main_keys))
+    s = report["summary_true_boundaries"]
+    print("\nthe simulator's documented boundaries in place of the Viterbi ones (the rule's own error), mean/min")
+    for fam, v in s["families"].items():
+        print(
+            f"{fam:20s} " + " ".join(f"{n} {v[f'{n}_onset']['mean']:.3f}/{v[f'{n}_onset']['min']:.3f}" for n in RULES)
+        )
+    d = s["dev"]
+    print(f"{'dev':20s} " + " ".join(f"{n} {d[f'{n}_onset']['mean']:.3f}/{d[f'{n}_onset']['min']:.3f}" for n in RULES))
     s = report["summary"]
     print("\nvariants of the fit (all dev seeds): mean, min, suites >= 0.80; real recordings " + ", ".join(s["real"]))
     for name in report["rules"]:
