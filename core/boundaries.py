@@ -105,26 +105,34 @@ def dominant_frequency(X: np.ndarray, *, min_r2: float = PERIODIC_R2, min_cycles
     if not allowed.any():
         return None
     w0 = float(omega[np.flatnonzero(allowed)[np.argmax(power[allowed])]])
+    # refine on a grid of one periodogram bin either side: the sinusoid's gain over the trend for each ω at once
     step = 2.0 * np.pi / n_fft
-    best_gain, best_w = 0.0, w0
-    for w in np.linspace(max(w0 - step, 1e-6), w0 + step, 9):
-        B = np.stack([np.ones(n), t - t.mean(), np.cos(w * t), np.sin(w * t)], axis=1)
-        c, *_ = np.linalg.lstsq(B, A, rcond=None)
-        gain = base - float(((A - B @ c) ** 2).sum())
-        if gain > best_gain:
-            best_gain, best_w = gain, float(w)
-    return best_w if best_gain >= min_r2 * base else None
+    w = np.linspace(max(w0 - step, 1e-6), w0 + step, 9)
+    q, _ = np.linalg.qr(trend)
+    C, S = np.cos(np.outer(t, w)), np.sin(np.outer(t, w))
+    C, S = C - q @ (q.T @ C), S - q @ (q.T @ S)  # (n, 9): the sinusoids without their trend
+    G = np.stack([np.stack([(C * C).sum(0), (C * S).sum(0)], -1), np.stack([(C * S).sum(0), (S * S).sum(0)], -1)], -2)
+    rhs = np.stack([C.T @ R, S.T @ R], axis=1)  # (9, 2, d)
+    G = G + 1e-12 * np.maximum(np.einsum("wii->w", G), 1e-300)[:, None, None] * np.eye(2)
+    gain = np.einsum("wid,wid->w", rhs, np.linalg.solve(G, rhs))
+    best = int(np.argmax(gain))
+    return float(w[best]) if gain[best] >= min_r2 * base else None
 
 
 def rest_departure(
-    y: np.ndarray, latest: int | None = None, *, omega: float | None = None, exponents: np.ndarray = EXPONENTS
+    y: np.ndarray,
+    latest: int | None = None,
+    *,
+    omega: float | None = None,
+    exponents: np.ndarray = EXPONENTS,
+    earliest: int = 2,
 ) -> int:
     """Where a signal leaves rest: the change point of a two-regime least-squares fit.
 
     The model is y(t) = c + [a cos ωt + b sin ωt]·1(t < τ) + A (t − τ)₊^p with A ≥ 0: a constant level (plus a
     periodic fluctuation at ω when given, which stops at τ) and then a rise that grows like a power of the time
-    since τ, p ∈ ``exponents``.  τ runs over the samples 2..``latest``; c, a, b, A are linear and solved exactly for
-    every (τ, p) (prefix sums and one product, no loop over τ).
+    since τ, p ∈ ``exponents``.  τ runs over the samples ``earliest``..``latest``; c, a, b, A are linear and solved
+    exactly for every (τ, p) (prefix sums and one product, no loop over τ).
 
     Parameters
     ----------
@@ -136,6 +144,8 @@ def rest_departure(
         Angular frequency (rad per sample) of the rest regime's periodic fluctuation (:func:`dominant_frequency`).
     exponents : ndarray
         Candidate growth exponents p > 0.
+    earliest : int
+        The earliest admissible τ (at least 2: the rest regime has two samples).
 
     Returns
     -------
@@ -154,13 +164,16 @@ def rest_departure(
     hi = T - 3 if latest is None else min(int(latest), T - 3)
     if hi < 2:
         return max(0, min(T - 1, hi if latest is not None else T - 1))
-    taus = np.arange(2, hi + 1)
+    if max(2, int(earliest)) > hi:
+        return int(hi)
+    taus = np.arange(max(2, int(earliest)), hi + 1)
     t = np.arange(T, dtype=float)
-    u = (t / T)[:, None] ** p[None, :]  # (T, P): the rise's shape at u = t − τ samples, scaled to ≤ 1
+    span = T - int(taus[0])  # the longest rising regime
+    u = (np.arange(span) / T)[:, None] ** p[None, :]  # (span, P): the rise's shape u = t − τ samples in, ≤ 1
     m = T - taus  # samples in the rising regime
     sx = np.concatenate([np.zeros((1, p.size)), np.cumsum(u, axis=0)])[m]  # Σ x, (nτ, P)
     sxx = np.concatenate([np.zeros((1, p.size)), np.cumsum(u * u, axis=0)])[m]  # Σ x²
-    hankel = np.lib.stride_tricks.sliding_window_view(np.concatenate([y, np.zeros(T)]), T)[taus]  # y[τ + u]
+    hankel = np.lib.stride_tricks.sliding_window_view(np.concatenate([y, np.zeros(span)]), span)[taus]  # y[τ + u]
     sxy = hankel @ u  # Σ x y
     # rest regime: columns 1 and, when periodic, cos ωt, sin ωt on t < τ (disjoint from the rise's support, so
     # only the constant couples to x): its normal matrix M(τ) and right-hand side r(τ), then the Schur complement
@@ -234,6 +247,7 @@ def transport_instants(
     pieces = [P[edges[k] : max(edges[k + 1], edges[k] + 1)] for k in range(n_phases)]
     centres = [np.median(p, axis=0) for p in pieces]
     spread = [float(np.median(np.linalg.norm(p - c, axis=1))) for p, c in zip(pieces, centres)]
+    periodic: dict[int, float | None] = {}  # the stationary phases' dominant frequencies, each computed once
     for k in range(1, n_phases - 1):
         a, c = centres[k - 1], centres[k + 1]
         chord = c - a
@@ -254,26 +268,38 @@ def transport_instants(
         end = t50 + int(above[0]) if above.size else hi - lo - 1
         out[k - 1], out[k] = lo + start, lo + end
         # onsets: the two-regime fit on λ (departure) and on 1 − λ backwards (arrival)
-        w_in = dominant_frequency(_middle(P, edges[k - 1], edges[k]), min_r2=periodic_r2)
-        w_out = dominant_frequency(_middle(P, edges[k + 1], edges[k + 2]), min_r2=periodic_r2)
-        onset = _departure(lam[:t50], start, w_in, rise, exponents)
+        for j in (k - 1, k + 1):
+            if j not in periodic:
+                periodic[j] = dominant_frequency(_middle(P, edges[j], edges[j + 1]), min_r2=periodic_r2)
+        onset = _departure(lam[:t50], start, periodic[k - 1], rise, exponents, settle)
         back = (1.0 - lam[t50:])[::-1]
-        arrival = lam.size - 1 - _departure(back, lam.size - 1 - end, w_out, rise, exponents)
+        arrival = lam.size - 1 - _departure(back, lam.size - 1 - end, periodic[k + 1], rise, exponents, settle)
         ons[k - 1], ons[k] = lo + min(onset, start), lo + max(arrival, end)
     return _strictly_increasing(out, P.shape[0]), _strictly_increasing(ons, P.shape[0])
 
 
-def _departure(lam: np.ndarray, start: int, omega: float | None, rise: float, exponents: np.ndarray) -> int:
+def _departure(
+    lam: np.ndarray, start: int, omega: float | None, rise: float, exponents: np.ndarray, settle: float
+) -> int:
     """:func:`rest_departure` of λ (at rest first) fitted up to the first sample past ``rise`` for good, τ ≤ start;
     at most the last ``MAX_WINDOW`` samples of rest before the 2 % instant (long recordings stay cheap), and the
-    documented instant itself where there is too little to fit or λ is not finite."""
+    documented instant itself where there is too little to fit or λ is not finite.
+
+    τ is searched no earlier than twice the lead a power rise can have: u^p with p ≤ max(exponents) that covers
+    ``settle`` at u_s and ``rise`` at u_r has u_s / u_r = (settle / rise)^(1/p) ≤ r, so
+    τ ≥ t_s − r / (1 − r)·(t_r − t_s).
+    """
     low = np.flatnonzero(lam < rise)
     n = min(int(low[-1]) + 2, lam.size) if low.size else lam.size
     first = max(0, min(n - MAX_WINDOW, start - 16))
     y = lam[first:n]
     if y.size < 6 or start - first < 2 or not np.all(np.isfinite(y)):
         return start
-    return first + rest_departure(y, min(start - first, y.size - 3), omega=omega, exponents=exponents)
+    r = (settle / rise) ** (1.0 / float(np.max(exponents)))
+    lead = int(np.ceil(2.0 * r / (1.0 - r) * max(n - start, 1))) + 2
+    return first + rest_departure(
+        y, min(start - first, y.size - 3), omega=omega, exponents=exponents, earliest=start - first - lead
+    )
 
 
 def _strictly_increasing(b: np.ndarray, n_samples: int) -> np.ndarray:
