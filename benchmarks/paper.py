@@ -76,7 +76,7 @@ from core.segmentation import (
     keyframe_boundaries,
     refined_onsets,
 )
-from core.segmentation.pipeline import SELECTION_CORRELATION_S, SELECTION_COVARIANCE, SELECTION_MIN_SEPARATION
+from core.segmentation.pipeline import SELECTION_COVARIANCE, SELECTION_RULE
 from core.selection import select_n_phases
 
 __all__ = ["main", "Profile", "PROFILES", "run"]
@@ -856,12 +856,11 @@ def selection_study(
         sel = select_n_phases(tr_obs, profile.n_values, dt=data.dt, hsmm_options=hsmm, init_boundaries=init,
                               criterion="j")
         # the default of core.segment: the same sweep with diagonal covariances, N* by BIC_eff among the
-        # candidates without a transitional phase (SELECTION_CORRELATION_S, SELECTION_MIN_SEPARATION); the
+        # candidates without a transitional or a skipped phase (SELECTION_RULE); the
         # held-out figures then come from the full-covariance fit at that N, as segment() aligns at N*
         sel_eff = select_n_phases(
             tr_obs, profile.n_values, dt=data.dt, init_boundaries=init, criterion="effective-bic",
-            hsmm_options={**hsmm, "covariance": SELECTION_COVARIANCE}, correlation_time=SELECTION_CORRELATION_S,
-            min_separation=SELECTION_MIN_SEPARATION,
+            hsmm_options={**hsmm, "covariance": SELECTION_COVARIANCE}, **SELECTION_RULE,
         )
         res["curves"].append(
             {

@@ -1,17 +1,20 @@
-"""How the two constants of ``n_phases="auto"`` were chosen: a grid over the effective-sample BIC's correlation time
-and the smallest state separation, scored on dev seeds only.
+"""How the constants of ``n_phases="auto"`` were chosen: a grid over the effective-sample BIC's correlation time,
+the smallest state separation and the skipped-state limit, scored on dev seeds only.
 
-``python -m benchmarks.selection_study [--out docs/selection_study.json] [--seeds 0-7]``
+``python -m benchmarks.selection_study [--out docs/selection_study.json] [--seeds 8]``
 
-For every family of :mod:`benchmarks.domains.phased` and every dev seed it runs the N sweep of
-:func:`core.segment` once (diagonal covariances, candidates 2..8) and keeps, per candidate N, the log-likelihood,
-the parameter count, the model steps, the decimation and the smallest :func:`core.selection.state_separation`.
-The correlation time only enters the choice, not the fits, so one sweep serves the whole grid: each cell
-(c, s) re-chooses N* with :func:`core.selection.effective_bic` and :func:`core.selection.choose_admitted`,
-exactly as :func:`core.selection.select_n_phases` does, and counts the suites where N* is the true N.  Seeds 0..7
-are dev seeds (``DEV_SEEDS`` and the next five; test seeds are drawn from 10 000 up).  The
-pipeline's ``SELECTION_CORRELATION_S`` and ``SELECTION_MIN_SEPARATION`` are the best cell
-(``tests/test_selection_study.py`` fails when they are not).  Test seeds are never used here.
+For every family of :mod:`benchmarks.domains.phased` and every dev seed, and for the paper's UAV-, AV- and
+Manip-Sim at seeds 100.. (half as many), it runs the N sweep of :func:`core.segment` once (diagonal covariances,
+candidates 2..8) and keeps, per candidate N, the log-likelihood, the parameter count, the model steps, the
+decimation, the smallest :func:`core.selection.state_separation`, D_min and every demonstration's decoded phase
+durations.  These constants only enter the choice, not the fits, so one sweep serves the whole grid: each cell
+(c, s, θ, f) re-chooses N* with :func:`core.selection.effective_bic`, :func:`core.selection.collapsed_fraction` and
+:func:`core.selection.choose_admitted`, exactly as :func:`core.selection.select_n_phases` does, and counts the
+suites where N* is the true N.  Seeds 0..7 (``DEV_SEEDS`` and the next five) and 100.. are dev seeds; test seeds
+are drawn from 10 000 up, and ``benchmarks.profile_learn`` uses UAV-Sim seed 7.  The pipeline's
+``SELECTION_CORRELATION_S``, ``SELECTION_MIN_SEPARATION``, ``SELECTION_MAX_COLLAPSED`` and
+``SELECTION_COLLAPSE_FACTOR`` are the best cell (``tests/test_selection_study.py`` fails when they are not).  Test
+seeds are never used here.
 """
 
 from __future__ import annotations
@@ -27,15 +30,33 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.domains import av, manip, uav
 from benchmarks.domains.phased import FAMILIES, phased_suite
 from benchmarks.evaluation import cpu_model
-from core.selection import choose_admitted, effective_bic, state_separation
+from core.selection import choose_admitted, collapsed_fraction, effective_bic, state_separation
 
-__all__ = ["CORRELATION_TIMES", "SEPARATIONS", "sweep_rows", "choose", "grid", "run", "main"]
+__all__ = ["CORRELATION_TIMES", "SEPARATIONS", "MAX_COLLAPSED", "COLLAPSE_FACTORS", "sweep_rows", "choose", "grid",
+           "run", "main"]
 
-CORRELATION_TIMES = (0.5, 0.75, 1.0, 1.5, 2.0, 2.5, 3.0)
-SEPARATIONS: tuple[float | None, ...] = (None, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0)
+CORRELATION_TIMES = (0.25, 0.35, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
+SEPARATIONS: tuple[float | None, ...] = (None, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0)
+MAX_COLLAPSED: tuple[float | None, ...] = (None, 0.1, 0.2, 0.3, 0.4, 0.5)
+COLLAPSE_FACTORS = (1.0, 1.5, 2.0)
 STUDY_SEEDS = tuple(range(8))
+PAPER_SIMULATORS = {"uav-sim": uav, "av-sim": av, "manip-sim": manip}
+PAPER_SEED_OFFSET = 100
+
+
+def _suites(seeds: Sequence[int]) -> Any:
+    """(family, seed, demos, true N, dt) of every dev suite: the phased families, then the paper's simulators."""
+    for family in FAMILIES:
+        for seed in seeds:
+            s = phased_suite(family, int(seed))
+            yield family, int(seed), s.demos, int(s.n_phases), float(s.dt)
+    for family, make in PAPER_SIMULATORS.items():
+        for seed in seeds[: max(1, len(seeds) // 2)]:
+            d = make(seed=PAPER_SEED_OFFSET + int(seed))
+            yield family, PAPER_SEED_OFFSET + int(seed), d.demos, int(d.n_phases), float(d.dt)
 
 
 def sweep_rows(seeds: Sequence[int], log: Callable[[str], None] = print) -> list[dict[str, Any]]:
@@ -44,46 +65,75 @@ def sweep_rows(seeds: Sequence[int], log: Callable[[str], None] = print) -> list
     from core.demos import prepare
 
     rows = []
-    for family in FAMILIES:
-        for seed in seeds:
-            suite = phased_suite(family, int(seed))
-            t0 = time.perf_counter()
-            sel = segment(prepare(list(suite.demos)), n_phases="auto").selection
-            assert sel is not None
-            rows.append(dict(
-                family=family, seed=int(seed), n_true=int(suite.n_phases), dt=float(suite.dt),
-                candidates=[dict(n=int(c.n_states), log_likelihood=float(c.log_likelihood),
-                                 n_parameters=int(c.n_parameters), n_obs=int(c.n_obs),
-                                 decimation=int(c.model.decimation_),
-                                 separation=float(np.min(state_separation(c.model.means_), initial=np.inf)))
-                            for c in sel.candidates],
-                seconds=time.perf_counter() - t0,
-            ))
-            log(f"{family:18s} seed {seed}: true N {suite.n_phases}, default N* {sel.best}")
+    for family, seed, demos, n_true, dt in _suites(seeds):
+        t0 = time.perf_counter()
+        prepared = prepare(list(demos))
+        lengths = [d.positions.shape[0] for d in prepared]
+        sel = segment(prepared, n_phases="auto").selection
+        assert sel is not None
+        rows.append(dict(
+            family=family, seed=seed, n_true=n_true, dt=dt,
+            candidates=[dict(n=int(c.n_states), log_likelihood=float(c.log_likelihood),
+                             n_parameters=int(c.n_parameters), n_obs=int(c.n_obs),
+                             decimation=int(c.model.decimation_),
+                             separation=float(np.min(state_separation(c.model.means_), initial=np.inf)),
+                             min_duration=int(c.model.min_duration_ * c.model.decimation_),
+                             durations=[np.diff(np.r_[0, b, T]).astype(int).tolist()
+                                        for b, T in zip(c.boundaries, lengths)])
+                        for c in sel.candidates],
+            seconds=time.perf_counter() - t0,
+        ))
+        log(f"{family:18s} seed {seed}: true N {n_true}, default N* {sel.best}")
     return rows
 
 
-def choose(row: dict[str, Any], correlation_time: float, min_separation: float | None) -> int:
-    """N* of one sweep for one grid cell, by the rule of :func:`core.selection.select_n_phases`."""
-    cands = row["candidates"]
-    bic_eff = np.array([
+def _bic_eff(row: dict[str, Any], correlation_time: float) -> np.ndarray:
+    return np.array([
         effective_bic(c["log_likelihood"], c["n_parameters"], c["n_obs"],
                       correlation_time / (row["dt"] * c["decimation"]))
-        for c in cands
+        for c in row["candidates"]
     ])
-    chosen, _ = choose_admitted(bic_eff, np.array([c["separation"] for c in cands]), min_separation)
+
+
+def _collapsed(row: dict[str, Any], collapse_factor: float) -> np.ndarray:
+    return np.array([
+        collapsed_fraction([np.cumsum(d)[:-1] for d in c["durations"]], [int(np.sum(d)) for d in c["durations"]],
+                           c["min_duration"], collapse_factor)
+        for c in row["candidates"]
+    ])
+
+
+def choose(row: dict[str, Any], correlation_time: float, min_separation: float | None,
+           max_collapsed: float | None = None, collapse_factor: float = 1.0) -> int:
+    """N* of one sweep for one grid cell, by the rule of :func:`core.selection.select_n_phases`."""
+    cands = row["candidates"]
+    collapsed = None if max_collapsed is None else _collapsed(row, collapse_factor)
+    chosen, _ = choose_admitted(_bic_eff(row, correlation_time), np.array([c["separation"] for c in cands]),
+                                min_separation, collapsed, max_collapsed)
     return int(cands[chosen]["n"])
 
 
 def grid(rows: Sequence[dict[str, Any]], correlation_times: Sequence[float] = CORRELATION_TIMES,
-         separations: Sequence[float | None] = SEPARATIONS) -> list[dict[str, Any]]:
-    """Every cell: (c, s), how many suites get the true N, and how many get too few / too many phases."""
+         separations: Sequence[float | None] = SEPARATIONS,
+         max_collapsed: Sequence[float | None] = MAX_COLLAPSED,
+         collapse_factors: Sequence[float] = COLLAPSE_FACTORS) -> list[dict[str, Any]]:
+    """Every cell: (c, s, θ, f), how many suites get the true N, and how many get too few / too many phases
+    (θ = None: no skipped-state limit, listed once with f = 1).  The same choice as :func:`choose`, with each
+    row's BIC_eff curve and skipped-state fractions computed once per c and f."""
+    bic = {c: [_bic_eff(r, c) for r in rows] for c in correlation_times}
+    coll = {f: [_collapsed(r, f) for r in rows] for f in collapse_factors}
+    seps = [np.array([c["separation"] for c in r["candidates"]]) for r in rows]
+    ns = [np.array([c["n"] for c in r["candidates"]]) for r in rows]
     cells = []
     for c in correlation_times:
         for s in separations:
-            picks = [choose(r, c, s) - r["n_true"] for r in rows]
-            cells.append(dict(correlation_time=float(c), min_separation=s, right=int(sum(p == 0 for p in picks)),
-                              under=int(sum(p < 0 for p in picks)), over=int(sum(p > 0 for p in picks))))
+            for theta in max_collapsed:
+                for f in (collapse_factors[:1] if theta is None else collapse_factors):
+                    picks = [int(ns[i][choose_admitted(bic[c][i], seps[i], s, coll[f][i], theta)[0]])
+                             - r["n_true"] for i, r in enumerate(rows)]
+                    cells.append(dict(correlation_time=float(c), min_separation=s, max_collapsed=theta,
+                                      collapse_factor=float(f), right=int(sum(p == 0 for p in picks)),
+                                      under=int(sum(p < 0 for p in picks)), over=int(sum(p > 0 for p in picks))))
     return cells
 
 
@@ -96,12 +146,15 @@ def run(seeds: Sequence[int] = STUDY_SEEDS, log: Callable[[str], None] = print) 
                 rows=rows, grid=cells, best=best)
 
 
-def _table(report: dict[str, Any]) -> str:
-    seps = list(dict.fromkeys(cell["min_separation"] for cell in report["grid"]))
+def _table(report: dict[str, Any], max_collapsed: float | None, collapse_factor: float) -> str:
+    """N right per (c, s) at one skipped-state cell (θ, f)."""
+    cells_here = [cell for cell in report["grid"] if cell["max_collapsed"] == max_collapsed
+                  and cell["collapse_factor"] == collapse_factor]
+    seps = list(dict.fromkeys(cell["min_separation"] for cell in cells_here))
     head = "| c (s) | " + " | ".join("none" if s is None else f"s = {s:g}" for s in seps) + " |"
     lines = [head, "|---" * (len(seps) + 1) + "|"]
-    for c in dict.fromkeys(cell["correlation_time"] for cell in report["grid"]):
-        cells = {cell["min_separation"]: cell for cell in report["grid"] if cell["correlation_time"] == c}
+    for c in dict.fromkeys(cell["correlation_time"] for cell in cells_here):
+        cells = {cell["min_separation"]: cell for cell in cells_here if cell["correlation_time"] == c}
         lines.append(f"| {c:g} | " + " | ".join(str(cells[s]["right"]) for s in seps) + " |")
     return "\n".join(lines)
 
@@ -113,8 +166,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     report = run(tuple(range(args.seeds)))
     args.out.write_text(json.dumps(report, indent=1) + "\n")
-    print(f"N right out of {report['n_suites']} dev suites, per correlation time c and separation s:")
-    print(_table(report))
+    best = report["best"]
+    for theta, f in ((None, 1.0), (best["max_collapsed"], best["collapse_factor"])):
+        print(f"N right out of {report['n_suites']} dev suites, per correlation time c and separation s, "
+              f"skipped-state limit {theta} (factor {f:g}):")
+        print(_table(report, theta, f))
     print(f"best: {report['best']}; wrote {args.out}")
     return 0
 

@@ -16,8 +16,8 @@ The default criterion is the *effective-sample BIC*
 BIC_eff(N) = −2 log L(Θ*_N) / c + κ_N log(n / c), with n the model steps (samples after decimation) and c the
 number of model steps spanned by ``correlation_time`` (≥ 1).  Eq (20) treats every sample as an independent
 observation; the observation columns are not (smoothing, the motion columns' 0.5 s windows and the slow drift of
-a demonstrator's motion make neighbouring samples share information — :mod:`core.segmentation` uses c = 1 s with
-diagonal covariances, chosen on dev seeds), and the likelihood of n correlated
+a demonstrator's motion make neighbouring samples share information — :mod:`core.segmentation` uses c = 0.5 s
+with diagonal covariances, chosen on dev seeds), and the likelihood of n correlated
 samples counts about n / c independent ones.  Without the correction BIC keeps falling with N; what J(N) does
 with it instead — AE grows with N (more boundary terms), BIC falls, and J = ÃE + B̃IC of two monotone curves picks
 whichever middle their normalisation happens to favour — is the behaviour the paper's Sec 3.10 does not describe.
@@ -32,16 +32,26 @@ admitted only if every interior state's mean lies at least that far from the seg
 means (Euclidean distance in the standardised observation space, i.e. in pooled standard deviations —
 :func:`state_separation`); N* is the best admitted candidate.  A state that repeats a neighbour has distance 0
 and is refused as well.  With ``min_separation`` the effective-sample BIC can use a shorter correlation time,
-because over-splitting no longer pays: :mod:`core.segmentation` uses c = 1 s and a separation of 1, chosen on
-dev seeds by ``benchmarks.selection_study`` (its grid is in ``docs/selection_study.json``).
+because over-splitting no longer pays: :mod:`core.segmentation` uses c = 0.5 s and a separation of 0.5, chosen
+on dev seeds by ``benchmarks.selection_study`` (its grid is in ``docs/selection_study.json``).
+
+*Skipped states.*  A phase of the task happens in every demonstration.  A left-to-right fit with one state too
+many can also spend it on something only some demonstrations do (a hesitation, a correction): in the others the
+state is squeezed to the shortest duration the model allows.  With ``max_collapsed`` set, a candidate is refused
+when some state lasts at most ``collapse_factor`` × D_min in more than that fraction of the demonstrations
+(:func:`collapsed_fraction`).  :mod:`core.segmentation` uses θ = 0.3 and 1.5 × D_min, chosen on dev seeds with
+the others (``benchmarks.selection_study``): with both rules 94 of 108 dev suites get the true N, with the
+separation rule alone 85, with neither 75.
 
 *Merged restarts.*  Each candidate is one EM run from the change-point initialisation, and EM from there can end
 in a fit that spends a state on a transition while missing a real phase — which the separation rule then refuses,
 choosing too few phases.  The (N + 1)-state fit often holds every real phase plus one transitional state, so every
 N is fitted once more from that fit with its weakest state (smallest separation) merged into its nearer neighbour
 (:func:`merge_weakest_state`), and the likelier of the two N-state fits is kept (a merge-move restart in the spirit
-of split-and-merge EM, Ueda et al. 2000).  On the 96 dev suites of ``benchmarks.selection_study`` this took the
-true N from 81 to 84 at the same grid cell, for one more EM run per candidate.
+of split-and-merge EM, Ueda et al. 2000).  On the 96 phased dev suites of ``benchmarks.selection_study`` (before
+the skipped-state rule) this took the true N from 81 to 84 at the same grid cell, for one more EM run per
+candidate; split moves from the (N − 1)-state fit (the best single change point of its strongest state) were
+measured too and added nothing (84).
 
 All candidates share one decimation factor (that of the smallest N, which has the longest phases) so that
 their likelihoods refer to the same observation stream and BIC values are comparable.  The sweep is
@@ -75,6 +85,7 @@ __all__ = [
     "state_separation",
     "choose_admitted",
     "merge_weakest_state",
+    "collapsed_fraction",
     "select_n_phases",
 ]
 
@@ -126,16 +137,35 @@ def merge_weakest_state(means: np.ndarray, boundaries: Sequence[np.ndarray]) -> 
     return [np.delete(np.asarray(b, dtype=np.int64), drop) for b in boundaries]
 
 
+def collapsed_fraction(
+    boundaries: Sequence[np.ndarray], lengths: Sequence[int], min_duration: int, factor: float
+) -> float:
+    """The largest fraction of demonstrations in which one state lasts at most ``factor`` × ``min_duration``
+    samples (module docstring, "skipped states"); 0 for one state."""
+    durations = np.array([np.diff(np.concatenate([[0], np.asarray(b, dtype=np.int64), [int(T)]]))
+                          for b, T in zip(boundaries, lengths)])
+    if durations.size == 0:
+        return 0.0
+    return float(np.max(np.mean(durations <= factor * min_duration, axis=0)))
+
+
 def choose_admitted(
-    bic_eff: np.ndarray, separation: np.ndarray, min_separation: float | None
+    bic_eff: np.ndarray,
+    separation: np.ndarray,
+    min_separation: float | None,
+    collapsed: np.ndarray | None = None,
+    max_collapsed: float | None = None,
 ) -> tuple[int, np.ndarray]:
     """The index of the smallest BIC_eff among the admitted candidates, and the (C,) admitted mask.
 
-    Admitted: the smallest state separation is ≥ ``min_separation`` (all when None); when none passes, the first
-    candidate (smallest N) alone.
+    Admitted: the smallest state separation is ≥ ``min_separation`` (all when None) and the
+    :func:`collapsed_fraction` is ≤ ``max_collapsed`` (no limit when None); when none passes, the first candidate
+    (smallest N) alone.
     """
     sep = np.asarray(separation, dtype=float)
     admitted = np.ones(sep.shape, dtype=bool) if min_separation is None else sep >= min_separation
+    if max_collapsed is not None and collapsed is not None:
+        admitted &= np.asarray(collapsed, dtype=float) <= max_collapsed
     if not admitted.any():
         admitted[0] = True
     return int(np.argmin(np.where(admitted, np.asarray(bic_eff, dtype=float), np.inf))), admitted
@@ -214,7 +244,8 @@ class SelectionResult:
     ae_norm, bic_norm, j : ndarray (C,) normalised curves and J(N) = ÃE + B̃IC
     bic_eff : ndarray (C,)              the effective-sample BIC (module docstring)
     separation : ndarray (C,)           smallest :func:`state_separation` of each candidate (inf for N ≤ 2)
-    admitted : ndarray (C,) bool        candidates that pass ``min_separation`` (all when it is None)
+    collapsed : ndarray (C,)            :func:`collapsed_fraction` of each candidate
+    admitted : ndarray (C,) bool        candidates that pass ``min_separation`` and ``max_collapsed``
     best : int                          N* by ``criterion``
     best_ae, best_bic, best_j, best_bic_eff : int   the choice of each curve alone
     criterion : str
@@ -240,6 +271,7 @@ class SelectionResult:
     criterion: str = "effective-bic"
     separation: np.ndarray = field(default_factory=lambda: np.zeros(0))
     admitted: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    collapsed: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def candidate(self, n_states: int) -> CandidateFit:
         """The fit for one N."""
@@ -266,6 +298,7 @@ class SelectionResult:
             "criterion": self.criterion,
             "separation": [float(v) if np.isfinite(v) else None for v in self.separation],
             "admitted": [bool(v) for v in self.admitted],
+            "collapsed": [float(v) for v in self.collapsed],
         }
 
 
@@ -312,6 +345,8 @@ def select_n_phases(
     criterion: str = "effective-bic",
     correlation_time: float = 0.5,
     min_separation: float | None = None,
+    max_collapsed: float | None = None,
+    collapse_factor: float = 1.0,
     refit_merged: bool = True,
 ) -> SelectionResult:
     """Fit one HSMM per N and choose N* by the effective-sample BIC (default) or the paper's J(N) = ÃE + B̃IC.
@@ -342,6 +377,9 @@ def select_n_phases(
         Admit only candidates whose interior states all lie at least this far from their neighbours' segment
         (module docstring, "transitional states"; left-to-right topology only).  The effective-sample BIC then
         chooses among the admitted ones; when none is admitted, the smallest N.  None admits every candidate.
+    max_collapsed, collapse_factor : float
+        Refuse candidates with a state that lasts at most ``collapse_factor`` × D_min in more than
+        ``max_collapsed`` of the demonstrations (module docstring, "skipped states"; None: no limit).
     refit_merged : bool
         Fit every N once more from the (N + 1)-state fit with its weakest state merged away
         (:func:`merge_weakest_state`) and keep whichever of the two fits has the higher likelihood (module
@@ -355,6 +393,10 @@ def select_n_phases(
         raise ConfigurationError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
     if min_separation is not None and not min_separation >= 0:
         raise ConfigurationError(f"min_separation must be None or non-negative, got {min_separation}")
+    if max_collapsed is not None and not 0 <= max_collapsed <= 1:
+        raise ConfigurationError(f"max_collapsed must be None or in [0, 1], got {max_collapsed}")
+    if not collapse_factor > 0:
+        raise ConfigurationError(f"collapse_factor must be positive, got {collapse_factor}")
     values = sorted({int(n) for n in n_values})
     if len(values) < 2 or values[0] < 1:
         raise ConfigurationError(
@@ -391,7 +433,13 @@ def select_n_phases(
     separation = np.array([
         float(np.min(state_separation(r.model.means_), initial=np.inf)) for r in results
     ])
-    chosen, admitted = choose_admitted(bic_eff, separation, min_separation if ordered else None)
+    lengths = [X.shape[0] for X in obs]
+    collapsed = np.array([
+        collapsed_fraction(r.boundaries, lengths, r.model.min_duration_ * r.model.decimation_, collapse_factor)
+        for r in results
+    ])
+    chosen, admitted = choose_admitted(bic_eff, separation, min_separation if ordered else None,
+                                       collapsed, max_collapsed if ordered else None)
     best_j = int(n_arr[int(np.argmin(j))])  # argmin returns the first (smallest N) on ties
     best_bic_eff = int(n_arr[chosen])
     best = best_bic_eff if criterion == "effective-bic" else best_j
@@ -416,4 +464,5 @@ def select_n_phases(
         criterion=criterion,
         separation=separation,
         admitted=admitted,
+        collapsed=collapsed,
     )

@@ -13,6 +13,8 @@ from core.hsmm.reference import sample_left_to_right
 from core.metrics import alignment_error
 from core.selection import (
     CandidateTask,
+    choose_admitted,
+    collapsed_fraction,
     common_decimation,
     effective_bic,
     fit_candidate,
@@ -236,3 +238,37 @@ def test_merged_restarts_never_lower_a_candidates_likelihood() -> None:
         refit = fit_candidate(CandidateTask(n, obs, start, task_options, 1.0))
         expected = max(refit.log_likelihood, once.log_likelihood[i])
         assert both.log_likelihood[i] == pytest.approx(expected, rel=1e-12)
+
+
+def test_collapsed_fraction_and_the_skipped_state_rule_by_hand() -> None:
+    # three demonstrations of 100 samples, D_min = 4: the middle state lasts 4, 4 and 30 samples
+    bnd = [np.array([40, 44]), np.array([50, 54]), np.array([30, 60])]
+    assert collapsed_fraction(bnd, [100, 100, 100], 4, 1.0) == pytest.approx(2 / 3)
+    assert collapsed_fraction(bnd, [100, 100, 100], 4, 7.5) == pytest.approx(1.0)  # 30 <= 7.5 * 4
+    assert collapsed_fraction([np.array([50])], [100], 4, 1.0) == 0.0
+    assert collapsed_fraction([np.zeros(0, dtype=int)], [100], 4, 1.0) == 0.0
+    # the rule: refused above the limit, the best admitted BIC_eff wins, the smallest N when nothing passes
+    bic = np.array([10.0, 5.0, 1.0])
+    chosen, admitted = choose_admitted(bic, np.array([np.inf, 2.0, 2.0]), 1.0, np.array([0.0, 0.2, 0.6]), 0.5)
+    assert chosen == 1 and admitted.tolist() == [True, True, False]
+    chosen, admitted = choose_admitted(bic, np.array([np.inf, 2.0, 2.0]), 1.0, np.array([0.0, 0.2, 0.6]), None)
+    assert chosen == 2 and admitted.all()
+    chosen, admitted = choose_admitted(bic, np.array([0.5, 2.0, 2.0]), 1.0, np.array([0.0, 0.9, 0.6]), 0.5)
+    assert chosen == 0 and admitted.tolist() == [True, False, False]
+
+
+def test_select_n_phases_reports_and_applies_the_skipped_state_limit() -> None:
+    obs = _ramp_data(seed=3)
+    options = {"n_init": 1, "random_state": 0, "covariance": "diag"}
+    res = select_n_phases(obs, (2, 3, 4, 5), hsmm_options=options, correlation_time=1.0, max_collapsed=0.0,
+                          collapse_factor=1.0)
+    lengths = [X.shape[0] for X in obs]
+    for cand, frac in zip(res.candidates, res.collapsed):
+        d_min = cand.model.min_duration_ * cand.model.decimation_
+        assert frac == pytest.approx(collapsed_fraction(cand.boundaries, lengths, d_min, 1.0))
+    np.testing.assert_array_equal(res.admitted, res.collapsed <= 0.0)
+    assert res.to_dict()["collapsed"] == res.collapsed.tolist()
+    with pytest.raises(ConfigurationError, match="max_collapsed"):
+        select_n_phases(obs, (2, 3), hsmm_options=options, max_collapsed=1.5)
+    with pytest.raises(ConfigurationError, match="collapse_factor"):
+        select_n_phases(obs, (2, 3), hsmm_options=options, collapse_factor=0.0)

@@ -9,17 +9,26 @@ from pathlib import Path
 import pytest
 
 from benchmarks.selection_study import choose, grid
-from core.segmentation.pipeline import SELECTION_CORRELATION_S, SELECTION_MIN_SEPARATION
+from core.segmentation.pipeline import (
+    SELECTION_COLLAPSE_FACTOR,
+    SELECTION_CORRELATION_S,
+    SELECTION_MAX_COLLAPSED,
+    SELECTION_MIN_SEPARATION,
+)
 
 STUDY = Path(__file__).resolve().parents[1] / "docs" / "selection_study.json"
 
 
 def _row() -> dict:
     # dt = 0.1 s, decimation 1: c = 1 s is 10 model steps.  BIC_eff = −2 ll / 10 + κ log(n / 10).
+    # Two demonstrations of 500 samples, D_min = 5: N = 4's third state lasts 5 samples in one of the two.
     cands = [
-        dict(n=2, log_likelihood=-1000.0, n_parameters=4, n_obs=1000, decimation=1, separation=math.inf),
-        dict(n=3, log_likelihood=-700.0, n_parameters=6, n_obs=1000, decimation=1, separation=0.4),
-        dict(n=4, log_likelihood=-690.0, n_parameters=20, n_obs=1000, decimation=1, separation=2.0),
+        dict(n=2, log_likelihood=-1000.0, n_parameters=4, n_obs=1000, decimation=1, separation=math.inf,
+             min_duration=5, durations=[[250, 250], [240, 260]]),
+        dict(n=3, log_likelihood=-700.0, n_parameters=6, n_obs=1000, decimation=1, separation=0.4,
+             min_duration=5, durations=[[200, 100, 200], [190, 110, 200]]),
+        dict(n=4, log_likelihood=-690.0, n_parameters=20, n_obs=1000, decimation=1, separation=2.0,
+             min_duration=5, durations=[[200, 100, 5, 195], [190, 110, 50, 150]]),
     ]
     return dict(family="hand", seed=0, n_true=2, dt=0.1, candidates=cands)
 
@@ -35,10 +44,22 @@ def test_choose_by_hand() -> None:
     # likelihood makes N = 4 better than N = 2
     assert choose(row, 0.05, None) == 3
     assert choose(row, 0.05, 0.5) == 4
-    cells = grid([row], correlation_times=(1.0,), separations=(None, 0.5))
+    # N = 4's third state is squeezed to D_min in 1 of 2 demonstrations (fraction 0.5): refused above 0.5 only
+    assert choose(row, 0.05, 0.5, 0.4, 1.0) == 2
+    assert choose(row, 0.05, 0.5, 0.5, 1.0) == 4
+    # with the factor 20 (100 samples) the second state of N = 3 and N = 4 counts as squeezed too (in 1 of 2)
+    assert choose(row, 0.05, None, 0.4, 20.0) == 2
+    cells = grid([row], correlation_times=(1.0,), separations=(None, 0.5), max_collapsed=(None, 0.4),
+                 collapse_factors=(1.0,))
     assert cells == [
-        dict(correlation_time=1.0, min_separation=None, right=0, under=0, over=1),
-        dict(correlation_time=1.0, min_separation=0.5, right=1, under=0, over=0),
+        dict(correlation_time=1.0, min_separation=None, max_collapsed=None, collapse_factor=1.0, right=0, under=0,
+             over=1),
+        dict(correlation_time=1.0, min_separation=None, max_collapsed=0.4, collapse_factor=1.0, right=0, under=0,
+             over=1),
+        dict(correlation_time=1.0, min_separation=0.5, max_collapsed=None, collapse_factor=1.0, right=1, under=0,
+             over=0),
+        dict(correlation_time=1.0, min_separation=0.5, max_collapsed=0.4, collapse_factor=1.0, right=1, under=0,
+             over=0),
     ]
 
 
@@ -47,10 +68,13 @@ def test_pipeline_constants_are_the_best_cell_of_the_committed_study() -> None:
     assert report["n_suites"] == len(report["rows"]) > 0
     assert all(r["seed"] < 10_000 for r in report["rows"])  # dev seeds only (test seeds are drawn from 10 000 up)
     recomputed = grid(report["rows"], sorted({c["correlation_time"] for c in report["grid"]}),
-                      list(dict.fromkeys(c["min_separation"] for c in report["grid"])))
+                      list(dict.fromkeys(c["min_separation"] for c in report["grid"])),
+                      list(dict.fromkeys(c["max_collapsed"] for c in report["grid"])),
+                      sorted({c["collapse_factor"] for c in report["grid"]}))
     assert sorted(recomputed, key=str) == sorted(report["grid"], key=str)  # the grid comes from its rows
     ours = [c for c in report["grid"] if c["correlation_time"] == pytest.approx(SELECTION_CORRELATION_S)
-            and c["min_separation"] == SELECTION_MIN_SEPARATION]
+            and c["min_separation"] == SELECTION_MIN_SEPARATION and c["max_collapsed"] == SELECTION_MAX_COLLAPSED
+            and c["collapse_factor"] == pytest.approx(SELECTION_COLLAPSE_FACTOR)]
     assert len(ours) == 1
     assert ours[0]["right"] == max(c["right"] for c in report["grid"])
 
@@ -59,6 +83,6 @@ def test_readme_quotes_the_study() -> None:
     report = json.loads(STUDY.read_text())
     readme = (STUDY.parents[1] / "README.md").read_text()
     best = max(c["right"] for c in report["grid"])
-    without = max(c["right"] for c in report["grid"] if c["min_separation"] is None)
+    without = max(c["right"] for c in report["grid"] if c["min_separation"] is None and c["max_collapsed"] is None)
     text = " ".join(readme.split())
     assert f"{best} of {report['n_suites']} dev suites right, against {without} for the best correlation time" in text

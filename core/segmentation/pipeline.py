@@ -36,17 +36,32 @@ __all__ = [
     "SELECTION_COVARIANCE",
     "SELECTION_CORRELATION_S",
     "SELECTION_MIN_SEPARATION",
+    "SELECTION_MAX_COLLAPSED",
+    "SELECTION_COLLAPSE_FACTOR",
+    "SELECTION_RULE",
 ]
 
-#: The N sweep of ``n_phases="auto"``: diagonal covariances, the effective-sample BIC's correlation time (s) and
-#: the smallest separation of a phase from its neighbours (:func:`core.selection.state_separation`, in pooled
-#: standard deviations).  With full covariances the parameter count per phase grows with the square of the
-#: observation width (force channels) and BIC_eff under-selects.  The two numbers are the best cell of the grid
-#: that ``benchmarks.selection_study`` measures on dev seeds of every family of ``benchmarks.domains.phased``
-#: (``docs/selection_study.json``; ``tests/test_selection_study.py`` fails when they stop being the best).
+#: The N sweep of ``n_phases="auto"``: diagonal covariances, the effective-sample BIC's correlation time (s), the
+#: smallest separation of a phase from its neighbours (:func:`core.selection.state_separation`, in pooled
+#: standard deviations) and the skipped-state limit (a candidate is refused when one of its states lasts at most
+#: ``SELECTION_COLLAPSE_FACTOR`` × D_min in more than ``SELECTION_MAX_COLLAPSED`` of the demonstrations,
+#: :func:`core.selection.collapsed_fraction`).  With full covariances the parameter count per phase grows with the
+#: square of the observation width (force channels) and BIC_eff under-selects.  The four numbers are the best
+#: cell of the grid that ``benchmarks.selection_study`` measures on dev seeds of every family of
+#: ``benchmarks.domains.phased`` and of the paper's simulators (``docs/selection_study.json``;
+#: ``tests/test_selection_study.py`` fails when they stop being the best).  ``SELECTION_RULE`` is them as keyword
+#: arguments of :func:`core.selection.select_n_phases`.
 SELECTION_COVARIANCE = "diag"
-SELECTION_CORRELATION_S = 1.0
-SELECTION_MIN_SEPARATION = 1.0
+SELECTION_CORRELATION_S = 0.5
+SELECTION_MIN_SEPARATION = 0.5
+SELECTION_MAX_COLLAPSED: float | None = 0.3
+SELECTION_COLLAPSE_FACTOR = 1.5
+SELECTION_RULE: dict[str, Any] = dict(
+    correlation_time=SELECTION_CORRELATION_S,
+    min_separation=SELECTION_MIN_SEPARATION,
+    max_collapsed=SELECTION_MAX_COLLAPSED,
+    collapse_factor=SELECTION_COLLAPSE_FACTOR,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -159,7 +174,8 @@ def segment(
         it helps on dwell-and-move demonstrations and can hurt on continuous ones (evidence in core/onsets.py).
     selection_criterion : {"effective-bic", "j"}
         How N is chosen with "auto": the effective-sample BIC (diagonal covariances in the sweep, correlation
-        time ``SELECTION_CORRELATION_S``, candidates with a transitional phase refused) or the paper's
+        time ``SELECTION_CORRELATION_S``, candidates with a transitional or a skipped phase refused:
+        ``SELECTION_RULE``) or the paper's
         J(N) = ÃE + B̃IC (:mod:`core.selection`); the alignment at N* then uses the caller's HSMM options (full
         covariances by default).
     refine_boundaries : bool
@@ -201,6 +217,9 @@ def segment(
         # the sweep fits diagonal covariances unless the caller chose one (module docstring of core.selection)
         sweep_options = dict(hsmm_options)
         sweep_options.setdefault("covariance", SELECTION_COVARIANCE)
+        rule = dict(SELECTION_RULE)
+        if selection_criterion != "effective-bic":
+            rule["correlation_time"] = 0.0
         selection = select_n_phases(
             observations,
             n_values,
@@ -210,8 +229,7 @@ def segment(
             executor=executor,
             progress=progress,
             criterion=selection_criterion,
-            correlation_time=SELECTION_CORRELATION_S if selection_criterion == "effective-bic" else 0.0,
-            min_separation=SELECTION_MIN_SEPARATION,
+            **rule,
         )
         n_star = selection.best
         hsmm_options.setdefault("decimation", selection.candidate(n_star).model.decimation_)
