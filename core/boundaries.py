@@ -150,7 +150,8 @@ def rest_departure(
     Returns
     -------
     int
-        τ̂, the first sample of the rising regime; ``latest`` when no rising fit beats rest alone.
+        τ̂, the sample at which the rise starts (the rise is 0 there: the last sample at rest, the first at or
+        after the onset); ``latest`` when no admissible rise (A > 0) is found.
     """
     y = np.asarray(y, dtype=float)
     p = np.asarray(exponents, dtype=float).ravel()
