@@ -159,13 +159,25 @@ def _table(report: dict[str, Any], max_collapsed: float | None, collapse_factor:
     return "\n".join(lines)
 
 
+def dumps(report: dict[str, Any]) -> str:
+    """The report as JSON with one line per sweep row and per grid cell (the rows carry every duration)."""
+    parts = []
+    for key, value in report.items():
+        if key in ("rows", "grid"):
+            body = ",\n".join("  " + json.dumps(item, separators=(",", ":")) for item in value)
+            parts.append(f'"{key}": [\n{body}\n ]')
+        else:
+            parts.append(f"{json.dumps(key)}: {json.dumps(value)}")
+    return "{\n " + ",\n ".join(parts) + "\n}\n"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("docs/selection_study.json"))
     parser.add_argument("--seeds", type=int, default=len(STUDY_SEEDS), help="dev seeds 0..K-1")
     args = parser.parse_args(argv)
     report = run(tuple(range(args.seeds)))
-    args.out.write_text(json.dumps(report, indent=1) + "\n")
+    args.out.write_text(dumps(report))
     best = report["best"]
     for theta, f in ((None, 1.0), (best["max_collapsed"], best["collapse_factor"])):
         print(f"N right out of {report['n_suites']} dev suites, per correlation time c and separation s, "
