@@ -69,7 +69,7 @@ def _stage_segmentation(out: Path) -> dict[str, Any]:
     seg = segment(demos, n_phases="auto", random_state=0)
     _say(f"[2] segmentation: joint HSMM over {len(demos)} demos, N* = {seg.n_phases} "
          f"(effective-sample BIC over N = {', '.join(str(int(n)) for n in seg.selection.n_values)}, "
-         f"transitional phases refused)")
+         f"transitional and skipped phases refused)")
     dt = seg.inputs.dt
     for p, b in zip(seg.inputs.demos, seg.boundaries):
         _say(f"    {p.name}: boundaries at samples {b.tolist()}  (= {np.round(b * dt, 1).tolist()} s)")
