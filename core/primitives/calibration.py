@@ -36,15 +36,20 @@ Two derivations, neither tuned to a data set:
     Why the joint statistic needs its own distribution and its own carry: the per-axis variances of a primitive
     fitted on a few demonstrations are estimated well, but its thinnest directions — where the demonstrations
     hardly differ and the covariance is close to its noise floor — are estimated from the same few deviations,
-    and underestimated; ``m²`` is dominated by them.  Its tail is far heavier than ``χ²_d`` and shrinks much
-    faster with n than a per-axis band: on the simulator dev seeds the fitted k of the position models was 2–7
-    at ``n_j`` = 8–13 (``χ²_d``: k = ∞), and the held-out distances of models fitted on one demonstration fewer
-    were up to 4× larger.  The former carry — the *per-axis* ratio squared, one factor for both statements, and
-    an empirical quantile — kept most of that excess: the joint region covered 96.7 % on the dev seeds and
-    98.3 % (ProMP) / 99.2 % (GMR) on the hammer data (n = 5, ``n_j`` = 4), while an exact Hotelling carry with
-    the raw counts over-shrinks a regularised ``Σ̂`` (k = n − d of 1–2).  The fitted k measures how much of
-    Hotelling's effect the primitive's own ``Σ̂`` has; on Gaussian draws with the sample covariance it recovers
-    Hotelling's region exactly (tests).  Neither statement is tuned to a data set; it needs n ≥ 3.
+    and underestimated; ``m²`` is dominated by them.  Its tail can be far heavier than ``χ²_d`` and it shrinks
+    faster with n than a per-axis band does (Hotelling's F against Student's t).  On the simulator dev seeds the
+    fitted k of the position models was 2.4–8.2 on seed 0 (M = 10, ``n_j`` = 8) and 7 to ∞ (the Gaussian shape)
+    on seeds 1 and 2 (M = 13, 15); of the orientation models 9–40.  The former joint threshold — the empirical
+    q-quantile of ``m²`` carried by the *per-axis* ratio squared, one factor for both statements — kept the
+    excess of the smaller models: the joint region covered 96.7 % (ProMP) / 97.0 % (GMR) of the dev seeds'
+    positions and, on the hammer data (n = 5, ``n_j`` = 4), 98.3 % / 99.2 %; an exact Hotelling carry with the
+    raw counts instead over-shrinks a regularised ``Σ̂``.  The fitted k measures how much of Hotelling's effect
+    the primitive's own ``Σ̂`` has; on Gaussian draws with the sample covariance it recovers Hotelling's region
+    exactly (tests).  Neither statement is tuned to a data set; it needs n ≥ 3.
+
+    What no calibration removes: the held-out errors of one demonstration are strongly correlated in time, so a
+    leave-one-out coverage is in effect a mean over M demonstrations — one whose whole trajectory lies outside
+    takes ``T_j/ΣT`` (≈ 1/M) off, and with M = 6 the joint figure moves in steps of several percent.
 
     ``MAX_FOLDS`` (12) caps the cost at twelve extra fits per model (a leave-one-out at M = 24 cost 8 s of CPU
     in ``learn_skill`` on UAV-Sim, against 0.3 s for the one fit); up to 12 demonstrations it is a
