@@ -143,6 +143,7 @@ def segment(
     refine_onsets: bool = False,
     refine_boundaries: bool = True,
     selection_criterion: str = "effective-bic",
+    diagonal_restart: bool = True,
     **hsmm_options: Any,
 ) -> Segmentation:
     """Demonstrations → phases: prepare, saliency, keyframes, HSMM alignment, selection of N, optional w
@@ -182,6 +183,9 @@ def segment(
         Turn the Viterbi boundaries into the documented instants of :mod:`core.boundaries` (the covered-fraction
         rule at transports; on by default).  Off: ``boundaries`` and ``onsets`` are the
         Viterbi boundaries.
+    diagonal_restart : bool
+        Give the full-covariance alignment one more EM run from a diagonal fit's boundaries and keep the likelier
+        (:mod:`core.segmentation.alignment`; on by default, chosen on dev seeds).
     **hsmm_options
         Keyword arguments of :class:`core.hsmm.HSMM`.
     """
@@ -275,6 +279,7 @@ def segment(
             keyframe_options=kf_options,
             callback=progress,
             keyframe_init=keyframe_init,
+            diagonal_restart=diagonal_restart,
             **hsmm_options,
         )
     model = alignment.model
