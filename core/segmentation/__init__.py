@@ -44,7 +44,8 @@ then refines.  ``"least-squares"``: the same over the keyframes alone.  ``"equal
 no w-independent columns): the keyframes closest (in total absolute distance) to the equal-split positions
 k·T/N, k = 1..N − 1.  With fewer than N − 1 keyframes the missing boundaries are the equal-split positions farthest
 from every keyframe.  :class:`core.hsmm.HSMM` also restarts once from the equal split (``equal_split_restart``)
-and keeps the restart with the best likelihood.  EM then refines all boundaries jointly.
+and keeps the restart with the best likelihood.  EM then refines all boundaries jointly; a full-covariance fit
+gets one more run from a diagonal fit's boundaries (``diagonal_restart``, :mod:`core.segmentation.alignment`).
 
 Boundary instants.  The Viterbi boundaries are turned into the documented instants of :mod:`core.boundaries`
 (``refine_boundaries=True``, the default): a boundary into / out of a transport is the first sample at which it
@@ -58,7 +59,8 @@ T_min / (2 N_max) so that every candidate N stays feasible.  A phase is a macro-
 5–10-sample acceleration ramps between dwells (widened by the Savitzky–Golay smoothing, and salient by
 construction) become phases of their own, BIC keeps falling and the selected N over-segments; on data
 sampled from a known 4-phase HSMM, N* is 7 without D_min and 4 with it.  Ramps longer than D_min are what the
-N sweep's transitional-phase rule refuses (:mod:`core.selection`, ``min_separation``).
+N sweep's transitional-phase rule refuses (:mod:`core.selection`, ``min_separation``); states that some
+demonstrations squeeze to D_min are what its skipped-state rule refuses (``max_collapsed``).
 
 Onset refinement (``segment(refine_onsets=True)``, off by default, the older rule): :mod:`core.onsets` moves
 dwell ↔ move boundaries onto the movement's onset by a local polynomial fit of the Viterbi boundaries; it replaces
