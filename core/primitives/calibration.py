@@ -53,7 +53,8 @@ Two derivations, neither tuned to a data set:
     the one-dof carry reach the smallest models: on the first six demonstrations of each dev suite (a fold's
     model of n = 5, its held-out ones of ``n_j`` = 4, ``n_j − d`` = 1) the ProMP positions' joint region still
     covered 99.6 % (the former carry 99.9 %, the raw-count Hotelling carry 22–93 %): there the models' distances
-    shrink between 4 and 5 demonstrations by about twice what ``F_{d,k} → F_{d,k+1}`` gives.
+    shrink from 4 to 5 demonstrations by a factor 0.03–0.17 (pooled 95 % quantiles), the fitted law's carry
+    ``F_{d,k} → F_{d,k+1}`` (k ≈ 1–4) by 0.06–0.70.
 
     ``MAX_FOLDS`` (12) caps the cost at twelve extra fits per model (a leave-one-out at M = 24 cost 8 s of CPU
     in ``learn_skill`` on UAV-Sim, against 0.3 s for the one fit); up to 12 demonstrations it is a
