@@ -49,9 +49,10 @@ gets one more run from a diagonal fit's boundaries (``diagonal_restart``, :mod:`
 
 Boundary instants.  The Viterbi boundaries are turned into the documented instants of :mod:`core.boundaries`
 (``refine_boundaries=True``, the default): a boundary into / out of a transport is the first sample at which it
-has covered 2 % / 98 % of its way; ``Segmentation.onsets`` holds the other instant (where the motion first shows
-above the noise).  ``benchmarks.segmentation_report`` measures all of it against per-demonstration change-point
-peers on dev and test seeds.
+has covered 2 % / 98 % of its way; ``Segmentation.onsets`` holds the other instant (where the motion leaves rest:
+the change point of a two-regime fit of the covered fraction, :func:`core.boundaries.rest_departure`).
+``benchmarks.segmentation_report`` measures all of it against per-demonstration change-point peers on dev and
+test seeds.
 
 Shortest phase.  Unless ``min_duration`` is given, the HSMM gets D_min = δ = max(5 frames, 0.2 s)
 (:func:`core.metrics.boundary_tolerance`, the resolution at which boundaries are scored), capped at

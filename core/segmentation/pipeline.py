@@ -88,7 +88,8 @@ class Segmentation:
     boundaries : list of ndarray (N − 1,) int   the documented instants (:mod:`core.boundaries`): first
                                                 samples of phases 2..N
     onsets : list of ndarray (N − 1,) int       the other instant of every boundary (where a transport's
-                                                motion first shows; equal to ``boundaries`` elsewhere)
+                                                motion leaves rest, :func:`core.boundaries.rest_departure`;
+                                                equal to ``boundaries`` elsewhere)
     keyframes : list of Keyframes
     weights : ndarray (4,)
     durations : list of PhaseDuration         one per phase
