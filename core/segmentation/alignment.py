@@ -1,15 +1,5 @@
 """One alignment for one w and one N (what the weight calibration evaluates): saliency, keyframes, the initial
 boundaries, joint-EM HSMM (Eq 12–17) and the Viterbi boundaries of every demonstration.
-
-With ``diagonal_restart`` (on in :func:`core.segment`) a full-covariance fit gets one more EM run, started from
-the Viterbi boundaries of a diagonal-covariance fit from the same initialisation, and the likelier of the two
-full-covariance fits is kept.  Full covariances from the change-point start sometimes settle where a correlated
-pair of columns explains a transition better than a real phase (a gripper that closes during a pause: the
-boundary is missed and a transitional state appears at the next move); the diagonal model, with fewer
-parameters, does not.  On the phased dev suites (12 families × seeds 0–7, N given) mean F1 0.980 → 0.985, worst
-0.62 → 0.78, suites ≥ 0.90 89 → 91 of 96; five suites better, three worse (one 1.00 → 0.78: a likelier fit with
-worse boundaries), for about 1.5× the alignment's time.  The same restart from the merged (N + 1)-state fit was
-measured as well and made things worse (mean 0.980 → 0.974, one better, two worse), so it is not used here.
 """
 
 from __future__ import annotations
@@ -76,7 +66,6 @@ def align(
     keyframe_options: dict[str, Any] | None = None,
     callback: Callable[..., Any] | None = None,
     keyframe_init: str = "change-points",
-    diagonal_restart: bool = False,
     **hsmm_options: Any,
 ) -> Alignment:
     """Align all demonstrations for one weight vector w and one N (what an SOD objective evaluates).
@@ -95,9 +84,6 @@ def align(
         Passed to :meth:`core.hsmm.HSMM.fit` (``callback(stage, **info)``).
     keyframe_init : {"change-points", "least-squares", "equal-split"}
         How N − 1 of the keyframes become the initial boundaries (module docstring).
-    diagonal_restart : bool
-        One more EM run of a full-covariance model from a diagonal fit's boundaries, the likelier fit kept
-        (module docstring).
     **hsmm_options
         Keyword arguments of :class:`core.hsmm.HSMM` (topology, duration, n_init, random_state, ...).
     """
@@ -110,8 +96,6 @@ def align(
     options = hsmm_defaults(inputs, int(n_phases), hsmm_options)
     init = initial_boundaries(inputs, keyframes, int(n_phases), int(options["min_duration"]), keyframe_init)
     model = HSMM(int(n_phases), **options).fit(observations, init_boundaries=init, callback=callback)
-    if diagonal_restart and options.get("covariance", "full") == "full":
-        model = _diagonal_restart(model, observations, init, options)
     paths = [model.decode(X) for X in observations]
     return Alignment(
         boundaries=[p.boundaries for p in paths],
@@ -123,18 +107,6 @@ def align(
         n_phases=int(n_phases),
         log_likelihood=float(model.log_likelihood_),
     )
-
-
-def _diagonal_restart(
-    model: HSMM, observations: list[np.ndarray], init: list[np.ndarray], options: dict[str, Any]
-) -> HSMM:
-    """The likelier of ``model`` and a full-covariance fit started from a diagonal fit's Viterbi boundaries (both
-    on the decimation and D_max of ``model``, so their likelihoods compare)."""
-    same = dict(options, n_init=1, decimation=model.decimation_, max_duration=model.max_duration_ * model.decimation_)
-    diagonal = HSMM(model.n_states, **dict(same, covariance="diag")).fit(observations, init_boundaries=init)
-    start = [diagonal.decode(X).boundaries for X in observations]
-    alternative = HSMM(model.n_states, **same).fit(observations, init_boundaries=start)
-    return alternative if alternative.log_likelihood_ > model.log_likelihood_ else model
 
 
 def refined_onsets(

@@ -144,7 +144,6 @@ def segment(
     refine_onsets: bool = False,
     refine_boundaries: bool = True,
     selection_criterion: str = "effective-bic",
-    diagonal_restart: bool = True,
     **hsmm_options: Any,
 ) -> Segmentation:
     """Demonstrations → phases: prepare, saliency, keyframes, HSMM alignment, selection of N, optional w
@@ -184,9 +183,6 @@ def segment(
         Turn the Viterbi boundaries into the documented instants of :mod:`core.boundaries` (the covered-fraction
         rule at transports; on by default).  Off: ``boundaries`` and ``onsets`` are the
         Viterbi boundaries.
-    diagonal_restart : bool
-        Give the full-covariance alignment one more EM run from a diagonal fit's boundaries and keep the likelier
-        (:mod:`core.segmentation.alignment`; on by default, chosen on dev seeds).
     **hsmm_options
         Keyword arguments of :class:`core.hsmm.HSMM`.
     """
@@ -280,7 +276,6 @@ def segment(
             keyframe_options=kf_options,
             callback=progress,
             keyframe_init=keyframe_init,
-            diagonal_restart=diagonal_restart,
             **hsmm_options,
         )
     model = alignment.model
