@@ -138,3 +138,7 @@ def test_the_committed_paper_report_shows_the_selections_of_its_json() -> None:
     readme = " ".join((root.parents[1] / "README.md").read_text().split())
     summary = f"J(N) picks {span('Joint')}, BIC_eff {span('BIC_eff')} and Eq (20) alone {span('BIC-only')}"
     assert summary in readme, summary
+    parts = [f"{sum(n == 6 for n in table['BIC_eff']['N'])} of {len(table['BIC_eff']['N'])} {suite} folds"
+             for suite, table in results.items()]
+    sentence = "BIC_eff: the true 6 on " + ", ".join(parts[:-1]) + " and " + parts[-1]
+    assert sentence in readme, sentence
