@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
-from _arm import WRIST_OBSTACLE, joint_one_sweep
+from _arm import WRIST_OBSTACLE
 
 from planning import PlanRequest
 from planning.arm_planning import (
@@ -18,20 +18,10 @@ from planning.arm_planning import (
 from planning.closed_loop import check
 from planning.executable import plan_reference
 from planning.reference import Box, Sphere, reference_from_arrays
-from robots.kinematics import ArmKinematics, arm_model
+from robots.kinematics import arm_model
 from robots.panda import PandaModel
 
 SEED = 0
-
-
-@pytest.fixture(scope="module")
-def arm():
-    return ArmKinematics.panda()
-
-
-@pytest.fixture(scope="module")
-def sweep(arm):
-    return joint_one_sweep(arm)
 
 
 

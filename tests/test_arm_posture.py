@@ -4,23 +4,11 @@ determinism hold; its difference operators are hand-checked."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
-from _arm import WRIST_OBSTACLE, joint_one_sweep
+from _arm import WRIST_OBSTACLE
 
 from planning.arm_planning import ArmCollisionChecker, joint_limit_violations
 from planning.arm_posture import _difference, optimise_posture
 from planning.reference import Sphere
-from robots.kinematics import ArmKinematics
-
-
-@pytest.fixture(scope="module")
-def arm():
-    return ArmKinematics.panda()
-
-
-@pytest.fixture(scope="module")
-def sweep(arm):
-    return joint_one_sweep(arm)
 
 
 def test_difference_operators_by_hand():

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _arm import joint_one_sweep
 
 import planning.arm as arm_pkg
 import planning.arm.pipeline as pipeline
@@ -13,17 +12,6 @@ import planning.arm_planning as legacy
 from core.errors import ConfigurationError
 from planning.joint_limits import _Task
 from planning.reference import Sphere
-from robots.kinematics import ArmKinematics
-
-
-@pytest.fixture(scope="module")
-def arm():
-    return ArmKinematics.panda()
-
-
-@pytest.fixture(scope="module")
-def sweep(arm):
-    return joint_one_sweep(arm)
 
 
 def _recorded(monkeypatch) -> list[str]:
