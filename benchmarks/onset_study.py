@@ -125,48 +125,26 @@ def load_cache(cache: Path = CACHE, seeds: Sequence[int] | None = None) -> list[
 
 def threshold_rule(positions: np.ndarray, viterbi: np.ndarray) -> np.ndarray:
     """The earlier onset rule (main at cc61bab): λ leaves 3 σ of the stationary neighbour's λ, capped at 2 %."""
-    from core.boundaries import SETTLE, _strictly_increasing
+    from core.boundaries import SETTLE, _strictly_increasing, transports
 
     P = np.asarray(positions, dtype=float)
     b = np.asarray(viterbi, dtype=np.int64)
-    n_phases = b.size + 1
     ons = b.copy()
-    if n_phases < 3:
-        return ons
     edges = np.concatenate([[0], b, [P.shape[0]]]).astype(np.int64)
-    pieces = [P[edges[k] : max(edges[k + 1], edges[k] + 1)] for k in range(n_phases)]
-    centres = [np.median(p, axis=0) for p in pieces]
-    spread = [float(np.median(np.linalg.norm(p - c, axis=1))) for p, c in zip(pieces, centres)]
 
-    def level(begin: int, end: int, a: np.ndarray, chord: np.ndarray, dist: float) -> float:
+    def level(tr: Any, begin: int, end: int) -> float:
         q = (end - begin) // 4
-        lam = (P[begin + q : end - q] - a) @ chord / dist**2
+        lam = (P[begin + q : end - q] - tr.origin) @ tr.chord / float(np.linalg.norm(tr.chord)) ** 2
         return SETTLE if lam.size < 3 else min(SETTLE, max(3.0 * float(np.std(lam)), 1e-3))
 
-    for k in range(1, n_phases - 1):
-        a, c = centres[k - 1], centres[k + 1]
-        chord = c - a
-        dist = float(np.linalg.norm(chord))
-        neighbours = max(spread[k - 1], spread[k + 1])
-        if not (dist > 4.0 * neighbours and spread[k] > 2.0 * neighbours and dist > 0):
-            continue
-        lo = int(edges[k - 1] + (edges[k] - edges[k - 1]) // 2)
-        hi = int(edges[k + 1] + (edges[k + 2] - edges[k + 1]) // 2)
-        lam = (P[lo:hi] - a) @ chord / dist**2
-        half = np.flatnonzero(lam >= 0.5)
-        if half.size == 0:
-            continue
-        t50 = int(half[0])
-        below = np.flatnonzero(lam[:t50] < SETTLE)
-        start = int(below[-1]) + 1 if below.size else 0
-        above = np.flatnonzero(lam[t50:] > 1.0 - SETTLE)
-        end = t50 + int(above[0]) if above.size else hi - lo - 1
-        quiet = np.flatnonzero(lam[:t50] <= level(edges[k - 1], edges[k], a, chord, dist))
-        onset = int(quiet[-1]) + 1 if quiet.size else start
-        arrived = np.flatnonzero(lam[t50:] >= 1.0 - level(edges[k + 1], edges[k + 2], a, chord, dist))
-        arrival = t50 + int(arrived[0]) if arrived.size else end
-        ons[k - 1], ons[k] = lo + min(onset, start), lo + max(arrival, end)
-    return _strictly_increasing(ons, P.shape[0])
+    for tr in transports(P, b):
+        k, lam, t50 = tr.phase, tr.covered, tr.half_way
+        quiet = np.flatnonzero(lam[:t50] <= level(tr, edges[k - 1], edges[k]))
+        onset = int(quiet[-1]) + 1 if quiet.size else tr.start
+        arrived = np.flatnonzero(lam[t50:] >= 1.0 - level(tr, edges[k + 1], edges[k + 2]))
+        arrival = t50 + int(arrived[0]) if arrived.size else tr.end
+        ons[k - 1], ons[k] = tr.offset + min(onset, tr.start), tr.offset + max(arrival, tr.end)
+    return _strictly_increasing(ons, P.shape[0]) if b.size >= 2 else ons
 
 
 def fit_rule(**options: Any) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:

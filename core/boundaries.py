@@ -39,6 +39,8 @@ each Viterbi boundary (±0.6 s) was tried before the covered-fraction rule and d
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from threadpoolctl import threadpool_limits
 
@@ -52,6 +54,8 @@ __all__ = [
     "MAX_WINDOW",
     "dominant_frequency",
     "rest_departure",
+    "Transport",
+    "transports",
     "transport_instants",
     "boundary_instants",
 ]
@@ -245,10 +249,51 @@ def transport_instants(
     if n_phases < 3:
         return out, ons
     edges = np.concatenate([[0], b, [P.shape[0]]]).astype(np.int64)
+    periodic: dict[int, float | None] = {}  # the stationary phases' dominant frequencies, each computed once
+    for tr in transports(P, b, settle=settle):
+        k, lo, lam, t50, start, end = tr.phase, tr.offset, tr.covered, tr.half_way, tr.start, tr.end
+        out[k - 1], out[k] = lo + start, lo + end
+        # onsets: the two-regime fit on λ (departure) and on 1 − λ backwards (arrival)
+        for j in (k - 1, k + 1):
+            if j not in periodic:
+                periodic[j] = dominant_frequency(_middle(P, edges[j], edges[j + 1]), min_r2=periodic_r2)
+        onset = _departure(lam[:t50], start, periodic[k - 1], rise, exponents, settle)
+        back = (1.0 - lam[t50:])[::-1]
+        arrival = lam.size - 1 - _departure(back, lam.size - 1 - end, periodic[k + 1], rise, exponents, settle)
+        ons[k - 1], ons[k] = lo + min(onset, start), lo + max(arrival, end)
+    return _strictly_increasing(out, P.shape[0]), _strictly_increasing(ons, P.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class Transport:
+    """One transport phase found by :func:`transports`: its covered fraction λ over [offset, offset + len(λ)) —
+    from the middle of the phase before to the middle of the phase after — and, window-local, the first sample
+    past half-way and the boundary instants into and out of it (module docstring)."""
+
+    phase: int
+    offset: int
+    covered: np.ndarray
+    half_way: int
+    start: int
+    end: int
+    origin: np.ndarray
+    chord: np.ndarray
+
+
+def transports(positions: np.ndarray, boundaries: np.ndarray, *, settle: float = SETTLE) -> list[Transport]:
+    """The transports between two stationary neighbours of one demonstration (module docstring), with their covered
+    fraction and their ``settle`` boundary instants; the one test of :func:`transport_instants` (and of the onset
+    rules that :mod:`benchmarks.onset_study` compares with it)."""
+    P = np.asarray(positions, dtype=float)
+    b = np.asarray(boundaries, dtype=np.int64)
+    n_phases = b.size + 1
+    if n_phases < 3:
+        return []
+    edges = np.concatenate([[0], b, [P.shape[0]]]).astype(np.int64)
     pieces = [P[edges[k] : max(edges[k + 1], edges[k] + 1)] for k in range(n_phases)]
     centres = [np.median(p, axis=0) for p in pieces]
     spread = [float(np.median(np.linalg.norm(p - c, axis=1))) for p, c in zip(pieces, centres)]
-    periodic: dict[int, float | None] = {}  # the stationary phases' dominant frequencies, each computed once
+    found = []
     for k in range(1, n_phases - 1):
         a, c = centres[k - 1], centres[k + 1]
         chord = c - a
@@ -267,16 +312,8 @@ def transport_instants(
         start = int(below[-1]) + 1 if below.size else 0
         above = np.flatnonzero(lam[t50:] > 1.0 - settle)
         end = t50 + int(above[0]) if above.size else hi - lo - 1
-        out[k - 1], out[k] = lo + start, lo + end
-        # onsets: the two-regime fit on λ (departure) and on 1 − λ backwards (arrival)
-        for j in (k - 1, k + 1):
-            if j not in periodic:
-                periodic[j] = dominant_frequency(_middle(P, edges[j], edges[j + 1]), min_r2=periodic_r2)
-        onset = _departure(lam[:t50], start, periodic[k - 1], rise, exponents, settle)
-        back = (1.0 - lam[t50:])[::-1]
-        arrival = lam.size - 1 - _departure(back, lam.size - 1 - end, periodic[k + 1], rise, exponents, settle)
-        ons[k - 1], ons[k] = lo + min(onset, start), lo + max(arrival, end)
-    return _strictly_increasing(out, P.shape[0]), _strictly_increasing(ons, P.shape[0])
+        found.append(Transport(k, lo, lam, t50, start, end, a, chord))
+    return found
 
 
 def _departure(
