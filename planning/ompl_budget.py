@@ -28,7 +28,7 @@ import numpy as np
 
 from core.errors import ConfigurationError
 
-__all__ = ["WorkBudget", "SolveOutcome", "reseed", "solve", "ompl_seed"]
+__all__ = ["WorkBudget", "SolveOutcome", "reseed", "solve", "ompl_seed", "set_endpoints"]
 
 
 @dataclass(frozen=True)
@@ -87,6 +87,15 @@ class SolveOutcome:
     solve_time: float
     time_capped: bool
     stopped_by: str
+
+
+def set_endpoints(setup, space, start, goal) -> None:  # type: ignore[no-untyped-def]
+    """Give an OMPL SimpleSetup over a real-vector ``space`` its start and goal states (one coordinate per entry)."""
+    s_state, g_state = space.allocState(), space.allocState()
+    for i in range(len(start)):
+        s_state[i] = float(start[i])
+        g_state[i] = float(goal[i])
+    setup.setStartAndGoalStates(s_state, g_state)
 
 
 def ompl_seed(seed: int) -> int:

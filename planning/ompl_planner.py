@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from core.errors import ConfigurationError
-from planning.ompl_budget import WorkBudget, reseed
+from planning.ompl_budget import WorkBudget, reseed, set_endpoints
 from planning.ompl_budget import solve as solve_with_budget
 from planning.reference import Box, Sphere, obstacle_from_dict
 from planning.risk import regularised_precision
@@ -337,11 +337,7 @@ def solve_detour(problem: DetourProblem) -> DetourResult:
     if hasattr(planner, "setGoalBias"):
         planner.setGoalBias(0.2)
     ss.setPlanner(planner)
-    s_state, g_state = space.allocState(), space.allocState()
-    for i in range(d):
-        s_state[i] = float(start[i])
-        g_state[i] = float(goal[i])
-    ss.setStartAndGoalStates(s_state, g_state)
+    set_endpoints(ss, space, np.asarray(start, dtype=float)[:d], np.asarray(goal, dtype=float)[:d])
     budget = WorkBudget(
         max_iterations=int(problem.max_iterations),
         stall_iterations=problem.stall_iterations,

@@ -22,7 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from planning.arm.collision import ArmCollisionChecker
-from planning.ompl_budget import SolveOutcome, WorkBudget, reseed
+from planning.ompl_budget import SolveOutcome, WorkBudget, reseed, set_endpoints
 from planning.ompl_budget import solve as solve_with_budget
 from planning.risk import regularised_precision
 
@@ -67,11 +67,7 @@ def solve_joint_detour(
     if hasattr(algo, "setGoalBias"):
         algo.setGoalBias(0.2)
     ss.setPlanner(algo)
-    s_state, g_state = space.allocState(), space.allocState()
-    for i in range(nq):
-        s_state[i] = float(q_start[i])
-        g_state[i] = float(q_goal[i])
-    ss.setStartAndGoalStates(s_state, g_state)
+    set_endpoints(ss, space, np.asarray(q_start, dtype=float)[:nq], np.asarray(q_goal, dtype=float)[:nq])
     outcome = solve_with_budget(ss, algo, budget)
     del validator  # kept alive (a Python subclass) until the search is over
     if not ss.haveExactSolutionPath():
