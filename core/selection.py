@@ -141,7 +141,7 @@ def collapsed_fraction(
     boundaries: Sequence[np.ndarray], lengths: Sequence[int], min_duration: int, factor: float
 ) -> float:
     """The largest fraction of demonstrations in which one state lasts at most ``factor`` × ``min_duration``
-    samples (module docstring, "skipped states"); 0 for one state."""
+    samples (module docstring, "skipped states"); 0 without demonstrations."""
     durations = np.array([np.diff(np.concatenate([[0], np.asarray(b, dtype=np.int64), [int(T)]]))
                           for b, T in zip(boundaries, lengths)])
     if durations.size == 0:
