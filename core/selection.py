@@ -40,18 +40,17 @@ many can also spend it on something only some demonstrations do (a hesitation, a
 state is squeezed to the shortest duration the model allows.  With ``max_collapsed`` set, a candidate is refused
 when some state lasts at most ``collapse_factor`` × D_min in more than that fraction of the demonstrations
 (:func:`collapsed_fraction`).  :mod:`core.segmentation` uses θ = 0.3 and 1.5 × D_min, chosen on dev seeds with
-the others (``benchmarks.selection_study``): with both rules 94 of 108 dev suites get the true N, with the
-separation rule alone 85, with neither 75.
+the others (``benchmarks.selection_study``; how many dev suites each rule gets right is in its
+``docs/selection_study.json``).
 
 *Merged restarts.*  Each candidate is one EM run from the change-point initialisation, and EM from there can end
 in a fit that spends a state on a transition while missing a real phase — which the separation rule then refuses,
 choosing too few phases.  The (N + 1)-state fit often holds every real phase plus one transitional state, so every
 N is fitted once more from that fit with its weakest state (smallest separation) merged into its nearer neighbour
 (:func:`merge_weakest_state`), and the likelier of the two N-state fits is kept (a merge-move restart in the spirit
-of split-and-merge EM, Ueda et al. 2000).  On the 96 phased dev suites of ``benchmarks.selection_study`` (before
-the skipped-state rule) this took the true N from 81 to 84 at the same grid cell, for one more EM run per
-candidate; split moves from the (N − 1)-state fit (the best single change point of its strongest state) were
-measured too and added nothing (84).
+of split-and-merge EM, Ueda et al. 2000), for one more EM run per candidate.  Split moves from the (N − 1)-state
+fit (the best single change point of its strongest state) were measured on the same dev suites and added nothing,
+so there are none.
 
 All candidates share one decimation factor (that of the smallest N, which has the longest phases) so that
 their likelihoods refer to the same observation stream and BIC values are comparable.  The sweep is

@@ -45,10 +45,9 @@ no w-independent columns): the keyframes closest (in total absolute distance) to
 k·T/N, k = 1..N − 1.  With fewer than N − 1 keyframes the missing boundaries are the equal-split positions farthest
 from every keyframe.  :class:`core.hsmm.HSMM` also restarts once from the equal split (``equal_split_restart``)
 and keeps the restart with the best likelihood.  EM then refines all boundaries jointly.  Two more restarts
-were measured at N given and are not used: one from the merged (N + 1)-state fit (dev suites, 12 families × seeds
-0–7: mean F1 0.980 → 0.974, one better, two worse) and one from a diagonal-covariance fit's boundaries (dev 0.980 →
-0.985, five better, three worse; it also took the real wiping labels from 0.75 to 0.38) — in both, likelier fits
-had worse boundaries.
+at N given were measured on the dev suites and are not used — one from the merged (N + 1)-state fit, one from a
+diagonal-covariance fit's boundaries (the second also hurt the real wiping labels): in both, likelier fits had
+worse boundaries.
 
 Boundary instants.  The Viterbi boundaries are turned into the documented instants of :mod:`core.boundaries`
 (``refine_boundaries=True``, the default): a boundary into / out of a transport is the first sample at which it
