@@ -422,16 +422,99 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
             b[k] = min(b[k], hi)
         return b
 
-    def _choose_max_duration(self, lengths: np.ndarray, longest_sequence: int) -> int:
-        means = lengths.mean(axis=0)
-        stds = np.maximum(lengths.std(axis=0), np.maximum(0.25 * means, 1.0))
-        d_max = int(math.ceil(max(np.max(means + 5.0 * stds), 1.5 * lengths.max())))
+    def _choose_max_duration(self, lengths: np.ndarray | list[np.ndarray], longest_sequence: int) -> int:
+        """D_max from the initial piece lengths: an (M, N) array, or one array of run lengths per phase."""
+        per_state = list(lengths.T) if isinstance(lengths, np.ndarray) else list(lengths)
+        means = np.array([v.mean() for v in per_state])
+        stds = np.maximum(np.array([v.std() for v in per_state]), np.maximum(0.25 * means, 1.0))
+        longest = max(float(v.max()) for v in per_state)
+        d_max = int(math.ceil(max(np.max(means + 5.0 * stds), 1.5 * longest)))
         return max(2, min(d_max, longest_sequence))
 
     def _piece_lengths(self, boundaries: list[np.ndarray], lengths: list[int]) -> np.ndarray:
         return np.array(
             [np.diff(np.concatenate([[0], b, [T]])) for b, T in zip(boundaries, lengths)], dtype=float
         )
+
+    def _initial_runs(
+        self, lengths: list[int], init_labels: Sequence[np.ndarray]
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(run boundaries, run phases) of every demonstration's initial labels, checked."""
+        n = self.n_states
+        if len(init_labels) != len(lengths):
+            raise ConfigurationError(
+                f"init_labels has {len(init_labels)} entries for {len(lengths)} demonstrations; "
+                "give one (T_m,) label array per demonstration"
+            )
+        out = []
+        for m, (z, T) in enumerate(zip(init_labels, lengths)):
+            arr = np.asarray(z).reshape(-1)
+            if arr.size != T:
+                raise ConfigurationError(f"init_labels[{m}] has {arr.size} labels for {T} samples")
+            if arr.size and (not np.issubdtype(arr.dtype, np.integer) or arr.min() < 0 or arr.max() >= n):
+                raise ConfigurationError(f"init_labels[{m}] must hold integers in 0..{n - 1}")
+            starts = np.flatnonzero(arr[1:] != arr[:-1]) + 1
+            out.append((starts.astype(int), arr[np.r_[0, starts]].astype(int)))
+        return out
+
+    def _sanitise_runs(self, b: np.ndarray, z: np.ndarray, T: int) -> tuple[np.ndarray, np.ndarray]:
+        """Run boundaries rounded into 1..T − 1 with empty runs dropped, and neighbours of one phase merged."""
+        cuts = np.clip(np.round(np.asarray(b, dtype=float)).astype(int), 0, T)
+        edges = np.concatenate([[0], np.maximum.accumulate(cuts), [T]]) if cuts.size else np.array([0, T])
+        keep = np.diff(edges) > 0
+        z = np.asarray(z)[keep]
+        starts = edges[:-1][keep]
+        same = np.r_[False, z[1:] == z[:-1]]
+        return starts[~same][1:].astype(int), z[~same].astype(int)
+
+    def _run_lengths(
+        self,
+        boundaries: list[np.ndarray],
+        states: list[np.ndarray],
+        lengths: list[int],
+        equal: list[np.ndarray] | None = None,
+    ) -> list[np.ndarray]:
+        """Lengths of every initial run, per phase (with the equal split's pieces when it is a restart)."""
+        per_state: list[list[float]] = [[] for _ in range(self.n_states)]
+        for b, z, T in zip(boundaries, states, lengths):
+            for k, d in zip(z, np.diff(np.concatenate([[0], b, [T]]))):
+                per_state[int(k)].append(float(d))
+        if equal is not None:
+            for row in self._piece_lengths(equal, lengths):
+                for k, d in enumerate(row):
+                    per_state[k].append(float(d))
+        return [np.array(v if v else [1.0]) for v in per_state]
+
+    def _init_params_from_runs(
+        self, Xs: list[np.ndarray], boundaries: list[np.ndarray], states: list[np.ndarray]
+    ) -> None:
+        """Emissions, durations, start and transitions from labelled runs (``init_labels``; phases may recur)."""
+        n = self.n_states
+        pieces: list[list[np.ndarray]] = [[] for _ in range(n)]
+        start = np.full(n, 0.5)
+        trans = np.full((n, n), 0.5)
+        for X, b, z in zip(Xs, boundaries, states):
+            cuts = np.concatenate([[0], b, [X.shape[0]]])
+            for j, k in enumerate(z):
+                pieces[int(k)].append(X[cuts[j] : cuts[j + 1]])
+            start[int(z[0])] += 1.0
+            np.add.at(trans, (z[:-1], z[1:]), 1.0)
+        empty = [k for k in range(n) if not pieces[k]]
+        if empty:
+            raise ConfigurationError(f"init_labels never use phase(s) {empty}; every phase needs a run")
+        segments = [np.concatenate(p, axis=0) for p in pieces]
+        k_mix = self.n_mix if self.emission == "gmm" else 1
+        self.emission_ = GaussianMixtureEmission.from_segments(segments, k_mix, self.covariance, self.reg_covar)
+        runs = self._run_lengths(boundaries, states, [X.shape[0] for X in Xs])
+        means = np.array([r.mean() for r in runs])
+        stds = np.maximum(np.array([r.std() for r in runs]), np.maximum(0.25 * means, 1.0))
+        self.duration_ = DurationModel.from_moments(
+            self.duration, means, stds, self.max_duration_, self.min_duration_
+        )
+        np.fill_diagonal(trans, 0.0)
+        self.startprob_ = start / start.sum()
+        self.transmat_ = trans / trans.sum(axis=1, keepdims=True)
+        self._refresh_caches()
 
     def _init_params(self, Xs: list[np.ndarray], boundaries: list[np.ndarray]) -> None:
         n = self.n_states
@@ -459,6 +542,8 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
         observations: Sequence[np.ndarray],
         init_boundaries: Sequence[np.ndarray] | None = None,
         callback: Callable[..., Any] | None = None,
+        *,
+        init_labels: Sequence[np.ndarray] | None = None,
     ) -> HSMM:
         """Joint EM over all demonstrations (Eq 12–17).
 
@@ -469,6 +554,12 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
         init_boundaries : list of ndarray (N − 1,) int, optional
             Initial segmentation of each demonstration (sample indices where phases 2..N begin), e.g. from
             keyframes; equal-length pieces when None.
+        init_labels : list of ndarray (T_m,) int, optional
+            Ergodic topology only, instead of ``init_boundaries``: an initial phase label for every sample
+            (phases may recur).  Each run of equal labels is one initial segment; phase k's emission and
+            duration are estimated from all its runs, the start and transition probabilities from the runs'
+            order (counts plus one half, so that no transition starts impossible).  Restarts ≥ 1 jitter the run
+            boundaries.
         callback : callable, optional
             Called as ``callback(stage, **info)``: ``("init", restart=r, max_duration=D, decimation=r)`` once
             per restart and ``("em", restart=r, iteration=k, log_likelihood=L, delta=ΔL)`` after every E-step.
@@ -485,13 +576,29 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
                 f"a demonstration has {min(lengths_full)} samples, fewer than the {n} phases requested; "
                 "use fewer phases or longer demonstrations"
             )
-        base = self._initial_boundaries(lengths_full, init_boundaries)
+        states: list[np.ndarray] | None = None  # the phase of every initial run (init_labels only)
+        if init_labels is not None:
+            if init_boundaries is not None:
+                raise ConfigurationError("give init_boundaries or init_labels, not both")
+            if self.topology != "ergodic":
+                raise ConfigurationError(
+                    "init_labels needs topology='ergodic' (a left-to-right start is given by init_boundaries)"
+                )
+            runs = self._initial_runs(lengths_full, init_labels)
+            base, states = [b for b, _ in runs], [z for _, z in runs]
+            init_boundaries = base  # a caller's segmentation: restart 1 may start from the equal split
+        else:
+            base = self._initial_boundaries(lengths_full, init_boundaries)
         # restart 1 starts from the equal split when the caller gave its own initial segmentation
         equal_restart = bool(self.equal_split_restart) and init_boundaries is not None and self.n_init >= 2
         equal = self._initial_boundaries(lengths_full, None)
-        pieces = self._piece_lengths(base, lengths_full)
-        if equal_restart:
-            pieces = np.concatenate([pieces, self._piece_lengths(equal, lengths_full)], axis=0)
+        pieces: np.ndarray | list[np.ndarray]
+        if states is None:
+            pieces = self._piece_lengths(base, lengths_full)
+            if equal_restart:
+                pieces = np.concatenate([pieces, self._piece_lengths(equal, lengths_full)], axis=0)
+        else:
+            pieces = self._run_lengths(base, states, lengths_full, equal if equal_restart else None)
         if self.decimation == "auto":
             r = 1
             if self.max_duration is None:
@@ -505,14 +612,22 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
         Xs = [_block_means(X, r) for X in Xs_full]
         lengths = [X.shape[0] for X in Xs]
         if r > 1:
-            base = [self._sanitise(b / r, T) for b, T in zip(base, lengths)]
+            if states is None:
+                base = [self._sanitise(b / r, T) for b, T in zip(base, lengths)]
+            else:
+                pairs = [self._sanitise_runs(b / r, z, T) for b, z, T in zip(base, states, lengths)]
+                base, states = [b for b, _ in pairs], [z for _, z in pairs]
             equal = [self._sanitise(b / r, T) for b, T in zip(equal, lengths)]
         if self.max_duration is not None:
             d_max = max(1, int(math.ceil(int(self.max_duration) / r)))
-        else:
+        elif states is None:
             starts = [base, equal] if equal_restart else [base]
             d_max = self._choose_max_duration(
                 np.concatenate([self._piece_lengths(b, lengths) for b in starts], axis=0), max(lengths)
+            )
+        else:
+            d_max = self._choose_max_duration(
+                self._run_lengths(base, states, lengths, equal if equal_restart else None), max(lengths)
             )
         if self.topology == "left-to-right" and n * d_max < max(lengths):
             raise ConfigurationError(
@@ -535,18 +650,29 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
         best: dict[str, Any] | None = None
         restart_scores = []
         for restart in range(self.n_init):
+            run_states = None if states is None else states
             if restart == 0:
                 bnd = base
             elif restart == 1 and equal_restart:
-                bnd = equal
-            else:
+                bnd, run_states = equal, None if states is None else [np.arange(n) for _ in lengths]
+            elif states is None:
                 scale = self.init_jitter * np.mean(lengths) / n
                 bnd = [
                     self._sanitise(b + rng.normal(0.0, scale, size=b.shape), T) for b, T in zip(base, lengths)
                 ]
+            else:  # jitter every run boundary by a fraction of the mean run length
+                scale = self.init_jitter * float(np.mean([T / (b.size + 1) for b, T in zip(base, lengths)]))
+                pairs = [
+                    self._sanitise_runs(b + rng.normal(0.0, scale, size=b.shape), z, T)
+                    for b, z, T in zip(base, states, lengths)
+                ]
+                bnd, run_states = [b for b, _ in pairs], [z for _, z in pairs]
             if callback is not None:
                 callback("init", restart=restart, max_duration=d_max, decimation=r)
-            self._init_params(Xs, bnd)
+            if run_states is None:
+                self._init_params(Xs, bnd)
+            else:
+                self._init_params_from_runs(Xs, bnd, run_states)
             history, converged = self._em(Xs, total, restart, callback)
             final = history[-1] if history else (np.nan if self.max_iter == 0 else -np.inf)
             restart_scores.append(final)
