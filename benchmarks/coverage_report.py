@@ -7,7 +7,10 @@
 - ``letters`` — all 15 handwritten "S" of :func:`core.datasets.load_letters` (2-D), N = 5 (the tests' setting);
 - ``simulator`` — :mod:`benchmarks.domains.phased` family ``orientation-twist`` (positions and orientations,
   M = 8–16), the true N given: the dev seeds (``DEV_SEEDS``: the calibration was chosen on these) and test
-  seeds drawn when the report runs (their entropy is written, ``--entropy`` repeats a draw).
+  seeds drawn when the report runs (their entropy is written, ``--entropy`` repeats a draw);
+- ``simulator-dev-6`` — the few-demonstration regime of the hammer data on simulated ground: each dev suite cut
+  to its first and to its last ``CUT`` = 6 demonstrations (M = 6, as the hammer's), segmented and evaluated as
+  a set of its own.
 
 Every region is computed from each fold's training demonstrations only, under the calibrations of
 :data:`planning.coverage.CALIBRATIONS`; ``"cross-validated"`` is what :func:`core.skill.learn.learn_skill` gives
@@ -33,10 +36,21 @@ import numpy as np
 
 FAMILY = "orientation-twist"
 HAMMER_N, LETTERS_N = 4, 5
+#: demonstrations in a cut of a dev suite (the hammer data's M)
+CUT = 6
+
+
+def cut_names(seed: int) -> list[str]:
+    """Set names of the first and the last ``CUT`` demonstrations of the dev suite ``seed``."""
+    from benchmarks.domains.phased import phased_suite
+
+    m = len(phased_suite(FAMILY, int(seed)).demos)
+    return [f"simulator:{seed}:{start}" for start in (0, m - CUT)]
 
 
 def _suite(name: str) -> tuple[list[Any], int]:
-    """Demonstrations and N of one set name: "hammer", "letters" or "simulator:<seed>"."""
+    """Demonstrations and N of one set name: "hammer", "letters", "simulator:<seed>" or "simulator:<seed>:<start>"
+    (``CUT`` demonstrations of the suite from ``start``)."""
     if name == "hammer":
         from core.datasets import load_hammer
 
@@ -47,8 +61,15 @@ def _suite(name: str) -> tuple[list[Any], int]:
         return load_letters("S"), LETTERS_N
     from benchmarks.domains.phased import phased_suite
 
-    suite = phased_suite(FAMILY, int(name.split(":", 1)[1]))
-    return list(suite.demos), int(suite.n_phases)
+    parts = name.split(":")
+    suite = phased_suite(FAMILY, int(parts[1]))
+    demos = list(suite.demos)
+    if len(parts) == 3:
+        start = int(parts[2])
+        if not 0 <= start <= len(demos) - CUT:
+            raise SystemExit(f"{name}: a cut of {CUT} from {start} does not fit {len(demos)} demonstrations")
+        demos = demos[start:start + CUT]
+    return demos, int(suite.n_phases)
 
 
 def _run(task: tuple[str, str, str]) -> dict[str, Any]:
@@ -100,21 +121,24 @@ def _line(r: dict[str, Any]) -> str:
            f"({r['wall_s']:.0f} s)"
 
 
-def summary(results: list[dict[str, Any]], dev: list[str], test: list[str]) -> dict[str, Any]:
+def summary(results: list[dict[str, Any]], dev: list[str], test: list[str],
+            dev6: list[str] | None = None) -> dict[str, Any]:
     """Per (set group, target, model) the pooled per-axis and joint coverage of every calibration.
 
-    The simulator's dev and test seeds are pooled per group by sample (the folds' sample counts), so a suite with
-    more demonstrations weighs more, as in one larger leave-one-out.
+    The simulator's dev and test seeds (and the dev suites' six-demonstration cuts) are pooled per group by sample
+    (the folds' sample counts), so a suite with more demonstrations weighs more, as in one larger leave-one-out.
     """
-    groups = {"hammer": ["hammer"], "letters": ["letters"], "simulator-dev": dev, "simulator-test": test}
+    groups = {"hammer": ["hammer"], "letters": ["letters"], "simulator-dev": dev, "simulator-test": test,
+              "simulator-dev-6": list(dev6 or [])}
     out: dict[str, Any] = {}
     for group, names in groups.items():
         for r in results:
             if r["set"] not in names:
                 continue
             key = f"{group}/{r['target']}/{r['primitive']}"
-            acc = out.setdefault(key, {"sets": [], "per_axis": {}, "joint": {}, "_w": {}})
+            acc = out.setdefault(key, {"sets": [], "per_axis": {}, "joint": {}, "by_set": {}, "_w": {}})
             acc["sets"].append(r["set"])
+            acc["by_set"][r["set"]] = {c: {"per_axis": r["per_axis"][c], "joint": r["joint"][c]} for c in r["per_axis"]}
             samples = np.array([f["samples"] for f in r["folds"]], dtype=float)
             for c in r["per_axis"]:
                 ax = np.array([f[c]["per_axis"] for f in r["folds"]])
@@ -123,9 +147,33 @@ def summary(results: list[dict[str, Any]], dev: list[str], test: list[str]) -> d
                 acc["per_axis"][c] = (acc["per_axis"].get(c, 0.0) * w + float(ax @ samples)) / (w + samples.sum())
                 acc["joint"][c] = (acc["joint"].get(c, 0.0) * w + float(jt @ samples)) / (w + samples.sum())
                 acc["_w"][c] = w + float(samples.sum())
-    for acc in out.values():
+    for key, acc in out.items():
         del acc["_w"]
+        group = key.split("/")[0]
+        folds = [(f["samples"], f) for r in results if r["set"] in groups[group]
+                 and f"{group}/{r['target']}/{r['primitive']}" == key for f in r["folds"]]
+        w = np.array([n for n, _ in folds], dtype=float)
+        acc["folds"] = len(folds)
+        acc["se"] = {region: {c: fold_standard_error(w, np.array([f[c][region] for _, f in folds]))
+                              for c in acc[region]} for region in ("per_axis", "joint")}
     return out
+
+
+def fold_standard_error(weights: np.ndarray, values: np.ndarray) -> float:
+    """Standard error of the sample-weighted mean of per-fold coverages, the folds taken as the independent units.
+
+    A held-out demonstration's samples are strongly correlated (a whole trajectory tends to lie inside or outside
+    a joint region), so the fold, not the sample, is the unit: with weights ``w_i`` (samples) and fold coverages
+    ``x_i`` the mean is ``p = Σ w_i x_i / Σ w_i`` and ``SE² = K/(K − 1) · Σ w_i² (x_i − p)² / (Σ w_i)²`` (the
+    ratio estimator's linearised variance; equal weights give the usual ``s/√K``).  NaN with fewer than 2 folds.
+    """
+    w = np.asarray(weights, dtype=float)
+    x = np.asarray(values, dtype=float)
+    k = w.size
+    if k < 2:
+        return float("nan")
+    p = float(w @ x / w.sum())
+    return float(np.sqrt(k / (k - 1) * np.sum(w**2 * (x - p) ** 2)) / w.sum())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -141,8 +189,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--readme", type=Path, default=None,
                         help="rewrite the coverage block of this README (with --from: without re-running)")
     parser.add_argument("--from", dest="from_json", type=Path, default=None, help="an earlier report's JSON")
-    parser.add_argument("--sets", default="hammer,letters,dev,test",
-                        help="comma-separated subset of hammer, letters, dev, test")
+    parser.add_argument("--sets", default="hammer,letters,dev,dev6,test",
+                        help="comma-separated subset of hammer, letters, dev, dev6, test")
     args = parser.parse_args(argv)
     if args.from_json is not None:
         report = json.loads(args.from_json.read_text())
@@ -154,7 +202,8 @@ def main(argv: list[str] | None = None) -> int:
     test_seeds, entropy = draw_test_seeds(args.test_seeds, entropy=args.entropy)
     dev = [f"simulator:{s}" for s in DEV_SEEDS] if "dev" in chosen else []
     test = [f"simulator:{s}" for s in test_seeds] if "test" in chosen else []
-    names = dev + [n for n in ("hammer", "letters") if n in chosen] + test  # dev first: chosen on them
+    dev6 = [c for s in DEV_SEEDS for c in cut_names(s)] if "dev6" in chosen else []
+    names = dev + dev6 + [n for n in ("hammer", "letters") if n in chosen] + test  # dev first: chosen on them
     started = datetime.now(UTC)
     t0 = time.perf_counter()
     results = run(names, args.jobs, log=lambda s: print(s, flush=True))
@@ -162,8 +211,9 @@ def main(argv: list[str] | None = None) -> int:
         "cpu": cpu_model(), "python": platform.python_version(), "date": started.strftime("%Y-%m-%d %H:%M UTC"),
         "wall_s": time.perf_counter() - t0, "jobs": int(args.jobs), "skill_calibration": DEFAULT_CALIBRATION,
         "family": FAMILY, "dev_seeds": list(DEV_SEEDS) if dev else [], "test_seeds": test_seeds if test else [],
+        "dev_cuts": dev6, "cut": CUT,
         "test_entropy": entropy, "confidence": results[0]["confidence"] if results else None,
-        "summary": summary(results, dev, test), "runs": results,
+        "summary": summary(results, dev, test, dev6), "runs": results,
     }
     print(table(report))
     if args.out is not None:
@@ -174,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 BEGIN, END = "<!-- coverage:begin -->", "<!-- coverage:end -->"
+MODEL_NAMES = {"gmr": "GMR", "promp": "ProMP"}
 
 
 def _cell(report: dict[str, Any], key: str) -> str:
@@ -188,7 +239,9 @@ def readme_block(report: dict[str, Any]) -> str:
     """The README's coverage block (between ``BEGIN`` and ``END``), generated from a report."""
     groups = (("hammer", "hammer (M = 6, N = 4)"), ("letters", "letters “S” (M = 15, N = 5)"),
               ("simulator-test", f"{report['family']}, test seeds {', '.join(map(str, report['test_seeds']))}"),
-              ("simulator-dev", f"{report['family']}, dev seeds {', '.join(map(str, report['dev_seeds']))}"))
+              ("simulator-dev", f"{report['family']}, dev seeds {', '.join(map(str, report['dev_seeds']))}"),
+              ("simulator-dev-6", f"{report['family']}, dev suites cut to their first / last {report.get('cut', 6)}"
+                                  " demonstrations"))
     c = report["skill_calibration"]
     outside = []
     for key, _ in groups:
@@ -197,14 +250,19 @@ def readme_block(report: dict[str, Any]) -> str:
                 acc = report["summary"].get(f"{key}/{t}/{p}")
                 for region in ("per_axis", "joint"):
                     if acc is not None and not 0.94 <= acc[region][c] <= 0.96:
-                        name = {"gmr": "GMR", "promp": "ProMP"}[p]
-                        outside.append(f"{key} {name} {t} {region.replace('_', ' ')} {100 * acc[region][c]:.1f}")
+                        name = MODEL_NAMES[p]
+                        se = acc.get("se", {}).get(region, {}).get(c)
+                        spread = f" (± {100 * se:.1f})" if se is not None and np.isfinite(se) else ""
+                        figure = f"{100 * acc[region][c]:.1f}{spread}"
+                        outside.append(f"{key} {name} {t} {region.replace('_', ' ')} {figure}")
     text = (
         f"Leave-one-demonstration-out coverage of the skills' 2σ regions (nominal {100 * report['confidence']:.2f} %),"
         f" each fold's model calibrated on its own training demonstrations ({c}, what `learn_skill` does); per axis"
         " / joint (the ellipsoid of the full covariance), in %.  Generated by `python -m benchmarks.coverage_report"
         f" --out docs/coverage.json --readme README.md` on {report['date']} ({report['cpu']}); the calibration was "
-        "chosen on the dev seeds.  Outside 94–96 %: " + ("; ".join(outside) if outside else "none") + "."
+        "chosen on the dev seeds.  Outside 94–96 % (± one standard error over the folds, a held-out demonstration "
+        "taken as the unit): " + ("; ".join(outside) if outside else "none") + "."
+        + _spread_sentence(report)
     )
     lines = [BEGIN, *textwrap.wrap(text, 115, break_on_hyphens=False), "",
              "| data | ProMP position | GMR position | ProMP orientation | GMR orientation |", "|---|---|---|---|---|"]
@@ -213,6 +271,23 @@ def readme_block(report: dict[str, Any]) -> str:
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     lines.append(END)
     return "\n".join(lines)
+
+
+def _spread_sentence(report: dict[str, Any]) -> str:
+    """How far one six-demonstration set's joint figure moves: its range over the dev cuts (empty without them)."""
+    c = report["skill_calibration"]
+    parts = []
+    for t in ("position", "orientation"):
+        for p in ("promp", "gmr"):
+            acc = report["summary"].get(f"simulator-dev-6/{t}/{p}")
+            if acc is None or "by_set" not in acc:
+                continue
+            joint = [100 * v[c]["joint"] for v in acc["by_set"].values()]
+            parts.append(f"{MODEL_NAMES[p]} {t} {min(joint):.1f}–{max(joint):.1f}")
+    if not parts:
+        return ""
+    return (f"  One set of {report.get('cut', 6)} demonstrations is a coarse measurement of a joint region: over the "
+            f"{len(report.get('dev_cuts', []))} dev cuts one cut's joint figure ranged " + ", ".join(parts) + " %.")
 
 
 def write_readme(path: Path, report: dict[str, Any]) -> None:

@@ -5,9 +5,20 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from benchmarks.coverage_report import BEGIN, END, readme_block, summary, tasks_for
+from benchmarks.coverage_report import (
+    BEGIN,
+    CUT,
+    END,
+    _suite,
+    cut_names,
+    fold_standard_error,
+    readme_block,
+    summary,
+    tasks_for,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -51,3 +62,40 @@ def test_readme_coverage_figures_come_from_the_report_json():
         acc = report["summary"][key]
         assert 0.0 <= acc["per_axis"][report["skill_calibration"]] <= 1.0
         assert 0.0 <= acc["joint"][report["skill_calibration"]] <= 1.0
+
+
+def test_fold_standard_error_hand_worked():
+    # equal weights: the usual s/√K — folds 1, 1, 0, 1 have mean 0.75 and s² = 0.25
+    assert fold_standard_error(np.ones(4), np.array([1.0, 1.0, 0.0, 1.0])) == pytest.approx(0.5 / 2)
+    # weights: p = (1·1 + 3·0)/4 = 0.25; SE² = 2/1 · (1·0.75² + 9·0.25²)/16 = 2 · 1.125/16
+    assert fold_standard_error(np.array([1.0, 3.0]), np.array([1.0, 0.0])) == pytest.approx(np.sqrt(2 * 1.125 / 16))
+    assert np.isnan(fold_standard_error(np.ones(1), np.ones(1)))
+    assert fold_standard_error(np.array([5.0, 7.0, 9.0]), np.full(3, 0.96)) == pytest.approx(0.0)
+
+
+def test_summary_groups_the_cuts_with_their_standard_error_and_per_set_figures():
+    runs = [_run("simulator:0:0", [(100, 1.0, 1.0), (100, 1.0, 0.0)]), _run("simulator:0:4", [(200, 0.9, 1.0)])]
+    for r, (a, j) in zip(runs, [(1.0, 0.5), (0.9, 1.0)], strict=True):
+        r["per_axis"]["cross-validated"], r["joint"]["cross-validated"] = a, j
+    out = summary(runs, [], [], ["simulator:0:0", "simulator:0:4"])
+    acc = out["simulator-dev-6/position/promp"]
+    assert acc["folds"] == 3 and acc["joint"]["cross-validated"] == pytest.approx(0.75)
+    assert acc["se"]["joint"]["cross-validated"] == pytest.approx(
+        fold_standard_error(np.array([100.0, 100.0, 200.0]), np.array([1.0, 0.0, 1.0])))
+    assert acc["by_set"]["simulator:0:0"]["cross-validated"]["joint"] == 0.5
+    assert "simulator-dev/position/promp" not in out
+
+
+def test_dev_cuts_are_six_demonstrations_of_a_dev_suite():
+    names = cut_names(0)
+    assert names[0] == "simulator:0:0" and len(names) == 2
+    full, n_full = _suite("simulator:0")
+    for name in names:
+        demos, n = _suite(name)
+        start = int(name.split(":")[2])
+        assert len(demos) == CUT and n == n_full
+        expected = full[start : start + CUT]
+        assert all(np.array_equal(a.positions, b.positions) for a, b in zip(demos, expected, strict=True))
+    assert int(names[1].split(":")[2]) + CUT == len(full)  # the last six
+    with pytest.raises(SystemExit):
+        _suite(f"simulator:0:{len(full) - CUT + 1}")
