@@ -11,7 +11,7 @@ ompl_planner detours around obstacles with OMPL (Mahalanobis objective), in work
 limits       velocity/acceleration/jerk limits with Community Ruckig (chained state-to-state segments)
 scoring      the one scoring function (plan()'s checks, the service's /risk)
 arm          the Panda's whole-arm planner as stages: collision checks, null-space posture, joint-space
-             detours, knot repair (``arm_planning`` re-exports it)
+             detours, knot repair
 stages       the pipeline of plan(): ``PlanState`` through reject → grid → detours → optimise → limits → score → arm
 executable   ``plan(skill, request) -> ExecutableTrajectory``, ``PlanOptions``
 

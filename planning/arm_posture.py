@@ -1,7 +1,7 @@
 """Whole-arm posture optimisation: the tool stays on its planned path, the links are moved clear (sequential QP).
 
 The Panda has 7 joints; a tool position fixes 3 coordinates (a tool pose 6), so a 4-D (1-D) self-motion moves the
-links without moving the tool.  :func:`planning.arm_planning.nullspace_clearance_sweep` uses it greedily, sample
+links without moving the tool.  :func:`planning.arm.nullspace_clearance_sweep` uses it greedily, sample
 by sample, with a bounded step; when the clearance needs a large, early change of posture (the hand turned round
 before it reaches the obstacle, the elbow raised seconds ahead) it is too late or stuck in a local optimum.
 :func:`optimise_posture` instead solves for all samples of a window at once, TrajOpt-style:
@@ -13,7 +13,7 @@ subject to, at every free sample ``k`` (linearised at the current iterate ``Q``)
 - the tool task ``J_k δ_k = −e_k`` (position, and the orientation ``log3(R(q)R*ᵀ)`` with the pose), within 0.1 mm;
 - the whole-arm clearance ``c_{kgo}(Q_k) + ∇c_{kgo}·δ_k + s_{kgo} ≥ m_k + target``, ``s ≥ 0`` for every shape ``g`` and
   obstacle ``o`` nearer than ``target + band`` (``c`` the signed distance minus the directional chance margin
-  ``√(nᵀS_k n)`` of :class:`planning.arm_planning.ArmCollisionChecker`, gradients by forward differences);
+  ``√(nᵀS_k n)`` of :class:`planning.arm.ArmCollisionChecker`, gradients by forward differences);
 - joint positions inside the limits, finite-difference velocities inside ``velocity_scale``, accelerations and jerks
   inside ``rate_scale`` of the joint limits; once clear, a few polishing rounds bound the accelerations and jerks
   of the cubic spline through the knots (the controller's reference) to ``spline_scale`` of them instead;
@@ -108,7 +108,7 @@ def optimise_posture(
     velocity_scale: float = 0.75,
     trust: float = 0.15,
     max_rounds: int = 20,
-    time_cap: float = 60.0,
+    time_cap: float = 300.0,
     smoothing: float = 1.0,
     regularisation: float = 1e-4,
     slack_weight: float = 10.0,
@@ -129,7 +129,7 @@ def optimise_posture(
         Tool positions to keep.
     joints : ndarray, shape (T, nq)
         Initial joints (an IK solution of ``position``).
-    checker : planning.arm_planning.ArmCollisionChecker
+    checker : planning.arm.ArmCollisionChecker
     margin : ndarray, shape (T,)
         Deterministic clearance per sample (m).
     spread : ndarray, shape (T, 3, 3)

@@ -112,7 +112,9 @@ class PlanOptions:
         With obstacles: rounds of re-solving (warm-started) after the solution, sampled exactly on the output
         grid, dips into a tightened obstacle margin between two grid points (the half-spaces only hold at the
         grid points); both points of the offending segment get the dip plus 5 mm of extra clearance.  A failed
-        repair round keeps the previous solution, which the final check then reports.
+        repair round keeps the previous solution, which the final check then reports.  Default 4: on the hammer
+        skill's Panda sphere benchmark two rounds left the tool 0.3–0.5 mm inside its margin at 16–17 % of the
+        path, where the third round clears it.
     max_solver_violation : float
         Largest constraint violation of the optimiser's (first-order, tolerance 1e-5) solution that is passed
         on; the final trajectory is re-checked against the exact limits and tightened obstacle margins anyway,
@@ -136,7 +138,7 @@ class PlanOptions:
     workspace_margin: float = 0.5
     duration_tolerance: float = 0.01
     max_solver_violation: float = 1e-3
-    repair_iterations: int = 2
+    repair_iterations: int = 4
     limit_stage: str = "certified"
 
 

@@ -24,7 +24,14 @@ import scipy.sparse as sp
 
 from robots.joint_spline import JointSpline, LimitExcess, spline_operators
 
-__all__ = ["JOINT_LIMIT_SCALE", "JOINT_VELOCITY_SCALE", "JointLimitRepair", "check_joint_limits", "repair_joint_limits"]
+__all__ = [
+    "JOINT_LIMIT_SCALE",
+    "JOINT_VELOCITY_SCALE",
+    "REPAIR_TIME_CAP",
+    "JointLimitRepair",
+    "check_joint_limits",
+    "repair_joint_limits",
+]
 
 #: fraction of the joint velocity/acceleration/jerk limits a plan may use on the interpolated spline: the rest is
 #: head-room for the joint controller in closed loop (computed torque at 200 Hz, zero-order hold: the executed
@@ -34,6 +41,11 @@ JOINT_LIMIT_SCALE = 0.85
 #: the same for the joint velocities: the executed velocity integrates the acceleration's overshoot over one
 #: 5 ms control step, so it needs far less head-room
 JOINT_VELOCITY_SCALE = 0.95
+
+#: wall-clock safety cap (s) of :func:`repair_joint_limits`: its work is bounded by QP rounds, OSQP iterations
+#: and ``max_free`` (≤ 16 s measured on a 2-vCPU Intel Xeon, the hammer skill's sphere benchmark), so that a plan
+#: does not depend on the machine's load; the cap only stops a repair that would run away (reported)
+REPAIR_TIME_CAP = 300.0
 
 #: rad the repair keeps inside the joint position range at the knots and quarter points (the spline's peak
 #: between quarter points of a 0.1 s segment overshoots them by ā·(h/8)²/2 ≈ 0.5 mrad)
@@ -62,6 +74,8 @@ class JointLimitRepair:
         Largest tool displacement (m) from the planned positions.
     changed : bool
     status : str
+    time_capped : bool
+        The wall-clock safety cap, not the work bound, ended the repair (the result may then depend on the load).
     """
 
     success: bool
@@ -71,6 +85,7 @@ class JointLimitRepair:
     tool_error: float
     changed: bool
     status: str
+    time_capped: bool = False
 
 
 def _window(bad_segments: np.ndarray, T: int, pad: int) -> np.ndarray:
@@ -109,7 +124,8 @@ def repair_joint_limits(
     orientation_tolerance: float = np.radians(0.5),
     repair: bool = True,
     max_free: int = 160,
-    time_cap: float = 10.0,
+    solver_iterations: int = 20000,
+    time_cap: float = REPAIR_TIME_CAP,
 ) -> JointLimitRepair:
     """Move the knots least so that the spline through them keeps ``scale`` of the joint limits.
 
@@ -133,10 +149,13 @@ def repair_joint_limits(
         world axis of ``log3(R(q)R*ᵀ)``, linearised with the angular Jacobian).
     repair : bool
         False: only check (a knot set outside the limits is returned unchanged, ``success=False``).
-    max_free, time_cap : int, float
-        Work bound: the repair gives up once more than ``max_free`` knots would have to move (the spline operators
-        are dense, so one QP grows with the square of that number); ``time_cap`` (s) is a wall-clock safety cap
-        checked between rounds (reported in the status when it stops the repair).
+    max_free, solver_iterations, time_cap : int, int, float
+        Work bound: ``iterations`` QPs of at most ``solver_iterations`` OSQP iterations each (a repair of 29
+        knots near the hammer's dwell took 14 125; with 4000 it failed), and the repair gives up once more than
+        ``max_free`` knots would have to move (the spline operators are dense, so one QP grows with the square of
+        that number).  ``time_cap`` (s, :data:`REPAIR_TIME_CAP`) is only a wall-clock safety cap checked between
+        rounds, far above what that work takes; when it stops the repair the status says so and ``time_capped``
+        is set.
 
     Returns
     -------
@@ -160,6 +179,7 @@ def repair_joint_limits(
     free = _window(_bad_segments(t, Q0, arm, scale, vscale), T, pad)
     Qc = Q0.copy()
     status = "no solution"
+    capped = False
     started = time.perf_counter()
     for _ in range(iterations):
         n = int(free.sum())
@@ -169,9 +189,9 @@ def repair_joint_limits(
             status = f"{n} knots would have to move (at most {max_free})"
             break
         if time.perf_counter() - started > time_cap:
-            status = f"time cap {time_cap:g} s reached"
+            status, capped = f"time cap {time_cap:g} s reached", True
             break
-        delta, status = _repair_round(Qc, Q0, free, bounds, task)
+        delta, status = _repair_round(Qc, Q0, free, bounds, task, int(solver_iterations))
         if delta is None:
             grown = _window(np.convolve(free[:-1].astype(float), np.ones(3), mode="same") > 0, T, pad)
             if np.array_equal(grown | free, free):
@@ -189,7 +209,8 @@ def repair_joint_limits(
     tool_err = float(np.abs(arm.tool_positions(Qc) - P).max())
     ok = after.within(scale, velocity_scale=vscale) and tool_err <= tool_tolerance * 1.5 and task.rotations_ok(Qc)
     return JointLimitRepair(ok, Qc if ok else Q0, before, after if ok else before, tool_err if ok else 0.0, ok,
-                            status if ok else f"not repaired ({status}; tool off by {1000 * tool_err:.2f} mm)")
+                            status if ok else f"not repaired ({status}; tool off by {1000 * tool_err:.2f} mm)",
+                            capped)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -286,9 +307,9 @@ class _Task:
         return worst <= 1.5 * self.orientation_tolerance
 
 
-def _repair_round(Qc: np.ndarray, Q0: np.ndarray, free: np.ndarray, bounds: _Bounds, task: _Task):
-    """One QP: ``min ‖Qc + δ − Q0‖²`` over the free knots within the linear rows; returns ``(δ (n, nq), status)``
-    or ``(None, status)`` when OSQP has no solution."""
+def _repair_round(Qc: np.ndarray, Q0: np.ndarray, free: np.ndarray, bounds: _Bounds, task: _Task, max_iter: int):
+    """One QP: ``min ‖Qc + δ − Q0‖²`` over the free knots within the linear rows (at most ``max_iter`` OSQP
+    iterations); returns ``(δ (n, nq), status)`` or ``(None, status)`` when OSQP has no solution."""
     import osqp
 
     idx = np.flatnonzero(free)
@@ -300,7 +321,7 @@ def _repair_round(Qc: np.ndarray, Q0: np.ndarray, free: np.ndarray, bounds: _Bou
     d0 = (Qc[idx] - Q0[idx]).T.reshape(-1)
     prob = osqp.OSQP()
     prob.setup(sp.identity(n * nq, format="csc"), d0, A_all, l_all, u_all, verbose=False, polishing=True,
-               eps_abs=1e-5, eps_rel=1e-5, max_iter=4000)  # fmt: skip
+               eps_abs=1e-5, eps_rel=1e-5, max_iter=max_iter)  # fmt: skip
     res = prob.solve(raise_error=False)
     if res.info.status not in ("solved", "solved inaccurate") or res.x is None:
         return None, f"OSQP: {res.info.status}"

@@ -8,7 +8,7 @@ it, as :func:`planning.scoring.score` does for the positions) and the quaternion
 The angular velocity is the world-frame rate ``ω_k = log(R_{k+1} R_kᵀ) / Δt`` averaged over the two sides of each
 sample; ``PlanRequest.orientation_limits`` (a :class:`planning.limits.Limits` in rad/s, rad/s², rad/s³ per world
 axis) is checked on it and on its finite differences.  The Panda then follows the pose with an orientation task
-in its IK (:mod:`robots.kinematics`, :mod:`planning.arm_planning`).
+in its IK (:mod:`robots.kinematics`, :mod:`planning.arm`).
 """
 
 from __future__ import annotations

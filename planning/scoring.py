@@ -48,12 +48,12 @@ def tool_clearance(request: PlanRequest, clearance: float = 0.0) -> float:
     """Deterministic clearance (m) of the planned point, so that the robot's body (not only the point) is clear.
 
     - ``"panda"`` with obstacles: the arm's own clearance plus the least the hand reaches beyond the tool point
-      (:func:`planning.arm_planning.tool_point_clearance`; the whole arm is then checked separately);
+      (:func:`planning.arm.tool_point_clearance`; the whole arm is then checked separately);
     - ``"uav"``: the quadrotor's collision sphere (:data:`robots.uav.BODY_RADIUS`);
     - otherwise ``clearance`` alone (the car's footprint is not modelled here).
     """
     if request.robot == "panda" and request.obstacles:
-        from planning.arm_planning import tool_point_clearance
+        from planning.arm import tool_point_clearance
 
         return float(clearance) + tool_point_clearance(ARM_CLEARANCE)
     if request.robot == "uav":

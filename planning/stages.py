@@ -621,19 +621,26 @@ def check_and_score(state: PlanState) -> PlanState:
 
 def arm(state: PlanState) -> PlanState:
     """``robot="panda"``: joints by IK; with obstacles the whole arm is checked and, where it collides, moved
-    in the null space or around the obstacle in joint space (:func:`planning.arm_planning.refine_arm_trajectory`);
+    in the null space or around the obstacle in joint space (:func:`planning.arm.refine_arm_trajectory`);
     in every case the joint limits are made to hold on the spline the joint controller follows
     (:mod:`planning.joint_limits`: the knots repaired, or the plan infeasible); a changed tool path is scored
-    again with the same function."""
+    again with the same function, whose reasons replace those of the path it left.  The arm's stages are bounded
+    by work (QP rounds, planner and solver iterations) with their own wall-clock safety caps far above normal use
+    (:data:`planning.arm.problem.SEARCH_TIME_CAP`, ``POSTURE_TIME_CAP``, :data:`planning.joint_limits.REPAIR_TIME_CAP`;
+    ``arm_time_capped`` in the diagnostics when one was hit), not by ``request.planning_time``: the plan does
+    not depend on the machine's load."""
     if state.request.robot != "panda":
         return state
-    from planning.arm_planning import refine_arm_trajectory
+    from planning.arm import refine_arm_trajectory
     from planning.joint_limits import JOINT_LIMIT_SCALE, JOINT_VELOCITY_SCALE, repair_joint_limits
     from robots.joint_spline import JointSpline
     from robots.kinematics import ArmKinematics
 
     out, scored, request, opt = state.output, state.scored, state.request, state.options
     assert out is not None and scored is not None
+    # the reasons check_and_score gave the tool path just before: replaced below if the arm changes that path
+    first_scored = len(state.reasons) - len(scored.reasons)
+    assert state.reasons[first_scored:] == scored.reasons
     kin = ArmKinematics.panda()
     R = None
     if state.orientations is not None:  # the full pose: position and orientation tasks
@@ -647,9 +654,8 @@ def arm(state: PlanState) -> PlanState:
         arm_plan = refine_arm_trajectory(
             out.t, out.position, jt.q, list(request.obstacles), clearance=opt.clearance + ARM_CLEARANCE,
             risk=scored.eps, reference_mean=scored.reference_mean, covariance=scored.covariance,
-            velocity=out.velocity, acceleration=out.acceleration, planning_time=request.planning_time,
-            planner=opt.planner, deviation_weight=opt.deviation_weight, seed=request.seed,
-            tool_limits=request.limits, rotations=R,
+            velocity=out.velocity, acceleration=out.acceleration, planner=opt.planner,
+            deviation_weight=opt.deviation_weight, seed=request.seed, tool_limits=request.limits, rotations=R,
         )  # fmt: skip
         state.timings.update(arm_plan.diagnostics)
         state.reasons.extend(arm_plan.reasons)
@@ -663,6 +669,7 @@ def arm(state: PlanState) -> PlanState:
                                                           fix.before.jerk)  # fmt: skip
         state.timings["arm_joint_limit_use"] = max(fix.after.velocity, fix.after.acceleration, fix.after.jerk)
         state.timings["arm_joint_limit_repair"] = fix.status
+        state.timings["arm_time_capped"] = fix.time_capped
         if not fix.success:
             broken = fix.before.reasons(JOINT_LIMIT_SCALE, velocity_scale=JOINT_VELOCITY_SCALE)
             state.reasons.extend(f"{r}; increase duration_scale" for r in broken)
@@ -683,10 +690,11 @@ def arm(state: PlanState) -> PlanState:
                 f"the arm turns the tool {err[k]:.1f}° away from the planned orientation at t = {out.t[k]:.2f} s "
                 f"(tolerance {request.orientation_tolerance:g}°)"
             )
-    if changed:  # the tool follows fk(joints) where the arm changed: score it again
+    if changed:  # the tool follows fk(joints) where the arm changed: score it again, instead of the path it left
         state.output = Sampled(out.t, P, V, A)
         rescored = score(state.ref, request, out.t, P, V, A, clearance=opt.clearance, envelope_k=opt.envelope_k)
         state.scored = rescored
+        del state.reasons[first_scored : first_scored + len(scored.reasons)]
         state.reasons.extend(f"after the joint-space change: {r}" for r in rescored.reasons)
     return state
 

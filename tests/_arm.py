@@ -20,3 +20,36 @@ def joint_one_sweep(arm: ArmKinematics) -> tuple[np.ndarray, np.ndarray, np.ndar
     qb[0] += 1.2
     tool = arm.tool_positions(qa + s[:, None] * (qb - qa))
     return t, tool, arm.cartesian_to_joint(t, tool).q
+
+
+#: an obstacle under the wrist that the null-space sweep cannot clear but the posture optimisation can
+LOW_WRIST_OBSTACLE = Sphere(center=(0.297, 0.022, 0.70), radius=0.05)
+
+
+def arm_work(seed: int = 0) -> dict[str, np.ndarray]:
+    """The arm planner's load-bounded work on the joint-1 sweep: the whole plan around :data:`LOW_WRIST_OBSTACLE`
+    (null-space sweep, posture optimisation, knot repair), and one joint-space OMPL search around
+    :data:`WRIST_OBSTACLE` across the window where the IK joints hit it.  Run in two processes and compared."""
+    from planning.arm import ArmCollisionChecker, refine_arm_trajectory
+    from planning.arm.ompl_detour import solve_joint_detour
+    from planning.ompl_budget import WorkBudget
+
+    arm = ArmKinematics.panda()
+    t, tool, joints = joint_one_sweep(arm)
+    cov = np.tile(1e-4 * np.eye(3), (t.size, 1, 1))
+    res = refine_arm_trajectory(t, tool, joints, (LOW_WRIST_OBSTACLE,), reference_mean=tool, covariance=cov,
+                                seed=seed)  # fmt: skip
+    checker = ArmCollisionChecker((WRIST_OBSTACLE,))
+    bad = np.flatnonzero(checker.clearance(joints, 0.01) < 0.0)
+    a, b = int(bad[0]) - 5, int(bad[-1]) + 5
+    path, status, outcome = solve_joint_detour(
+        checker, joints[a], joints[b], 0.02, np.zeros((3, 3)), arm.lower, arm.upper, tool[a : b + 1],
+        cov[a : b + 1], budget=WorkBudget(max_iterations=2000, stall_iterations=300), planner="BITstar",
+        deviation_weight=1.0, regularisation=1e-4, seed=seed, motion_resolution=0.02,
+    )  # fmt: skip
+    assert path is not None, status
+    return {
+        "joints": res.joints, "position": res.position, "success": np.array(res.success),
+        "status": np.array(res.diagnostics["arm_status"]), "capped": np.array(res.diagnostics["arm_time_capped"]),
+        "path": path, "search_capped": np.array(outcome.time_capped), "iterations": np.array(outcome.iterations),
+    }  # fmt: skip

@@ -1,15 +1,20 @@
-"""Whole-arm collision checks and joint-space detours for the Panda (planning.arm_planning)."""
+"""Whole-arm collision checks and joint-space detours for the Panda (planning.arm)."""
 
 from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 
 import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
-from _arm import WRIST_OBSTACLE
+from _arm import WRIST_OBSTACLE, arm_work
 
 from planning import PlanRequest
-from planning.arm_planning import (
+from planning.arm import (
     ArmCollisionChecker,
     bounding_spread,
     joint_limit_violations,
@@ -155,7 +160,7 @@ def test_blocked_arm_is_reported_not_guessed(arm, sweep):
     t, tool, joints = sweep
     # an obstacle engulfing the fixed base: no configuration is collision-free
     base = Sphere(center=(0.0, 0.0, 0.05), radius=0.05)
-    res = refine_arm_trajectory(t, tool, joints, (base,), planning_time=0.2)
+    res = refine_arm_trajectory(t, tool, joints, (base,))
     assert not res.success and not res.changed
     assert res.reasons and "obstacle 0" in res.reasons[0] and "t = " in res.reasons[0]
     np.testing.assert_array_equal(res.joints, joints)
@@ -213,7 +218,7 @@ def test_demo_hammer_request_plans_feasible_and_collision_free_in_mujoco():
 def test_nullspace_sweep_keeps_the_tool_and_the_rate_bounds_and_clears_the_arm(arm, sweep):
     """The self-motion moves the links, not the tool: fk(q) stays on the path (≤ 1e-4 m), every step keeps the
     velocity/acceleration bounds it was given (backward differences), the arm ends at rest, the wrist clears."""
-    from planning.arm_planning import nullspace_clearance_sweep
+    from planning.arm import nullspace_clearance_sweep
 
     t, tool, joints = sweep
     T = t.size
@@ -231,3 +236,53 @@ def test_nullspace_sweep_keeps_the_tool_and_the_rate_bounds_and_clears_the_arm(a
     after = checker.check_trajectory(Q, margin, spread)
     assert after.collision_free and after.min_clearance > before.min_clearance
     np.testing.assert_allclose(Q[0], joints[0])  # nothing near at the start: the original posture
+
+
+def test_arm_plan_is_the_same_in_a_second_process_with_the_cpu_busy(tmp_path):
+    """The arm planner's stages are bounded by work (QP rounds, planner and solver iterations), not by the wall
+    clock: computed here, and again in a fresh process while two others keep both cores busy, the whole-arm plan
+    (null-space sweep, posture optimisation, knot repair) and a joint-space OMPL search are bit-identical, and no
+    safety cap was hit."""
+    here = arm_work(SEED)
+    assert bool(here["success"]) and str(here["status"]).startswith("posture optimisation"), here["status"]
+    assert not bool(here["capped"]) and not bool(here["search_capped"])
+    out = tmp_path / "arm.npz"
+    child = textwrap.dedent(
+        f"""
+        import sys
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        import numpy as np
+        from _arm import arm_work
+        np.savez({str(out)!r}, **arm_work({SEED}))
+        """
+    )
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        subprocess.run([sys.executable, "-c", child], check=True, timeout=600, capture_output=True)
+    finally:
+        for b in burners:
+            b.kill()
+            b.wait()
+    there = np.load(out)
+    assert set(there.files) == set(here)
+    for key, value in here.items():
+        np.testing.assert_array_equal(there[key], value, err_msg=key)
+
+
+def test_a_safety_cap_that_stops_a_search_is_reported(arm, sweep):
+    """The wall clock only caps a joint-space search as a safety net (checked every 64 iterations); when it is
+    what stopped the search, the outcome says so."""
+    from planning.arm.ompl_detour import solve_joint_detour
+    from planning.ompl_budget import WorkBudget
+
+    t, tool, joints = sweep
+    checker = ArmCollisionChecker((WRIST_OBSTACLE,))
+    bad = np.flatnonzero(checker.clearance(joints, 0.01) < 0.0)
+    a, b = int(bad[0]) - 5, int(bad[-1]) + 5
+    cov = np.tile(1e-4 * np.eye(3), (b - a + 1, 1, 1))
+    args = (checker, joints[a], joints[b], 0.02, np.zeros((3, 3)), arm.lower, arm.upper, tool[a : b + 1], cov)
+    kw = dict(planner="BITstar", deviation_weight=1.0, regularisation=1e-4, seed=SEED, motion_resolution=0.02)
+    _, _, capped = solve_joint_detour(*args, budget=WorkBudget(2000, 300, time_cap=1e-9), **kw)
+    assert capped.time_capped and capped.stopped_by == "time cap" and capped.iterations == 64
+    _, _, free = solve_joint_detour(*args, budget=WorkBudget(2000, 300), **kw)
+    assert not free.time_capped and free.stopped_by in ("stall", "iterations")

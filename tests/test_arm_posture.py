@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from _arm import WRIST_OBSTACLE
 
-from planning.arm_planning import ArmCollisionChecker, joint_limit_violations
+from planning.arm import ArmCollisionChecker, joint_limit_violations
 from planning.arm_posture import _difference, optimise_posture
 from planning.reference import Sphere
 
@@ -69,7 +69,7 @@ def test_a_window_too_short_is_returned_unchanged(arm, sweep):
 def test_an_obstacle_on_the_hand_at_the_start_is_reported_as_a_start_in_collision(arm, sweep):
     """With the pose held the hand is fixed to the tool: a sphere through the hand at t = 0 cannot be avoided by
     any posture, and the planner says the request is infeasible where it starts (not a detour failure)."""
-    from planning.arm_planning import plan_arm_trajectory
+    from planning.arm import plan_arm_trajectory
 
     t, tool, joints = sweep
     R = np.array([arm.fk(q).rotation for q in joints])

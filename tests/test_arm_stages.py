@@ -1,14 +1,15 @@
 """The arm planner as stages (planning.arm): one pass down ARM_STAGES, options grouped per stage, the problem's
-margins, clear errors, and the old module's names."""
+margins, clear errors, and the package's names."""
 
 from __future__ import annotations
+
+import importlib
 
 import numpy as np
 import pytest
 
 import planning.arm as arm_pkg
 import planning.arm.pipeline as pipeline
-import planning.arm_planning as legacy
 from core.errors import ConfigurationError
 from planning.joint_limits import _Task
 from planning.reference import Sphere
@@ -43,9 +44,9 @@ def test_a_blocked_arm_goes_down_every_stage_once_in_order(arm, sweep, monkeypat
     ARM_STAGES, and the outcome is the same as without the recording."""
     t, tool, joints = sweep
     base = Sphere(center=(0.0, 0.0, 0.05), radius=0.05)
-    plain = pipeline.plan_arm_trajectory(t, tool, joints, (base,), planning_time=0.2, posture_time=5.0)
+    plain = pipeline.plan_arm_trajectory(t, tool, joints, (base,))
     calls = _recorded(monkeypatch)
-    res = pipeline.plan_arm_trajectory(t, tool, joints, (base,), planning_time=0.2, posture_time=5.0)
+    res = pipeline.plan_arm_trajectory(t, tool, joints, (base,))
     assert calls == [s.__name__ for s in arm_pkg.ARM_STAGES]
     assert calls == ["check_ik", "sweep_nullspace", "optimise_posture_stage", "choose_detour_start",
                      "detour_windows", "fall_back_to_sweep", "finish"]  # fmt: skip
@@ -54,6 +55,24 @@ def test_a_blocked_arm_goes_down_every_stage_once_in_order(arm, sweep, monkeypat
         assert key in res.diagnostics, key
     np.testing.assert_array_equal(res.joints, plain.joints)
     assert res.reasons == plain.reasons
+
+
+def test_a_capped_stage_is_reported_in_the_result(sweep, monkeypatch):
+    """Whatever stage hit a wall-clock safety cap, the result's diagnostics say so (``arm_time_capped``)."""
+    t, tool, joints = sweep
+    base = Sphere(center=(0.0, 0.0, 0.05), radius=0.05)
+    plain = pipeline.plan_arm_trajectory(t, tool, joints, (base,))
+    assert plain.diagnostics["arm_time_capped"] is False
+
+    def capped_detours(problem, state):
+        state = arm_pkg.detour.detour_windows(problem, state)
+        state.time_capped = True
+        return state
+
+    stages = tuple(capped_detours if s.__name__ == "detour_windows" else s for s in pipeline.ARM_STAGES)
+    monkeypatch.setattr(pipeline, "ARM_STAGES", stages)
+    res = pipeline.plan_arm_trajectory(t, tool, joints, (base,))
+    assert res.diagnostics["arm_time_capped"] is True
 
 
 def test_keywords_are_grouped_per_stage_and_the_margins_are_hand_worked(sweep):
@@ -91,9 +110,11 @@ def test_bad_input_is_a_clear_error(sweep):
         pipeline.plan_arm_trajectory(t, tool, joints, (), no_such_option=1)
 
 
-def test_the_old_module_names_the_same_objects():
-    for name in legacy.__all__:
-        assert getattr(legacy, name) is getattr(arm_pkg, name), name
+def test_the_package_exports_what_it_lists_and_the_old_module_is_gone():
+    for name in arm_pkg.__all__:
+        assert getattr(arm_pkg, name) is not None, name
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module("planning.arm_planning")
 
 
 def test_the_repair_tool_rows_are_the_per_knot_jacobians_in_joint_major_order():

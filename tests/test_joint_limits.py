@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from core.errors import ConfigurationError
-from planning.joint_limits import JOINT_LIMIT_SCALE, JOINT_VELOCITY_SCALE, check_joint_limits, repair_joint_limits
+from planning.joint_limits import (
+    JOINT_LIMIT_SCALE,
+    JOINT_VELOCITY_SCALE,
+    REPAIR_TIME_CAP,
+    check_joint_limits,
+    repair_joint_limits,
+)
 from robots.joint_spline import JointSpline, spline_operators
 from robots.kinematics import ArmKinematics
 
@@ -108,3 +114,18 @@ def test_repair_gives_up_within_its_work_bound() -> None:
     assert not fix.success and not fix.changed
     assert "at most 10" in fix.status
     np.testing.assert_array_equal(fix.joints, q)
+
+
+def test_the_wall_clock_cap_is_reported_not_silent() -> None:
+    """The repair's work is bounded by QP rounds and OSQP iterations; its wall-clock cap is only a safety net far
+    above that (:data:`REPAIR_TIME_CAP`), and when it is what stops the repair the result says so."""
+    arm = ArmKinematics.panda()
+    t = np.arange(41) * 0.1
+    q = np.tile(arm.home, (41, 1))
+    q[10:30:2, 1] -= 0.024
+    position = arm.tool_positions(q)
+    fix = repair_joint_limits(t, q, position, arm)
+    assert fix.success and not fix.time_capped and REPAIR_TIME_CAP >= 100.0
+    capped = repair_joint_limits(t, q, position, arm, time_cap=0.0)
+    assert capped.time_capped and not capped.success and "time cap 0 s reached" in capped.status
+    np.testing.assert_array_equal(capped.joints, q)

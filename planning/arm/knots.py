@@ -49,13 +49,17 @@ def continuous_joint_limits(res: ArmPlanResult, t, arm, checker, m, S, rotations
     diag["arm_joint_limit_use_before"] = max(fix.before.velocity, fix.before.acceleration, fix.before.jerk)
     diag["arm_joint_limit_use"] = max(fix.after.velocity, fix.after.acceleration, fix.after.jerk)
     diag["arm_joint_limit_repair"] = fix.status
+    capped = fix.time_capped
     reasons = list(res.reasons)
     if not fix.success and not res.reasons:
         broken = fix.before.reasons(JOINT_LIMIT_SCALE, velocity_scale=JOINT_VELOCITY_SCALE)
         reasons.extend(f"{r}; increase duration_scale" for r in broken)
     report = checker.check_trajectory(fix.joints, m, S, t=t)
     if not report.collision_free and res.success and fix.changed:
-        fix, report = _repair_tighter(res, fix, report, t, arm, checker, m, S, rotations, diag)
+        fix, report, tight_capped = _repair_tighter(res, fix, report, t, arm, checker, m, S, rotations, diag)
+        capped = capped or tight_capped
+    # a wall-clock safety cap (not the work bounds) ended a search, the posture QP or the repair: reported
+    diag["arm_time_capped"] = bool(diag.get("arm_time_capped", False) or capped)
     diag["arm_min_clearance"] = report.min_clearance
     if not report.collision_free and res.success:
         k = int(np.argmin(report.clearance))
@@ -77,11 +81,11 @@ def continuous_joint_limits(res: ArmPlanResult, t, arm, checker, m, S, rotations
 
 def _repair_tighter(res, fix, report, t, arm, checker, m, S, rotations, diag):
     """The repair may move the tool 0.5 mm, and the arm with it, into the margin: once more at 0.2 mm; returns the
-    repair and dense check to keep."""
+    repair and dense check to keep, and whether the second repair hit its wall-clock safety cap."""
     tight = repair_joint_limits(t, res.joints, res.position, arm, rotations=rotations, tool_tolerance=2e-4)
     report_tight = checker.check_trajectory(tight.joints, m, S, t=t) if tight.success else report
     diag["arm_joint_limit_repair"] += f"; collided, again at 0.2 mm: {tight.status}"
     if tight.success and report_tight.collision_free:
         diag["arm_joint_limit_use"] = max(tight.after.velocity, tight.after.acceleration, tight.after.jerk)
-        return tight, report_tight
-    return fix, report
+        return tight, report_tight, tight.time_capped
+    return fix, report, tight.time_capped

@@ -27,6 +27,8 @@ from planning.arm.detour import detour_windows, fall_back_to_sweep
 from planning.arm.knots import continuous_joint_limits
 from planning.arm.posture import choose_detour_start, optimise_posture_stage
 from planning.arm.problem import (
+    POSTURE_TIME_CAP,
+    SEARCH_TIME_CAP,
     ArmOptions,
     ArmPlanResult,
     ArmProblem,
@@ -130,6 +132,10 @@ def run_arm_stages(problem: ArmProblem) -> ArmPlanResult:
     for stage in ARM_STAGES:
         state = stage(problem, state)
         if state.result is not None:
+            # a safety cap, not the work budget, stopped a search or the posture QP: reported (not reproducible)
+            state.result.diagnostics["arm_time_capped"] = bool(
+                state.time_capped or state.result.diagnostics.get("arm_posture_time_capped", False)
+            )
             return state.result
     raise AssertionError("finish() always decides")  # pragma: no cover
 
@@ -196,7 +202,8 @@ def plan_arm_trajectory(
         The planned tool velocity/acceleration (default: finite differences of ``position``); replaced by
         finite differences of ``fk(joints)`` around the detour windows.
     planning_time : float
-        Wall-clock safety cap (s, default 1) of each OMPL search (reported when hit); the work is bounded by
+        Wall-clock safety cap (s, default :data:`~planning.arm.problem.SEARCH_TIME_CAP`) of each OMPL search,
+        reported when hit (``arm_ompl_time_capped``, ``arm_time_capped``); the work is bounded by
         ``max_iterations`` / ``stall_iterations`` (:class:`planning.ompl_budget.WorkBudget`).
     planner : {"BITstar", "InformedRRTstar", "RRTstar", "RRTConnect"}
     deviation_weight : float
@@ -225,8 +232,9 @@ def plan_arm_trajectory(
         Planned tool orientations: the null-space posture keeps them too (a 1-D self-motion instead of 4-D);
         the joint-space detours do not, and the caller checks the orientation of the result.
     posture_time : float
-        Wall-clock safety cap (s, default 60) of the posture optimisation (:mod:`planning.arm_posture`; its work
-        is bounded by its QP rounds).
+        Wall-clock safety cap (s, default :data:`~planning.arm.problem.POSTURE_TIME_CAP`) of the posture
+        optimisation (:mod:`planning.arm_posture`; its work is bounded by its QP rounds and start postures),
+        reported when hit (``arm_posture_time_capped``, ``arm_time_capped``).
 
     Returns
     -------
@@ -247,7 +255,7 @@ def _problem(
     covariance=None,
     velocity=None,
     acceleration=None,
-    planning_time: float = 1.0,
+    planning_time: float = SEARCH_TIME_CAP,
     planner: str = "BITstar",
     deviation_weight: float = 1.0,
     regularisation: float = 1e-4,
@@ -260,7 +268,7 @@ def _problem(
     attempts: int = 3,
     tool_limits=None,
     rotations=None,
-    posture_time: float = 60.0,
+    posture_time: float = POSTURE_TIME_CAP,
 ) -> ArmProblem:
     """The keywords of :func:`plan_arm_trajectory` grouped into :class:`ArmOptions`, and the problem."""
     options = ArmOptions(

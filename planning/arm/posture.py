@@ -69,7 +69,9 @@ def posture_search(problem: ArmProblem, Q: np.ndarray) -> PostureOutcome:
     rng = np.random.default_rng([seed, 4099])
     best: PostureOutcome | None = None
     tried: list[str] = []
-    for attempt in range(max(1, int(problem.options.posture.starts))):
+    capped = False  # the wall-clock safety cap, not the QP rounds, ended the search (reported)
+    starts = max(1, int(problem.options.posture.starts))
+    for attempt in range(starts):
         if attempt > 0:
             other, why = _other_start(problem, rng, attempt)
             if other is None:
@@ -78,11 +80,16 @@ def posture_search(problem: ArmProblem, Q: np.ndarray) -> PostureOutcome:
             Q = other
         cand, status = _optimise_from(problem, Q, started, attempt)
         tried.append(status)
+        capped = capped or status.startswith("time cap")
         if best is None or (cand.usable, cand.report.min_clearance) > (best.usable, best.report.min_clearance):
             best = cand
-        if cand.success or time.perf_counter() - started > time_cap:
+        if cand.success:
+            break
+        if time.perf_counter() - started > time_cap:
+            capped = capped or attempt < starts - 1
             break
     assert best is not None  # attempt 0 always runs
+    best.diagnostics["arm_posture_time_capped"] = capped
     best.diagnostics["arm_posture_status"] = "; ".join(tried)
     best.diagnostics["time_arm_posture"] = time.perf_counter() - started
     return best

@@ -20,6 +20,8 @@ from planning.ompl_budget import WorkBudget
 
 __all__ = [
     "JOINT_PLANNERS",
+    "POSTURE_TIME_CAP",
+    "SEARCH_TIME_CAP",
     "ArmOptions",
     "ArmPlanResult",
     "ArmProblem",
@@ -45,12 +47,21 @@ class CheckOptions:
     resolution: float = 0.005
 
 
+#: Wall-clock safety caps (s) of the arm planner's stages, far above what their work budgets take (on a 2-vCPU
+#: Intel Xeon: the posture optimisation ≤ 15 s, all joint-space searches of a plan ≤ 1.5 s, the joint-limit
+#: repair ≤ 16 s).  The work is bounded by QP rounds, planner iterations and solver iterations, so the plan does
+#: not depend on the machine's load; a cap only stops a stage that would run away, and is then reported
+#: (``arm_time_capped``).
+POSTURE_TIME_CAP = 300.0
+SEARCH_TIME_CAP = 60.0
+
+
 @dataclass(frozen=True)
 class PostureOptions:
-    """The posture optimisation: a wall-clock safety cap ``time_cap`` (s; the work is bounded by its QP rounds)
-    and the number of start postures tried (``starts``)."""
+    """The posture optimisation: a wall-clock safety cap ``time_cap`` (s; the work is bounded by its QP rounds
+    and start postures, :data:`POSTURE_TIME_CAP`) and the number of start postures tried (``starts``)."""
 
-    time_cap: float = 60.0
+    time_cap: float = POSTURE_TIME_CAP
     starts: int = 3
 
 
@@ -65,7 +76,7 @@ class DetourOptions:
     max_iterations: int = 4000
     stall_iterations: int | None = 300
     attempts: int = 3
-    planning_time: float = 1.0
+    planning_time: float = SEARCH_TIME_CAP
 
     def budget(self) -> WorkBudget:
         """The work budget of one OMPL search."""
