@@ -15,6 +15,7 @@ exactly afterwards; collision is the caller's check.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,6 +28,8 @@ from robots.joint_spline import JointSpline, LimitExcess, spline_operators
 __all__ = [
     "JOINT_LIMIT_SCALE",
     "JOINT_VELOCITY_SCALE",
+    "CLEAR_BAND",
+    "CLEAR_TARGET",
     "REPAIR_TIME_CAP",
     "JointLimitRepair",
     "check_joint_limits",
@@ -46,6 +49,11 @@ JOINT_VELOCITY_SCALE = 0.95
 #: and ``max_free`` (≤ 16 s measured on a 2-vCPU Intel Xeon, the hammer skill's sphere benchmark), so that a plan
 #: does not depend on the machine's load; the cap only stops a repair that would run away (reported)
 REPAIR_TIME_CAP = 300.0
+
+#: with ``keep_clear``: points of the spline within this clearance (m) beyond their margin are constrained, to keep
+#: at least ``CLEAR_TARGET`` (m; linearised, so a little more than the dense check's 0)
+CLEAR_BAND = 5e-3
+CLEAR_TARGET = 1e-3
 
 #: rad the repair keeps inside the joint position range at the knots and quarter points (the spline's peak
 #: between quarter points of a 0.1 s segment overshoots them by ā·(h/8)²/2 ≈ 0.5 mrad)
@@ -126,6 +134,7 @@ def repair_joint_limits(
     max_free: int = 160,
     solver_iterations: int = 20000,
     time_cap: float = REPAIR_TIME_CAP,
+    keep_clear: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> JointLimitRepair:
     """Move the knots least so that the spline through them keeps ``scale`` of the joint limits.
 
@@ -156,6 +165,13 @@ def repair_joint_limits(
         that number).  ``time_cap`` (s, :data:`REPAIR_TIME_CAP`) is only a wall-clock safety cap checked between
         rounds, far above what that work takes; when it stops the repair the status says so and ``time_capped``
         is set.
+    keep_clear : callable, optional
+        ``keep_clear(configurations (n, nq), samples (n,)) -> clearance (n,)`` (m beyond each sample's margin,
+        e.g. the whole-arm check): where the spline passes within :data:`CLEAR_BAND` of the margin — at the knots
+        and at the quarter points of the segments, where it is linear in the knots — the repair keeps it
+        :data:`CLEAR_TARGET` clear (a point with less keeps what it has, one inside the margin comes out),
+        linearised by forward differences at the current knots (the caller checks the result densely).  Without
+        it the repair does not know about obstacles.
 
     Returns
     -------
@@ -175,7 +191,9 @@ def repair_joint_limits(
     target = 0.97 * scale
     task = _Task(arm, P, rotations, float(tool_tolerance), orientation_tolerance)
     rates = (0.97 * vscale * arm.velocity_limit, target * arm.acceleration_limit, target * arm.jerk_limit)
-    bounds = _Bounds(spline_operators(t), *rates, arm.lower + POSITION_MARGIN, arm.upper - POSITION_MARGIN, pad)
+    ops = spline_operators(t)
+    bounds = _Bounds(ops, *rates, arm.lower + POSITION_MARGIN, arm.upper - POSITION_MARGIN, pad)
+    clear = None if keep_clear is None else _Clearance(keep_clear, ops["inner_position"])
     free = _window(_bad_segments(t, Q0, arm, scale, vscale), T, pad)
     Qc = Q0.copy()
     status = "no solution"
@@ -191,7 +209,7 @@ def repair_joint_limits(
         if time.perf_counter() - started > time_cap:
             status, capped = f"time cap {time_cap:g} s reached", True
             break
-        delta, status = _repair_round(Qc, Q0, free, bounds, task, int(solver_iterations))
+        delta, status = _repair_round(Qc, Q0, free, bounds, task, int(solver_iterations), clear)
         if delta is None:
             grown = _window(np.convolve(free[:-1].astype(float), np.ones(3), mode="same") > 0, T, pad)
             if np.array_equal(grown | free, free):
@@ -307,17 +325,57 @@ class _Task:
         return worst <= 1.5 * self.orientation_tolerance
 
 
-def _repair_round(Qc: np.ndarray, Q0: np.ndarray, free: np.ndarray, bounds: _Bounds, task: _Task, max_iter: int):
+@dataclass(frozen=True)
+class _Clearance:
+    """The arm's clearance kept where the spline is tight: ``fn(configurations, samples)`` and the spline's
+    quarter-point operator (``inner_position`` of :func:`robots.joint_spline.spline_operators`)."""
+
+    fn: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    inner: sp.csr_matrix
+
+    def rows(self, Qc: np.ndarray, free: np.ndarray):
+        """Rows ``want − c ≤ (∇c ⊙ W) δ`` of the knots and quarter points within :data:`CLEAR_BAND` that the free
+        knots move (``W`` their weights: the identity at the knots, the spline operator in between; ``want`` is
+        :data:`CLEAR_TARGET`, or ``c`` where a point has less)."""
+        T, nq = Qc.shape
+        idx = np.flatnonzero(free)
+        W = sp.vstack([sp.identity(T, format="csr"), self.inner], format="csr")
+        samples = np.concatenate([np.arange(T), np.repeat(np.arange(1, T), 3)])  # a quarter point: its segment's end
+        points = W @ Qc
+        c0 = self.fn(points, samples)
+        moved = np.asarray(abs(W[:, idx]).sum(axis=1)).reshape(-1) > 0
+        sel = np.flatnonzero((c0 < CLEAR_BAND) & moved)
+        if sel.size == 0:
+            return [], [], []
+        h = 1e-5  # rad: forward differences of a clearance in m (the arm's lever arms are ≤ 1 m)
+        shifted = points[sel][:, None, :] + h * np.eye(nq)[None]
+        c_shift = self.fn(shifted.reshape(-1, nq), np.repeat(samples[sel], nq)).reshape(sel.size, nq)
+        grad = (c_shift - c0[sel][:, None]) / h
+        Wsel = W[sel][:, idx]
+        A = sp.hstack([sp.csr_matrix(Wsel.multiply(grad[:, j : j + 1])) for j in range(nq)], format="csr")
+        # keep CLEAR_TARGET, or what a point has when it has less (next to the fixed ends it may not gain more);
+        # a point inside the margin comes out by a fifth of the target
+        want = np.where(c0[sel] >= 0.0, np.minimum(c0[sel], CLEAR_TARGET), 0.2 * CLEAR_TARGET)
+        return [A], [want - c0[sel]], [np.full(sel.size, np.inf)]
+
+
+def _repair_round(
+    Qc: np.ndarray, Q0: np.ndarray, free: np.ndarray, bounds: _Bounds, task: _Task, max_iter: int,
+    clear: _Clearance | None = None,
+):  # fmt: skip
     """One QP: ``min ‖Qc + δ − Q0‖²`` over the free knots within the linear rows (at most ``max_iter`` OSQP
-    iterations); returns ``(δ (n, nq), status)`` or ``(None, status)`` when OSQP has no solution."""
+    iterations; the clearance rows of ``clear`` when given); returns ``(δ (n, nq), status)`` or
+    ``(None, status)`` when OSQP has no solution."""
     import osqp
 
     idx = np.flatnonzero(free)
     n, nq = idx.size, Qc.shape[1]
     blocks_A, lower_b, upper_b = bounds.rows(Qc, free)
     task_A, task_l, task_u = task.rows(Qc, idx)
-    A_all = sp.vstack(blocks_A + task_A, format="csc")
-    l_all, u_all = np.concatenate(lower_b + task_l), np.concatenate(upper_b + task_u)
+    clear_A, clear_l, clear_u = ([], [], []) if clear is None else clear.rows(Qc, free)
+    A_all = sp.vstack(blocks_A + task_A + clear_A, format="csc")
+    l_all = np.concatenate(lower_b + task_l + clear_l)
+    u_all = np.concatenate(upper_b + task_u + clear_u)
     d0 = (Qc[idx] - Q0[idx]).T.reshape(-1)
     prob = osqp.OSQP()
     prob.setup(sp.identity(n * nq, format="csc"), d0, A_all, l_all, u_all, verbose=False, polishing=True,

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from core.errors import ConfigurationError
 from planning.joint_limits import (
+    CLEAR_BAND,
+    CLEAR_TARGET,
     JOINT_LIMIT_SCALE,
     JOINT_VELOCITY_SCALE,
     REPAIR_TIME_CAP,
@@ -129,3 +132,31 @@ def test_the_wall_clock_cap_is_reported_not_silent() -> None:
     capped = repair_joint_limits(t, q, position, arm, time_cap=0.0)
     assert capped.time_capped and not capped.success and "time cap 0 s reached" in capped.status
     np.testing.assert_array_equal(capped.joints, q)
+
+
+def test_keep_clear_holds_the_clearance_at_the_knots_and_quarter_points() -> None:
+    """A clearance linear in joint 2 (``c(q) = q₂ − L``: its forward-difference gradient is exact): the repair
+    without it leaves points of the spline 14 mm short of what they must keep; with ``keep_clear`` every knot and
+    quarter point within :data:`CLEAR_BAND` keeps ``min(c₀, CLEAR_TARGET)`` (a point inside, ``0.2·CLEAR_TARGET``)
+    up to the QP's tolerance, and the limits are still repaired."""
+    arm = ArmKinematics.panda()
+    t = np.arange(41) * 0.1
+    q = np.tile(arm.home, (41, 1))
+    q[10:30:2, 1] -= 0.024
+    position = arm.tool_positions(q)
+    W = sp.vstack([sp.identity(41), spline_operators(t)["inner_position"]], format="csr")
+    level = float((W @ q)[:, 1].min()) + 0.02
+
+    def clearance(Q: np.ndarray, samples: np.ndarray) -> np.ndarray:
+        assert samples.shape == (Q.shape[0],) and samples.min() >= 0 and samples.max() <= 40
+        return Q[:, 1] - level
+
+    c0 = (W @ q)[:, 1] - level
+    near = c0 < CLEAR_BAND
+    want = np.where(c0 >= 0.0, np.minimum(c0, CLEAR_TARGET), 0.2 * CLEAR_TARGET)
+    plain = repair_joint_limits(t, q, position, arm)
+    kept = repair_joint_limits(t, q, position, arm, keep_clear=clearance)
+    assert plain.success and kept.success and kept.changed, kept.status
+    assert (want - ((W @ plain.joints)[:, 1] - level))[near].max() > 0.01
+    assert (want - ((W @ kept.joints)[:, 1] - level))[near].max() <= 1e-6
+    assert kept.after.within(JOINT_LIMIT_SCALE, velocity_scale=JOINT_VELOCITY_SCALE)

@@ -80,12 +80,23 @@ def continuous_joint_limits(res: ArmPlanResult, t, arm, checker, m, S, rotations
 
 
 def _repair_tighter(res, fix, report, t, arm, checker, m, S, rotations, diag):
-    """The repair may move the tool 0.5 mm, and the arm with it, into the margin: once more at 0.2 mm; returns the
-    repair and dense check to keep, and whether the second repair hit its wall-clock safety cap."""
-    tight = repair_joint_limits(t, res.joints, res.position, arm, rotations=rotations, tool_tolerance=2e-4)
-    report_tight = checker.check_trajectory(tight.joints, m, S, t=t) if tight.success else report
-    diag["arm_joint_limit_repair"] += f"; collided, again at 0.2 mm: {tight.status}"
-    if tight.success and report_tight.collision_free:
-        diag["arm_joint_limit_use"] = max(tight.after.velocity, tight.after.acceleration, tight.after.jerk)
-        return tight, report_tight, tight.time_capped
-    return fix, report, tight.time_capped
+    """The repair may move the tool 0.5 mm, and the arm with it, into the margin: once more at 0.2 mm, then, if
+    the spline still clips a margin, once more with the arm's clearance as constraints where the spline is tight
+    (``keep_clear``); returns the repair and dense check to keep, and whether a repair hit its wall-clock cap."""
+    capped = False
+    for label, kw in (("again at 0.2 mm", {"tool_tolerance": 2e-4}),
+                      ("again keeping the arm clear", {"keep_clear": _arm_clearance(checker, m, S)})):  # fmt: skip
+        tight = repair_joint_limits(t, res.joints, res.position, arm, rotations=rotations, **kw)
+        capped = capped or tight.time_capped
+        report_tight = checker.check_trajectory(tight.joints, m, S, t=t) if tight.success else report
+        diag["arm_joint_limit_repair"] += f"; collided, {label}: {tight.status}"
+        if tight.success and report_tight.collision_free:
+            diag["arm_joint_limit_use"] = max(tight.after.velocity, tight.after.acceleration, tight.after.jerk)
+            return tight, report_tight, capped
+    return fix, report, capped
+
+
+def _arm_clearance(checker, m, S):
+    """``(configurations, samples) -> clearance`` beyond each sample's margin and the half resolution the dense
+    check keeps (:meth:`~planning.arm.collision.ArmCollisionChecker.check_trajectory`), for ``keep_clear``."""
+    return lambda Q, k: checker.clearance(Q, m[k] + 0.5 * checker.resolution, S[k])
