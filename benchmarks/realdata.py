@@ -57,6 +57,7 @@ class RealGroup:
     channels: tuple[dict[str, np.ndarray], ...]
     boundaries: tuple[np.ndarray, ...]
     dt: float
+    n_kinds: int = 0  # how many distinct labels the author used (phases that recur count once)
 
     @property
     def n_phases(self) -> int:
@@ -108,6 +109,7 @@ def load(name: str, *, data_dir: Path | str | None = None, max_samples: int | No
         xs = [x[: int(max_samples)] for x in xs]
         zs = [z[: int(max_samples)] for z in zs]
     bounds = [label_boundaries(z) for z in zs]
+    kinds = [int(np.unique(z).size) for z in zs]
     if name == "wiping_fender":
         dt = float(np.mean(dts)) if dts is not None else 0.01
         counts = {b.size for b in bounds}
@@ -119,11 +121,12 @@ def load(name: str, *, data_dir: Path | str | None = None, max_samples: int | No
                     tuple({"force": x[:, 7:10]} for x in xs),
                     tuple(bounds),
                     dt,
+                    max(kinds),
                 )
             ]
         return [
-            RealGroup(f"{name}[{i}]", (x[:, :3],), ({"force": x[:, 7:10]},), (b,), dt)
-            for i, (x, b) in enumerate(zip(xs, bounds))
+            RealGroup(f"{name}[{i}]", (x[:, :3],), ({"force": x[:, 7:10]},), (b,), dt, k)
+            for i, (x, b, k) in enumerate(zip(xs, bounds, kinds))
         ]
     if name == "grating_robotframe":
         keep = [i for i, b in enumerate(bounds) if b.size == bounds[0].size]
@@ -134,11 +137,12 @@ def load(name: str, *, data_dir: Path | str | None = None, max_samples: int | No
                 tuple({} for _ in keep),
                 tuple(bounds[i] for i in keep),
                 0.01,
+                max(kinds[i] for i in keep),
             )
         ]
     dt = float(dts[0]) if dts is not None and dts.size else 0.01
     return [
-        RealGroup(f"{name}[{i}]", (x[:, :3],), ({"force": x[:, 7:10], "passive": x[:, PASSIVE_ARM]},), (b,), dt)
-        for i, (x, b) in enumerate(zip(xs, bounds))
+        RealGroup(f"{name}[{i}]", (x[:, :3],), ({"force": x[:, 7:10], "passive": x[:, PASSIVE_ARM]},), (b,), dt, k)
+        for i, (x, b, k) in enumerate(zip(xs, bounds, kinds))
         if b.size >= 1
     ]

@@ -32,6 +32,8 @@ _EXPORTS = {
     "HSMM": "core.hsmm",
     "segment": "core.segmentation",
     "Segmentation": "core.segmentation",
+    "segment_recurrent": "core.segmentation",
+    "RecurrentSegmentation": "core.segmentation",
     "learn_skill": "core.skill",
     "Skill": "core.skill",
 }

@@ -37,6 +37,22 @@ def test_readme_segmentation_figures_come_from_the_report_json() -> None:
     assert block == readme_block(report)
 
 
+def test_readme_recurrent_figures_come_from_the_report_json() -> None:
+    """The README's recurrent-phase results are generated (``python -m benchmarks.recurrent_report --readme``)
+    from docs/recurrent_report.json, which holds dev, test and real rows."""
+    import json
+
+    from benchmarks.recurrent_report import BEGIN, END, readme_block
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "README.md").read_text()
+    block = text[text.index(BEGIN) : text.index(END) + len(END)]
+    report = json.loads((root / "docs" / "recurrent_report.json").read_text())
+    assert {r["split"] for r in report["rows"]} == {"dev", "test", "real"}
+    assert not set(report["test_seeds"]) & set(report["dev_seeds"])
+    assert block == readme_block(report)
+
+
 def test_readme_performance_figures_come_from_the_profile_json() -> None:
     """The README's performance block is generated (``cadence bench profile --readme README.md``) from
     docs/performance.json (``cadence bench profile --out docs/performance.json``); this fails when either is edited

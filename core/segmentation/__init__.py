@@ -12,6 +12,8 @@ The package is split so that the weight calibration of Sec 2.2.4 can re-run only
    and Viterbi boundaries per demonstration.
 3. :func:`segment`: the whole chain, with model selection over N (:mod:`core.selection`) and optional weight
    learning (:func:`core.segmentation.calibration.calibrate_weights`).
+4. :func:`segment_recurrent` (:mod:`~core.segmentation.recurrent`): tasks whose phases recur (wiping strokes),
+   K kinds of phase in an ergodic HSMM instead of N phases in order.
 
 Observations o_t (Sec 2.3.1: "kinematic descriptors … and any available modalities (pose, …)"; our choice,
 configurable with ``observation=``). Available parts: ``"positions"`` (smoothed P̃, d columns), ``"motion"``
@@ -87,6 +89,7 @@ from core.segmentation.inputs import (
     observation_columns,
 )
 from core.segmentation.pipeline import PhaseDuration, Segmentation, segment
+from core.segmentation.recurrent import RecurrentSegmentation, segment_recurrent
 
 __all__ = [
     "OBSERVATION_PARTS",
@@ -105,4 +108,6 @@ __all__ = [
     "align",
     "refined_onsets",
     "segment",
+    "RecurrentSegmentation",
+    "segment_recurrent",
 ]

@@ -8,15 +8,24 @@ across the demonstrations, start probabilities too) and explicit durations; the 
 (Sec 2.3.3) gives its segments and their phase labels.
 
 Initialisation.  An ergodic model has no order to start from, so the initial labels come from the data:
-k-means (scikit-learn, ``n_init`` = 10, seeded) of all samples' observation columns into K clusters, then every run
-shorter than D_min is absorbed into its longer neighbour (shortest run first) — a hard-assignment,
-duration-blind version of the EM that follows (:meth:`core.hsmm.HSMM.fit`, ``init_labels``).  The observations,
+k-means (scikit-learn, one k-means++ start per seed) of all samples' observation columns, each column first
+smoothed by a moving average over D_min samples (so that a sample inside a move is not clustered with the rests at
+its ends), into K clusters; every run shorter than D_min is then absorbed into its longer neighbour (shortest run
+first) — a hard-assignment, duration-blind version of the EM that follows (:meth:`core.hsmm.HSMM.fit`,
+``init_labels``).  EM runs from ``n_starts`` such labellings (seeds ``random_state`` + 0, 1, …) and the likeliest
+fit is kept: an ergodic fit is far more sensitive to where it starts than a left-to-right one (a kind that only a
+few segments show — an approach, an occasional reposition — loses its state to a second cluster of a frequent
+kind).  The smoothing, the number of starts and the rest were chosen on the dev seeds of
+:mod:`benchmarks.domains.recurrent` (what each gave is in the closing notes of issue 12, not here); a run-level
+re-clustering of an over-clustered k-means and split-and-merge moves were tried there and dropped — the second
+found likelier fits with worse boundaries (a state spent on recurring sub-structure such as the slow ends of
+strokes).  The observations,
 D_min and the boundary instants are those of :func:`core.segmentation.segment` (:mod:`core.boundaries`: a
 boundary into or out of a transport is where it has covered 2 % / 98 % of its way).
 
 K is the caller's (the number of kinds of phase, not of segments); ``benchmarks.recurrent_report`` measures the
-segmentation on simulated recurrent tasks (dev and test seeds) against per-demonstration change-point detectors
-given the true number of segments.
+segmentation on simulated recurrent tasks (dev and test seeds) and on the ICSC-HMM recordings whose labels recur,
+against per-demonstration change-point detectors given the true number of segments (docs/recurrent_report.json).
 """
 
 from __future__ import annotations
@@ -26,6 +35,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.ndimage import uniform_filter1d
 from sklearn.cluster import KMeans
 
 from core.boundaries import boundary_instants
@@ -84,23 +94,27 @@ def absorb_short_runs(labels: np.ndarray, min_length: int) -> np.ndarray:
 def initial_labels(
     observations: Sequence[np.ndarray], n_kinds: int, min_length: int, random_state: int | None = 0
 ) -> list[np.ndarray]:
-    """k-means labels of every sample (all demonstrations pooled), runs shorter than ``min_length`` absorbed."""
-    stacked = np.concatenate(list(observations), axis=0)
-    km = KMeans(n_clusters=int(n_kinds), n_init=10, random_state=random_state).fit(stacked)
+    """k-means labels of every sample (all demonstrations pooled, columns smoothed over ``min_length`` samples),
+    runs shorter than ``min_length`` absorbed; every kind keeps at least one run."""
+    smoothed = [uniform_filter1d(np.asarray(X, dtype=float), size=max(1, int(min_length)), axis=0, mode="nearest")
+                for X in observations]
+    stacked = np.concatenate(smoothed, axis=0)
+    km = KMeans(n_clusters=int(n_kinds), n_init=1, random_state=random_state).fit(stacked)
     cuts = np.cumsum([X.shape[0] for X in observations])[:-1]
     out = [absorb_short_runs(z, min_length) for z in np.split(km.labels_.astype(np.int64), cuts)]
-    used = np.unique(np.concatenate(out))
-    if used.size < n_kinds:  # a cluster lost every run: number the kinds that remain 0..K' − 1 is not enough,
-        # the model needs all K, so give each missing kind the longest run of the most used kind
-        for k in sorted(set(range(n_kinds)) - set(used.tolist())):
-            m = int(np.argmax([z.size for z in out]))
-            z = out[m]
-            starts = np.r_[0, np.flatnonzero(z[1:] != z[:-1]) + 1]
-            ends = np.r_[starts[1:], z.size]
-            j = int(np.argmax(ends - starts))
-            half = (starts[j] + ends[j]) // 2
-            z[half : ends[j]] = k
+    for k in sorted(set(range(int(n_kinds))) - set(np.unique(np.concatenate(out)).tolist())):
+        # a cluster lost every run to the absorption: it takes the second half of the longest run there is
+        m = int(np.argmax([_longest_run(z)[1] - _longest_run(z)[0] for z in out]))
+        a, b = _longest_run(out[m])
+        out[m][(a + b) // 2 : b] = k
     return out
+
+
+def _longest_run(z: np.ndarray) -> tuple[int, int]:
+    starts = np.r_[0, np.flatnonzero(z[1:] != z[:-1]) + 1]
+    ends = np.r_[starts[1:], z.size]
+    j = int(np.argmax(ends - starts))
+    return int(starts[j]), int(ends[j])
 
 
 def segment_recurrent(
@@ -111,6 +125,7 @@ def segment_recurrent(
     observation: Sequence[str] = DEFAULT_OBSERVATION,
     preprocess_options: dict[str, Any] | None = None,
     refine_boundaries: bool = True,
+    n_starts: int = 4,
     **hsmm_options: Any,
 ) -> RecurrentSegmentation:
     """Demonstrations of a task whose phases recur → segments and their kinds (module docstring).
@@ -126,11 +141,15 @@ def segment_recurrent(
         As in :func:`core.segmentation.segment`.
     refine_boundaries : bool
         Turn the Viterbi boundaries into the documented instants of :mod:`core.boundaries` (default).
+    n_starts : int
+        Initial labellings EM runs from (module docstring); the likeliest fit is kept.
     **hsmm_options
         Keyword arguments of :class:`core.hsmm.HSMM` (``topology`` is always ergodic).
     """
     if not isinstance(n_kinds, int | np.integer) or n_kinds < 2:
         raise ConfigurationError(f"n_kinds must be an integer >= 2 (kinds of phase), got {n_kinds!r}")
+    if not isinstance(n_starts, int | np.integer) or n_starts < 1:
+        raise ConfigurationError(f"n_starts must be a positive integer, got {n_starts!r}")
     if "topology" in hsmm_options and hsmm_options["topology"] != "ergodic":
         raise ConfigurationError("segment_recurrent fits an ergodic HSMM; use segment() for left-to-right phases")
     hsmm_options.pop("topology", None)
@@ -140,9 +159,15 @@ def segment_recurrent(
         inputs = build_inputs(demos, observation=observation, **dict(preprocess_options or {}))
     observations = inputs.observations(EQUAL_WEIGHTS.copy())
     options = hsmm_defaults(inputs, 1, dict(hsmm_options, random_state=random_state))
-    options["min_duration"] = int(min(options["min_duration"], max(1, min(inputs.lengths) // 2)))
-    init = initial_labels(observations, int(n_kinds), int(options["min_duration"]), random_state)
-    model = HSMM(int(n_kinds), topology="ergodic", **options).fit(observations, init_labels=init)
+    options.setdefault("n_init", 1)  # the restarts are the n_starts labellings
+    base_seed = 0 if random_state is None else int(random_state)
+    model: HSMM | None = None
+    for start in range(int(n_starts)):
+        init = initial_labels(observations, int(n_kinds), int(options["min_duration"]), base_seed + start)
+        fit = HSMM(int(n_kinds), topology="ergodic", **options).fit(observations, init_labels=init)
+        if model is None or fit.log_likelihood_ > model.log_likelihood_:
+            model = fit
+    assert model is not None
     paths = [model.decode(X) for X in observations]
     viterbi = [p.boundaries for p in paths]
     boundaries, onsets = viterbi, viterbi
