@@ -307,6 +307,8 @@ def _cmd_segment(args: argparse.Namespace) -> int:
     from service.executors import make_executor
 
     demos = load_demonstrations(args.demos, dt=args.dt, **_reader_options(args))
+    if args.recurrent is not None:
+        return _segment_recurrent(args, demos)
     n_phases: Any = "auto" if args.n_phases == "auto" else _int(args.n_phases, "--n-phases")
     progress = _Progress(enabled=not args.quiet)
     executor = make_executor(args.executor)
@@ -335,6 +337,28 @@ def _cmd_segment(args: argparse.Namespace) -> int:
         f"  {r['name']}: " + ", ".join(f"{s} ({t:.2f} s)" for s, t in zip(r["samples"], r["seconds"])) for r in rows
     ]
     _emit({"n_phases": int(seg.n_phases), "weights": seg.weights, "boundaries": rows}, args.json, "\n".join(text))
+    return EXIT_OK
+
+
+def _segment_recurrent(args: argparse.Namespace, demos: Any) -> int:
+    """``cadence segment --recurrent K``: segments and their kinds of a task whose phases recur."""
+    from core.segmentation import segment_recurrent
+
+    if args.n_phases != "auto" or args.learn_weights or args.refine_onsets:
+        raise _BadInput("--recurrent K takes the number of kinds of phase; it cannot be combined with --n-phases, "
+                        "--learn-weights or --refine-onsets")
+    seg = segment_recurrent(demos, args.recurrent, random_state=args.seed)
+    dt = float(seg.inputs.dt)
+    rows = []
+    for demo, b, kinds in zip(seg.inputs.demos, seg.boundaries, seg.segment_labels):
+        samples = [int(x) for x in b]
+        rows.append({"name": demo.name, "samples": samples, "seconds": [s * dt for s in samples],
+                     "kinds": [int(k) for k in kinds]})
+    text = [f"{seg.n_kinds} kinds of phase"]
+    text += [f"  {r['name']}: kinds {r['kinds']}, boundaries " + ", ".join(
+        f"{s} ({t:.2f} s)" for s, t in zip(r["samples"], r["seconds"])) for r in rows]
+    data = {"n_kinds": seg.n_kinds, "transitions": seg.model.transmat_.tolist(), "boundaries": rows}
+    _emit(data, args.json, "\n".join(text))
     return EXIT_OK
 
 
@@ -594,6 +618,9 @@ def build_parser() -> argparse.ArgumentParser:
     seg.add_argument("--n-phases", default="auto")
     seg.add_argument("--learn-weights", action="store_true")
     seg.add_argument("--refine-onsets", action="store_true", help=_REFINE_HELP)
+    seg.add_argument("--recurrent", type=int, metavar="K", default=None,
+                     help="the task's phases recur (wiping strokes): K kinds of phase in an ergodic HSMM; each "
+                          "demonstration gets its own number of segments, each segment a kind 0..K-1")
     seg.add_argument("--seed", type=int, default=0)
     seg.add_argument("--dt", type=float)
     seg.add_argument("--executor", default="local")

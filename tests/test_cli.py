@@ -170,3 +170,27 @@ def test_segment_refine_onsets_flag_gives_the_refined_boundaries(tmp_path, capsy
     expected = segment(load_demonstrations(str(path)), n_phases=data.n_phases, refine_onsets=True)
     assert refined == [[int(x) for x in b] for b in expected.boundaries]
     assert refined != plain
+
+
+def test_segment_recurrent_json_and_bad_combination(tmp_path, capsys):
+    from benchmarks.domains.recurrent import recurrent_suite
+    from core.segmentation import segment_recurrent
+
+    suite = recurrent_suite("back-forth", 1)
+    demo = suite.demos[0]
+    path = tmp_path / "wipe.json"
+    rows = [[v if np.isfinite(v) else None for v in r] for r in demo.positions.tolist()]
+    body = {"demonstrations": [{"positions": rows, "timestamps": demo.timestamps.tolist()}]}
+    path.write_text(json.dumps(body))
+    argv = ["segment", str(path), "--recurrent", str(suite.n_kinds), "--json", "-q"]
+    assert main(argv) == EXIT_OK
+    out = json.loads(capsys.readouterr().out)
+    from core.demos import load_demonstrations
+
+    expected = segment_recurrent(load_demonstrations(str(path)), suite.n_kinds)
+    assert out["n_kinds"] == suite.n_kinds
+    assert out["boundaries"][0]["samples"] == [int(x) for x in expected.boundaries[0]]
+    assert out["boundaries"][0]["kinds"] == [int(k) for k in expected.segment_labels[0]]
+    assert len(out["boundaries"][0]["kinds"]) == len(out["boundaries"][0]["samples"]) + 1
+    assert main([*argv, "--n-phases", "3"]) == EXIT_BAD_INPUT
+    assert "--recurrent" in capsys.readouterr().err
