@@ -424,10 +424,14 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
 
     def _choose_max_duration(self, lengths: np.ndarray | list[np.ndarray], longest_sequence: int) -> int:
         """D_max from the initial piece lengths: an (M, N) array, or one array of run lengths per phase."""
-        per_state = list(lengths.T) if isinstance(lengths, np.ndarray) else list(lengths)
-        means = np.array([v.mean() for v in per_state])
-        stds = np.maximum(np.array([v.std() for v in per_state]), np.maximum(0.25 * means, 1.0))
-        longest = max(float(v.max()) for v in per_state)
+        if isinstance(lengths, np.ndarray):
+            means = lengths.mean(axis=0)
+            stds = np.maximum(lengths.std(axis=0), np.maximum(0.25 * means, 1.0))
+            longest = float(lengths.max())
+        else:
+            means = np.array([v.mean() for v in lengths])
+            stds = np.maximum(np.array([v.std() for v in lengths]), np.maximum(0.25 * means, 1.0))
+            longest = max(float(v.max()) for v in lengths)
         d_max = int(math.ceil(max(np.max(means + 5.0 * stds), 1.5 * longest)))
         return max(2, min(d_max, longest_sequence))
 
