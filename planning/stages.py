@@ -656,6 +656,7 @@ def arm(state: PlanState) -> PlanState:
             risk=scored.eps, reference_mean=scored.reference_mean, covariance=scored.covariance,
             velocity=out.velocity, acceleration=out.acceleration, planner=opt.planner,
             deviation_weight=opt.deviation_weight, seed=request.seed, tool_limits=request.limits, rotations=R,
+            orientation_tolerance=float(np.radians(request.orientation_tolerance)),
         )  # fmt: skip
         state.timings.update(arm_plan.diagnostics)
         state.reasons.extend(arm_plan.reasons)

@@ -17,6 +17,7 @@ sweep        the null-space sweep (the IK re-solved sample by sample, clearance 
 posture      the posture optimisation stage (:mod:`planning.arm_posture`) and the detours' start posture
 windows      colliding windows and their valid ends
 ompl_detour  one joint-space OMPL search (validity, dense motion validator, Mahalanobis objective)
+pose         the tool's orientation held by a detour (the full pose): the search's test, the per-sample turn
 retime       re-timing, pulling back, smoothing and checking a detour in its window
 detour       the detour stage and the fallback to the swept posture
 knots        the joint limits on the controller's spline (knot repair) and the dense check of it

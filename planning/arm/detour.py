@@ -3,7 +3,9 @@ to the swept posture when no detour is found.
 
 Each colliding window ``[a, b]`` of the detour start (padded, widened until both ends are valid for the planner,
 :mod:`planning.arm.windows`) is re-planned with an OMPL optimising planner in joint space from ``q_a`` to ``q_b``
-(:mod:`planning.arm.ompl_detour`) and spliced in (:mod:`planning.arm.retime`).  A detour that cannot be re-timed
+(:mod:`planning.arm.ompl_detour`) and spliced in (:mod:`planning.arm.retime`).  With the planned tool orientations
+(the full pose) the search keeps the tool near the window's orientations and each re-timed sample is turned to its
+own (:mod:`planning.arm.pose`).  A detour that cannot be re-timed
 within the joint limits (or smoothed clear of the margin) is planned again with the next seed; the last attempt is
 bidirectional (``RRTConnect``, no objective).  A window that cannot be solved is a reason naming the obstacle, the
 arm shape and the time; its joints are left unchanged, never replaced by a guess.
@@ -15,6 +17,7 @@ import time
 
 import numpy as np
 
+from planning.arm.pose import hold_orientation
 from planning.arm.problem import ArmProblem, ArmState
 from planning.arm.retime import fit_window, pull_to_original, retime
 from planning.arm.windows import WindowEnds, colliding_windows, collision_at
@@ -62,6 +65,7 @@ def _detour(problem: ArmProblem, state: ArmState, a: int, b: int, spread: np.nda
 
     opt, check, checker = problem.options.detour, problem.options.check, problem.checker
     Q, t, m, S = state.joints, problem.t, problem.margin, problem.spread
+    R = None if problem.rotations is None else problem.rotations[a : b + 1]  # the full pose: held
     spliced, path, failure = None, None, ""
     for attempt in range(max(1, int(opt.attempts))):
         algo_name = "RRTConnect" if attempt == opt.attempts - 1 and opt.attempts > 1 else opt.planner
@@ -70,7 +74,7 @@ def _detour(problem: ArmProblem, state: ArmState, a: int, b: int, spread: np.nda
             problem.mean[a : b + 1], problem.covariance[a : b + 1], budget=opt.budget(), planner=algo_name,
             deviation_weight=opt.deviation_weight, regularisation=opt.regularisation,
             seed=int(problem.options.seed) + 7919 * attempt + 104729 * len(state.statuses),
-            motion_resolution=max(checker.resolution, 2.0 * check.buffer),
+            motion_resolution=max(checker.resolution, 2.0 * check.buffer), rotations=R, hold=opt.orientation_hold,
         )  # fmt: skip
         state.statuses.append(status)
         state.iterations += outcome.iterations
@@ -82,10 +86,13 @@ def _detour(problem: ArmProblem, state: ArmState, a: int, b: int, spread: np.nda
             )
             continue
         target = retime(path, Q[a : b + 1])
+        if R is not None:  # each sample's tool turned to the orientation planned for its time
+            target = hold_orientation(problem.arm, target, R)
         pulled = pull_to_original(target, Q[a : b + 1], checker, float(check.clearance) + check.buffer, S[a : b + 1])
-        spliced, why = fit_window(t, state.planned, a, b, pulled, checker, m, S, problem.arm, problem.tool)
+        held = None if R is None else (R, float(opt.orientation_tolerance))
+        spliced, why = fit_window(t, state.planned, a, b, pulled, checker, m, S, problem.arm, problem.tool, held)
         if spliced is None:  # the pulled path did not survive smoothing: the planner's own path
-            spliced, why = fit_window(t, state.planned, a, b, target, checker, m, S, problem.arm, problem.tool)
+            spliced, why = fit_window(t, state.planned, a, b, target, checker, m, S, problem.arm, problem.tool, held)
         failure = f"{where}; the joint-space detour {why}"
         if spliced is not None:
             break

@@ -7,6 +7,9 @@
 - motion validity: a Python ``ob.MotionValidator`` that checks the whole straight joint motion in one
   vectorised batch with sub-steps bounded by the lever arms (so the planner's edges are really checked, not
   sampled at OMPL's fixed resolution);
+- with the planned tool orientations of the window (the full pose): states and motions also keep the tool within
+  ``hold`` of one of them (:func:`planning.arm.pose.near_orientations`; the detour stage then turns each sample
+  to its own, :func:`planning.arm.pose.hold_orientation`);
 - objective: ``∫ (1 + w_dev·δ(fk(q))) ds`` along the joint path (``ds`` in rad), with ``δ`` the Mahalanobis
   distance of the tool point to the nearest learned-mean sample of the window, so the arm stays close to the
   demonstrated behaviour (``ob.OptimizationObjective`` subclass overriding ``stateCost`` and ``motionCost``,
@@ -46,10 +49,14 @@ def solve_joint_detour(
     regularisation: float,
     seed: int,
     motion_resolution: float,
+    rotations: np.ndarray | None = None,
+    hold: float = np.radians(4.0),
 ) -> tuple[np.ndarray | None, str, SolveOutcome]:
     """OMPL detour in joint space; returns ``(path (n, nq) or None, status, outcome)``.
 
     ``RRTConnect`` (bidirectional, no objective) is the fallback when the optimising planners find nothing.
+    ``rotations`` (K, 3, 3): the window's planned tool orientations, held within ``hold`` (rad) by every state
+    and motion (``None``: the orientation is free).
     """
     from ompl import geometric as og
     from ompl import util as ou
@@ -59,7 +66,7 @@ def solve_joint_detour(
     reseed(seed)  # before any OMPL object of this solve is constructed
     space = _joint_space(nq, lower, upper)
     ss = og.SimpleSetup(space)
-    validator = _set_validity(ss, checker, margin, spread, lower, upper, motion_resolution)
+    validator = _set_validity(ss, checker, margin, spread, lower, upper, motion_resolution, _held(rotations, hold))
     si = ss.getSpaceInformation()
     objective = _mahalanobis_objective(si, nq, tool_reference, tool_covariance, regularisation, deviation_weight)
     ss.setOptimizationObjective(objective)
@@ -89,8 +96,28 @@ def _joint_space(nq: int, lower: np.ndarray, upper: np.ndarray):
     return space
 
 
-def _set_validity(ss, checker: ArmCollisionChecker, margin, spread, lower, upper, motion_resolution: float):
-    """The state validity checker and the dense motion validator (returned: keep it alive)."""
+def _held(rotations: np.ndarray | None, hold: float):
+    """``q -> bool``: the tool within ``hold`` of one of the window's planned ``rotations`` (``None``: always)."""
+    if rotations is None:
+        return None
+    from planning.arm.pose import near_orientations
+    from robots.kinematics import ArmKinematics
+
+    arm = ArmKinematics.panda()
+    model, data, fid = arm.model, arm.model.createData(), arm.frame_id
+    planned = np.asarray(rotations, dtype=float)
+
+    def held(q) -> bool:
+        pin.framesForwardKinematics(model, data, np.asarray(q, dtype=float))
+        return near_orientations(np.asarray(data.oMf[fid].rotation), planned, float(hold))
+
+    return held
+
+
+def _set_validity(ss, checker: ArmCollisionChecker, margin, spread, lower, upper, motion_resolution: float,
+                  held=None):  # fmt: skip
+    """The state validity checker and the dense motion validator (returned: keep it alive); ``held(q)``: the
+    orientation test of the full pose (optional)."""
     from ompl import base as ob
 
     nq = checker.nq
@@ -101,7 +128,9 @@ def _set_validity(ss, checker: ArmCollisionChecker, margin, spread, lower, upper
         for i in range(nq):
             if x[i] < lo_t[i] or x[i] > hi_t[i]:
                 return False
-        return checker.clearance_one(x, margin, spread) > 0.0
+        if held is not None and not held(x):
+            return False
+        return bool(checker.clearance_one(x, margin, spread) > 0.0)  # a Python bool: nanobind refuses numpy's
 
     ss.setStateValidityChecker(is_valid)
     si = ss.getSpaceInformation()
@@ -120,6 +149,8 @@ def _set_validity(ss, checker: ArmCollisionChecker, margin, spread, lower, upper
             frac = np.arange(1, steps + 1)[:, None] / steps
             dense = x1 + frac * (x2 - x1)
             if np.any(dense < lower - 1e-12) or np.any(dense > upper + 1e-12):
+                return False
+            if held is not None and not all(held(x) for x in dense):
                 return False
             return bool(np.all(checker.clearance(dense, margin, spread) > 0.0))
 

@@ -229,8 +229,12 @@ def plan_arm_trajectory(
         Cartesian limits the tool must keep where a joint-space detour moves it (a detour that breaks them is
         smoothed more or planned again, like one that breaks the joint limits).
     rotations : ndarray, shape (T, 3, 3), optional
-        Planned tool orientations: the null-space posture keeps them too (a 1-D self-motion instead of 4-D);
-        the joint-space detours do not, and the caller checks the orientation of the result.
+        Planned tool orientations (the full pose): the null-space posture keeps them too (a 1-D self-motion
+        instead of 4-D); a joint-space detour keeps the tool within ``orientation_hold`` of the window's planned
+        orientations while it searches, then turns each sample to its own and keeps the fitted window within
+        ``orientation_tolerance`` of it (:mod:`planning.arm.pose`); the caller checks the result's orientation.
+    orientation_hold, orientation_tolerance : float
+        rad (defaults 6° and 5°), see ``rotations``.
     posture_time : float
         Wall-clock safety cap (s, default :data:`~planning.arm.problem.POSTURE_TIME_CAP`) of the posture
         optimisation (:mod:`planning.arm_posture`; its work is bounded by its QP rounds and start postures),
@@ -269,6 +273,8 @@ def _problem(
     tool_limits=None,
     rotations=None,
     posture_time: float = POSTURE_TIME_CAP,
+    orientation_hold: float = DetourOptions.orientation_hold,
+    orientation_tolerance: float = DetourOptions.orientation_tolerance,
 ) -> ArmProblem:
     """The keywords of :func:`plan_arm_trajectory` grouped into :class:`ArmOptions`, and the problem."""
     options = ArmOptions(
@@ -276,7 +282,8 @@ def _problem(
         posture=PostureOptions(time_cap=posture_time),
         detour=DetourOptions(planner=planner, deviation_weight=deviation_weight, regularisation=regularisation,
                              pad=pad, max_iterations=max_iterations, stall_iterations=stall_iterations,
-                             attempts=attempts, planning_time=planning_time),
+                             attempts=attempts, planning_time=planning_time, orientation_hold=orientation_hold,
+                             orientation_tolerance=orientation_tolerance),
         seed=seed,
     )  # fmt: skip
     return make_problem(t, position, joints, obstacles, risk=risk, reference_mean=reference_mean,

@@ -67,7 +67,9 @@ class PostureOptions:
 
 @dataclass(frozen=True)
 class DetourOptions:
-    """The joint-space detours (see :func:`planning.arm.pipeline.plan_arm_trajectory` for each field)."""
+    """The joint-space detours (see :func:`planning.arm.pipeline.plan_arm_trajectory` for each field;
+    the full pose: ``orientation_hold``, rad within which a search keeps the tool of one of the window's planned
+    orientations; ``orientation_tolerance``, rad within which the fitted window keeps it of each sample's)."""
 
     planner: str = "BITstar"
     deviation_weight: float = 1.0
@@ -77,6 +79,8 @@ class DetourOptions:
     stall_iterations: int | None = 300
     attempts: int = 3
     planning_time: float = SEARCH_TIME_CAP
+    orientation_hold: float = float(np.radians(6.0))
+    orientation_tolerance: float = float(np.radians(5.0))
 
     def budget(self) -> WorkBudget:
         """The work budget of one OMPL search."""

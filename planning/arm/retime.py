@@ -111,11 +111,12 @@ def _tool_limit_excess(t, Qc, a, b, tool, arm) -> list[str]:
     return limit_violations(Vn, An, limits, jerk=jerk, tol=1e-3)
 
 
-def fit_window(t, Q, a, b, target, checker, m, S, arm, tool=None) -> tuple[np.ndarray | None, str]:
+def fit_window(t, Q, a, b, target, checker, m, S, arm, tool=None, held=None) -> tuple[np.ndarray | None, str]:
     """Smooth the re-timed detour into ``Q[a:b+1]``; the smoothest version passing collision and limits.
 
     With ``tool = (P, V, A, limits)`` the tool's Cartesian limits (of ``fk(joints)``, as it is scored) must
-    hold too."""
+    hold too; with ``held = (rotations (b−a+1, 3, 3), angle)`` (the full pose) the tool must stay within
+    ``angle`` (rad) of the orientation planned for each sample (smoothing in joint space turns it)."""
     T = Q.shape[0]
     lo, hi = max(0, a - 2), min(T - 1, b + 2)
     fixed = np.array([Q[max(a - 1, 0)], Q[a], Q[b], Q[min(b + 1, T - 1)]])
@@ -140,8 +141,20 @@ def fit_window(t, Q, a, b, target, checker, m, S, arm, tool=None) -> tuple[np.nd
             if excess:
                 last = f"moves the tool beyond its limits ({excess[0]})"
                 continue
+        if held is not None:
+            worst = _turned(arm, Qc[a : b + 1], held[0])
+            if worst > held[1]:
+                last = f"turns the tool {np.degrees(worst):.1f}° from its planned orientation"
+                continue
         return Qc, ""
     return None, last
+
+
+def _turned(arm, Q: np.ndarray, rotations: np.ndarray) -> float:
+    """Largest angle (rad) between the tool's orientation at ``Q`` and the planned ``rotations``, sample by
+    sample (``arccos((tr(R*ᵀR) − 1)/2)``)."""
+    cos = [(float(np.trace(Rk.T @ arm.fk(q).rotation)) - 1.0) / 2.0 for q, Rk in zip(Q, rotations)]
+    return float(np.arccos(np.clip(min(cos), -1.0, 1.0)))
 
 
 def _third_differences(n_free: int) -> np.ndarray:
