@@ -11,7 +11,8 @@ from one demonstration to the next.  Each suite is one task demonstrated M = 2�
   cycles, irregularly; with probability ``approach`` the task starts with a transport from a home site (a phase of
   its own), and with probability ``retract`` it ends with one;
 - each demonstration repeats the cycle 3–9 times; every phase's duration is drawn around a task-level mean (CV
-  0.15–0.35) and scaled by a tempo per demonstration; every move has a velocity profile of its own (minimum jerk,
+  0.15–0.35, at least 0.12 s) and scaled by a tempo per demonstration (and, in ``fast-strokes``, by a task-level
+  factor of 0.25–0.5: strokes of a few tenths of a second); every move has a velocity profile of its own (minimum jerk,
   trapezoidal, asymmetric bell, abrupt — :func:`benchmarks.domains.phased.move_progress`) and an amplitude
   jittered by ±20 %;
 - sensor: 10–100 Hz by family, white noise 0.3–2 mm plus slow drift, force noise 0.3 N, 0–5 % dropped samples.
@@ -39,7 +40,8 @@ __all__ = ["RECURRENT_FAMILIES", "RecurrentSuite", "recurrent_suite", "DEV_SEEDS
 
 # family → settings: "rate" (Hz range), "drop" (dropped fraction range), "extra" / "approach" / "retract"
 # (probabilities of an occasional phase, a leading and a trailing transport), "pause" (probability that a dwell
-# sits between two strokes of the cycle), "demos" (range of M)
+# sits between two strokes of the cycle), "demos" (range of M), "tempo" (a task-level factor on every mean
+# phase duration; default 1)
 RECURRENT_FAMILIES: dict[str, dict[str, Any]] = {
     "back-forth": dict(rate=(80, 100), drop=(0.0, 0.02), extra=0.0, approach=0.5, retract=0.0, pause=0.0,
                        demos=(2, 6)),
@@ -49,6 +51,8 @@ RECURRENT_FAMILIES: dict[str, dict[str, Any]] = {
                        demos=(1, 4)),
     "slow-rate": dict(rate=(10, 15), drop=(0.0, 0.03), extra=0.5, approach=0.5, retract=0.5, pause=0.5,
                       demos=(3, 8)),
+    "fast-strokes": dict(rate=(80, 100), drop=(0.0, 0.02), extra=0.5, approach=0.5, retract=0.0, pause=0.5,
+                         demos=(2, 5), tempo=(0.25, 0.5)),
 }
 DEV_SEEDS = tuple(range(8))
 
@@ -135,6 +139,7 @@ def recurrent_suite(family: str, seed: int, *, settle: float = 0.02) -> Recurren
     rng = np.random.default_rng([seed, sum(map(ord, family)), 7])
     dt = 1.0 / float(rng.uniform(*cfg["rate"]))
     kinds, cycle, extra, approach, retract = _task(rng, cfg)
+    task_tempo = float(rng.uniform(*cfg.get("tempo", (1.0, 1.0))))
     cv = float(rng.uniform(0.15, 0.35))
     home = rng.uniform(-0.4, 0.4, size=3)
     n_demos = int(rng.integers(cfg["demos"][0], cfg["demos"][1] + 1))
@@ -143,7 +148,7 @@ def recurrent_suite(family: str, seed: int, *, settle: float = 0.02) -> Recurren
         tempo = float(rng.uniform(0.8, 1.25))
         seq = _schedule(rng, cycle, extra, approach, retract)
         shape = 1.0 / cv**2
-        durs = [max(0.3, float(rng.gamma(shape, kinds[k]["dur"] * tempo / shape))) for k in seq]
+        durs = [max(0.12, float(rng.gamma(shape, kinds[k]["dur"] * tempo * task_tempo / shape))) for k in seq]
         edges = np.concatenate([[0.0], np.cumsum(durs)])
         n = int(np.floor(edges[-1] / dt)) + 1
         t = np.arange(n) * dt
