@@ -56,12 +56,18 @@ Two derivations, neither tuned to a data set:
 
     What no calibration removes: the held-out errors of one demonstration are strongly correlated in time, so a
     leave-one-out coverage is in effect a mean over M demonstrations — one whose whole trajectory lies outside
-    takes ``T_j/ΣT`` (≈ 1/M) off, and with M = 6 the joint figure moves in steps of several percent.  Nor does
-    the one-dof carry reach the smallest models: on the first six demonstrations of each dev suite (a fold's
-    model of n = 5, its held-out ones of ``n_j`` = 4, ``n_j − d`` = 1) the ProMP positions' joint region still
-    covered 99.6 % (the former carry 99.9 %, the raw-count Hotelling carry 22–93 %): there the models' distances
-    shrink from 4 to 5 demonstrations by a factor 0.03–0.17 (pooled 95 % quantiles), the fitted law's carry
-    ``F_{d,k} → F_{d,k+1}`` (k ≈ 1–4) by 0.06–0.70.
+    takes ``T_j/ΣT`` (≈ 1/M) off, and with M = 6 the joint figure moves in steps of several percent.  The
+    coverage report's six-demonstration dev cuts (the first and the last six of each dev suite) show how much:
+    one cut's joint position figure ranged 82–100 % while the six pooled gave 93.9 % (ProMP) / 94.5 % (GMR) —
+    a single set of six (the hammer data) measures its joint region to several percent, not to one.  At that
+    size (a fold's model of n = 5, its inner models of ``n_j`` = 4, ``n_j − d`` = 1) the one-dof carry is a
+    large step — the pooled quantile of the positions' distances is 10³–10⁴ at 4 demonstrations and 10²–10³ at
+    5 — and was checked against measuring the step inside each fold (:mod:`benchmarks.calibration_study`:
+    models of n − 2 = 3 against n − 1 = 4, n more fits per calibration).  For positions it cannot be read off:
+    a model of 3 demonstrations is degenerate in 3-D (quantile 10⁴–10⁵), the F law's dof gain between the two
+    levels comes out zero or negative and the region then covered 97.8 % (ProMP; a geometric extrapolation of
+    the two quantiles 70 %); for the regularised orientation models it moved the pooled joint figure from
+    96.5 to 96.2 %.  Not worth tripling the calibration's fits: the one-dof carry stays.
 
     ``MAX_FOLDS`` (12) caps the cost at twelve extra fits per model (a leave-one-out at M = 24 cost 8 s of CPU
     in ``learn_skill`` on UAV-Sim, against 0.3 s for the one fit); up to 12 demonstrations it is a
