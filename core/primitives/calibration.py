@@ -65,9 +65,11 @@ Two derivations, neither tuned to a data set:
     5 — and was checked against measuring the step inside each fold (:mod:`benchmarks.calibration_study`:
     models of n − 2 = 3 against n − 1 = 4, n more fits per calibration).  For positions it cannot be read off:
     a model of 3 demonstrations is degenerate in 3-D (quantile 10⁴–10⁵), the F law's dof gain between the two
-    levels comes out zero or negative and the region then covered 97.8 % (ProMP; a geometric extrapolation of
-    the two quantiles 70 %); for the regularised orientation models it moved the pooled joint figure from
-    96.5 to 96.2 %.  Not worth tripling the calibration's fits: the one-dof carry stays.
+    levels comes out zero or negative (no shrink beyond the mean's), and the region then covered 97.8 % (ProMP)
+    / 95.7 % (GMR) against the one-dof carry's 93.9 / 94.5 (a geometric extrapolation of the two quantiles
+    70 / 60 %); for the regularised orientation models it moved the pooled joint figures from 96.5 / 96.0 to
+    96.2 / 95.7 % (``docs/calibration_study.json``).  Not worth tripling the calibration's fits for that, nor
+    sound where the smaller models are degenerate: the one-dof carry stays.
 
     ``MAX_FOLDS`` (12) caps the cost at twelve extra fits per model (a leave-one-out at M = 24 cost 8 s of CPU
     in ``learn_skill`` on UAV-Sim, against 0.3 s for the one fit); up to 12 demonstrations it is a
