@@ -101,6 +101,23 @@ def _real_rows(log: Callable[[str], None]) -> list[dict[str, Any]]:
     return rows
 
 
+def wiping_figure(path: Path) -> Path:
+    """The README's picture: :func:`core.segmentation.segment_recurrent` on the wiping recordings (K = 2)."""
+    from benchmarks.realdata import load
+    from core.plotting import plot_recurrent
+    from core.segmentation.recurrent import segment_recurrent
+
+    group = load("wiping_fender")[0]
+    data = group.as_domain()
+    seg = segment_recurrent(prepare(list(data.demos)), group.n_kinds)
+    demos = seg.inputs.demos
+    return plot_recurrent(path, [np.arange(d.n_samples) * d.dt for d in demos],
+                          [np.linalg.norm(d.velocity, axis=1) for d in demos], seg.labels,
+                          reference=list(group.boundaries),
+                          names=[f"wiping recording {m + 1}: decoded kinds; the author's labels as ticks"
+                                 for m in range(len(demos))])
+
+
 def run(n_test_seeds: int = 2, entropy: int | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Every figure of the report as a JSON-able dict."""
     warnings.filterwarnings("ignore", category=RuntimeWarning)
@@ -158,7 +175,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--test-seeds", type=int, default=2)
     parser.add_argument("--entropy", type=int, default=None, help="repeat an earlier run's test seeds")
     parser.add_argument("--readme", type=Path, default=None, help="rewrite this README's report block from --out")
+    parser.add_argument("--figure", type=Path, default=None,
+                        help="only draw the wiping recordings' segmentation (kinds as bands, hand labels as ticks)")
     args = parser.parse_args(argv)
+    if args.figure is not None:
+        print(wiping_figure(args.figure))
+        return 0
     if args.readme is not None:
         text = args.readme.read_text()
         a, b = text.index(BEGIN), text.index(END) + len(END)

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["plot_saliency", "plot_semantic_alignment", "plot_selection", "plot_skill"]
+__all__ = ["plot_saliency", "plot_semantic_alignment", "plot_selection", "plot_skill", "plot_recurrent"]
 
 
 def _pyplot() -> Any:
@@ -116,6 +116,52 @@ def plot_semantic_alignment(
     b.set_title("(b) after HSMM alignment: speed vs semantic time (phase + in-phase fraction)")
     b.set_xlabel("semantic time")
     b.set_ylabel("speed")
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def plot_recurrent(
+    path: str | Path,
+    times: Sequence[np.ndarray],
+    speeds: Sequence[np.ndarray],
+    labels: Sequence[np.ndarray],
+    reference: Sequence[np.ndarray] | None = None,
+    names: Sequence[str] | None = None,
+) -> Path:
+    """Phases that recur (:func:`core.segmentation.segment_recurrent`): per demonstration, speed against time on
+    bands coloured by the decoded kind of phase; ``reference`` boundaries (e.g. hand labels) as black ticks on top.
+
+    Parameters
+    ----------
+    times, speeds : per demo ndarray (T_m,)      Time (s) and speed.
+    labels : per demo ndarray (T_m,) int         Decoded kind of every sample.
+    reference : per demo ndarray of int, optional  Sample indices of reference boundaries.
+    names : per demo str, optional
+    """
+    plt = _pyplot()
+    n = len(times)
+    fig, axes = plt.subplots(n, 1, figsize=(10, 1.9 * n + 0.6), squeeze=False)
+    n_kinds = int(max(int(np.max(z)) for z in labels)) + 1
+    colors = plt.cm.tab10(np.arange(n_kinds) % 10)
+    for m, ax in enumerate(axes[:, 0]):
+        t, v, z = np.asarray(times[m]), np.asarray(speeds[m]), np.asarray(labels[m])
+        starts = np.r_[0, np.flatnonzero(np.diff(z)) + 1]
+        ends = np.r_[starts[1:], z.size]
+        for a, b in zip(starts, ends):
+            ax.axvspan(t[a], t[min(b, t.size - 1)], color=colors[int(z[a])], alpha=0.25, lw=0)
+        ax.plot(t, v, color="black", lw=0.8)
+        if reference is not None:
+            top = float(np.max(v)) if v.size else 1.0
+            for k in reference[m]:
+                ax.plot([t[int(k)]] * 2, [0.8 * top, top], color="black", lw=1.4)
+        ax.set_ylabel("speed")
+        ax.set_title(names[m] if names is not None else f"demonstration {m + 1}", fontsize=9, loc="left")
+    handles = [plt.Rectangle((0, 0), 1, 1, color=colors[k], alpha=0.4) for k in range(n_kinds)]
+    axes[0, 0].legend(handles, [f"kind {k}" for k in range(n_kinds)], ncol=n_kinds, fontsize=8, loc="upper right")
+    axes[-1, 0].set_xlabel("time (s)" + ("; black ticks: reference boundaries" if reference is not None else ""))
     fig.tight_layout()
     out = Path(path)
     fig.savefig(out, dpi=110)

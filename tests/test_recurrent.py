@@ -141,3 +141,13 @@ def test_segment_recurrent_rejects_bad_arguments() -> None:
         segment_recurrent(demos, 1)
     with pytest.raises(ConfigurationError, match="ergodic"):
         segment_recurrent(demos, 2, topology="left-to-right")
+
+
+def test_plot_recurrent_writes_a_figure(tmp_path) -> None:
+    from core.plotting import plot_recurrent
+
+    t = np.arange(200) * 0.01
+    z = (np.arange(200) // 50) % 2
+    out = plot_recurrent(tmp_path / "rec.png", [t, t], [np.abs(np.sin(t)), np.abs(np.cos(t))], [z, 1 - z],
+                         reference=[np.array([50, 100]), np.array([150])])
+    assert out.exists() and out.stat().st_size > 10_000
