@@ -46,7 +46,11 @@ then refines.  ``"least-squares"``: the same over the keyframes alone.  ``"equal
 no w-independent columns): the keyframes closest (in total absolute distance) to the equal-split positions
 k·T/N, k = 1..N − 1.  With fewer than N − 1 keyframes the missing boundaries are the equal-split positions farthest
 from every keyframe.  :class:`core.hsmm.HSMM` also restarts once from the equal split (``equal_split_restart``)
-and keeps the restart with the best likelihood.  EM then refines all boundaries jointly.  Two more restarts
+and keeps the restart with the best likelihood.  EM then refines all boundaries jointly.  :func:`align` also
+fits once from the consensus of the best-agreeing half of the demonstrations (:func:`~core.segmentation.alignment.
+consensus_fit`: a model fitted to the half whose starts lie closest to the median, Viterbi-decoded on every
+demonstration, then EM on all) and keeps the likelier fit — per-demonstration change points are sometimes a
+whole phase off, and EM from them then drags the well started demonstrations along.  Two more restarts
 at N given were measured on the dev suites and are not used — one from the merged (N + 1)-state fit, one from a
 diagonal-covariance fit's boundaries (the second also hurt the real wiping labels): in both, likelier fits had
 worse boundaries.

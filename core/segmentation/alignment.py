@@ -1,5 +1,15 @@
 """One alignment for one w and one N (what the weight calibration evaluates): saliency, keyframes, the initial
 boundaries, joint-EM HSMM (Eq 12–17) and the Viterbi boundaries of every demonstration.
+
+Consensus restart (not in the paper).  Each demonstration's initial boundaries come from its own change points
+(:mod:`core.segmentation.initialisation`), and when some of them are off by a whole phase (a slow move merged with
+the rest before it, a work phase cut in two) EM pools their samples into the wrong phases and pulls the well
+initialised demonstrations along.  So with three or more demonstrations and EM on, :func:`consensus_fit` fits a
+second model on the half of the demonstrations whose initial boundaries (as fractions of their lengths) lie closest
+to the median ones, decodes every demonstration with it — a Viterbi path is the exact optimum for each
+demonstration alone, so a misaligned one can move by whole phases — and runs EM on all of them from those paths;
+the likelier of the two fits is kept.  Chosen on the dev seeds 0–7 of every family of
+``benchmarks.domains.phased`` (the figures are in the closing notes of issue 12).
 """
 
 from __future__ import annotations
@@ -20,7 +30,7 @@ from core.metrics import boundary_tolerance
 from core.segmentation.initialisation import initial_boundaries, keyframes_for
 from core.segmentation.inputs import EQUAL_WEIGHTS, SegmentationInputs
 
-__all__ = ["Alignment", "align", "hsmm_defaults", "refined_onsets"]
+__all__ = ["Alignment", "align", "consensus_fit", "hsmm_defaults", "refined_onsets"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,6 +68,23 @@ def hsmm_defaults(inputs: SegmentationInputs, n_max: int, options: dict[str, Any
     return out
 
 
+def consensus_fit(
+    observations: Sequence[np.ndarray], init: Sequence[np.ndarray], n_phases: int, options: dict[str, Any]
+) -> HSMM | None:
+    """The consensus restart (module docstring): EM on all demonstrations from the Viterbi paths of a model fitted
+    to the half whose initial boundaries are closest to the median ones; None with fewer than three."""
+    if len(observations) < 3:
+        return None
+    lengths = np.array([X.shape[0] for X in observations], dtype=float)
+    fractions = np.array([np.asarray(b, dtype=float) / T for b, T in zip(init, lengths)])
+    distance = np.abs(fractions - np.median(fractions, axis=0)).sum(axis=1)
+    keep = np.sort(np.argsort(distance, kind="stable")[: max(2, len(observations) // 2)])
+    single = dict(options, n_init=1)
+    subset = HSMM(int(n_phases), **single).fit([observations[i] for i in keep], init_boundaries=[init[i] for i in keep])
+    decoded = [subset.decode(X).boundaries for X in observations]
+    return HSMM(int(n_phases), **single).fit(observations, init_boundaries=decoded)
+
+
 def align(
     inputs: SegmentationInputs,
     weights: np.ndarray | Sequence[float] | None = None,
@@ -66,6 +93,7 @@ def align(
     keyframe_options: dict[str, Any] | None = None,
     callback: Callable[..., Any] | None = None,
     keyframe_init: str = "change-points",
+    consensus_restart: bool = True,
     **hsmm_options: Any,
 ) -> Alignment:
     """Align all demonstrations for one weight vector w and one N (what an SOD objective evaluates).
@@ -84,6 +112,9 @@ def align(
         Passed to :meth:`core.hsmm.HSMM.fit` (``callback(stage, **info)``).
     keyframe_init : {"change-points", "least-squares", "equal-split"}
         How N − 1 of the keyframes become the initial boundaries (module docstring).
+    consensus_restart : bool
+        Also fit from the consensus of the best-agreeing half (module docstring; only with EM, ``max_iter`` > 0,
+        and three or more demonstrations); the likelier fit is kept.
     **hsmm_options
         Keyword arguments of :class:`core.hsmm.HSMM` (topology, duration, n_init, random_state, ...).
     """
@@ -96,6 +127,11 @@ def align(
     options = hsmm_defaults(inputs, int(n_phases), hsmm_options)
     init = initial_boundaries(inputs, keyframes, int(n_phases), int(options["min_duration"]), keyframe_init)
     model = HSMM(int(n_phases), **options).fit(observations, init_boundaries=init, callback=callback)
+    if consensus_restart and int(options.get("max_iter", 100)) > 0:
+        # the same decimation, so that both likelihoods describe one observation stream
+        alternative = consensus_fit(observations, init, int(n_phases), dict(options, decimation=model.decimation_))
+        if alternative is not None and alternative.log_likelihood_ > model.log_likelihood_:
+            model = alternative
     paths = [model.decode(X) for X in observations]
     return Alignment(
         boundaries=[p.boundaries for p in paths],
