@@ -47,11 +47,11 @@ class CheckOptions:
     resolution: float = 0.005
 
 
-#: Wall-clock safety caps (s) of the arm planner's stages, far above what their work budgets take (on a 2-vCPU
-#: Intel Xeon: the posture optimisation ≤ 15 s, all joint-space searches of a plan ≤ 1.5 s, the joint-limit
-#: repair ≤ 16 s).  The work is bounded by QP rounds, planner iterations and solver iterations, so the plan does
-#: not depend on the machine's load; a cap only stops a stage that would run away, and is then reported
-#: (``arm_time_capped``).
+#: Wall-clock safety caps (s) of the arm planner's stages, far above what their work budgets take (measured on a
+#: shared 2-vCPU Intel Xeon, hammer-skill sphere benchmark: the posture optimisation up to 16 s, all joint-space
+#: searches of a plan up to 1.3 s, the joint-limit repair up to 16 s).  The work is bounded by QP rounds, planner
+#: iterations and solver iterations, so the plan does not depend on the machine's load; a cap only stops a stage
+#: that would run away, and is then reported (``arm_time_capped``).
 POSTURE_TIME_CAP = 300.0
 SEARCH_TIME_CAP = 60.0
 
