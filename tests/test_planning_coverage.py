@@ -16,7 +16,6 @@ from core.primitives.calibration import (
     Q2,
     RegionCalibration,
     _f_loglik,
-    axis_carry,
     calibrate,
     cross_validated_calibration,
     fit_scaled_f,
@@ -270,21 +269,3 @@ def test_loo_coverage_report_bookkeeping():
         loo_coverage([], segmentation=_Seg(), target="orientation")
     with pytest.raises(ConfigurationError):
         loo_coverage([], segmentation=_Seg(), calibrations=("bogus",))
-
-
-def test_axis_carry_is_the_student_t_ratio_for_the_sample_variance():
-    """Per axis the held-out |e|/σ̂ of Gaussian draws against the sample mean and variance of n_j others are
-    √(1 + 1/n_j)·|t_{n_j − 1}|: the fitted law carried by one draw gives a_t(n)/a_t(n_j) (seeded, 40 000 draws);
-    the closed form exactly at the law's own (c, k); a Gaussian shape carries only the mean's factor."""
-    rng = np.random.default_rng(SEED + 7)
-    n_j, n, reps = 4, 5, 40_000
-    x = rng.normal(size=(reps, n_j + 1))
-    mean, sd = x[:, :n_j].mean(axis=1), x[:, :n_j].std(axis=1, ddof=1)
-    z = np.abs(x[:, n_j] - mean) / sd
-    expected = student_t_band(n) / student_t_band(n_j)
-    assert axis_carry(z, n, n_j) == pytest.approx(expected, rel=0.03)
-    c, k = 1 + 1 / n_j, n_j - 1
-    exact = np.sqrt(joint_quantile(c, k, 1, n, n_j) / (c * stats.f.ppf(Q2, 1, k)))
-    assert exact == pytest.approx(expected, rel=1e-10)
-    gauss = np.abs(rng.normal(size=20_000))
-    assert axis_carry(gauss, n, n_j) == pytest.approx(np.sqrt((1 + 1 / n) / (1 + 1 / n_j)), rel=0.01)

@@ -23,15 +23,8 @@ Two derivations, neither tuned to a data set:
     each fold and the fold's demonstrations are read against it.  The held-out errors come from models of
     ``n_j < n`` demonstrations and must be carried to the model of all n:
 
-    - **per axis**: the q-quantile of ``|e_i| / σ̂_i`` (all samples and axes), times the carry of their own law
-      (:func:`axis_carry`: the squares fitted with ``c·F_{1,k}`` — Student's t², the one-dimensional case of the
-      joint law below — and carried by one degree of freedom per demonstration), is ``z_q·√κ``.  For Gaussian
-      draws with the sample variance the carry is the Student-t ratio ``a_t(n)/a_t(n_j)``,
-      ``a_t(n) = t_{n−1}((1+q)/2)·√(1 + 1/n)``, which was used before with the raw counts: it shrank the bands of
-      the regularised orientation models, whose errors are closer to Gaussian (fitted k 3–7 at ``n_j`` = 4 against
-      the raw 3), as if they were sample variances — on the six-demonstration dev cuts of the coverage report the
-      ProMP orientation band covered 92.9 % (now 94.7 %; positions 95.5 → 95.4 %, the full dev suites within
-      ±0.5 of before);
+    - **per axis**: the q-quantile of ``|e_i| / σ̂_i`` (all samples and axes), each error carried by the ratio
+      ``a_t(n)/a_t(n_j)`` of the Student-t band ``a_t(n) = t_{n−1}((1+q)/2)·√(1 + 1/n)``, is ``z_q·√κ``;
     - **joint**: the squared Mahalanobis distances ``m² = eᵀ Σ̂⁻¹ e`` of all held-out samples are fitted, by
       maximum likelihood, with the distribution a Gaussian predictive with an estimated covariance gives them:
       ``m² ~ c·F_{d,k}`` — Hotelling's T², a multivariate t in e — with its *own* scale c and degrees of
@@ -93,7 +86,7 @@ from core.errors import ConfigurationError
 
 __all__ = ["Q2", "METHODS", "MAX_FOLDS", "RegionCalibration", "student_t_band", "hotelling_r2", "normalised_errors",
            "student_t_calibration", "cross_validated_calibration", "fold_assignment", "calibrate",
-           "calibration_from_dict", "variance_factor", "fit_scaled_f", "joint_quantile", "axis_carry"]
+           "calibration_from_dict", "variance_factor", "fit_scaled_f", "joint_quantile"]
 
 #: nominal confidence of the "2σ" region, P(|Z| ≤ 2)
 Q2 = float(special.ndtr(2.0) - special.ndtr(-2.0))
@@ -212,20 +205,6 @@ def joint_quantile(c: float, k: float, d: int, n: int, n_j: float, confidence: f
     return float(scale * special.fdtri(d, k2, conf))
 
 
-def axis_carry(z: np.ndarray, n: int, n_j: float, confidence: float = Q2) -> float:
-    """Ratio by which per-axis normalised errors ``|e_i|/σ̂_i`` of models of ``n_j`` demonstrations shrink for a
-    model of n: their squares fitted with ``c·F_{1,k}`` (:func:`fit_scaled_f`; ``F_{1,k} = t_k²``) and carried by
-    one degree of freedom per demonstration, ``√(joint_quantile(c, k, 1, n, n_j) / (c·F_{1,k}(q)))``.
-
-    For Gaussian draws against the sample mean and variance of ``n_j`` (``k = n_j − 1``, ``c = 1 + 1/n_j``) it is
-    the Student-t ratio ``a_t(n)/a_t(n_j)`` exactly; a heavier-tailed fit (small k) shrinks more, a Gaussian shape
-    (k → ∞, a regularised model's) only by the mean's ``√((1 + 1/n)/(1 + 1/n_j))``.
-    """
-    conf = _check_confidence(confidence)
-    c, k = fit_scaled_f(np.square(np.asarray(z, dtype=float)), 1)
-    return math.sqrt(joint_quantile(c, k, 1, n, n_j, conf) / (c * float(special.fdtri(1, k, conf))))
-
-
 def normalised_errors(error: np.ndarray, covariance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``|e_i| / σ_i`` (T, d) and squared Mahalanobis distances ``eᵀ Σ⁻¹ e`` (T,) of errors (T, d) under Σ (T, d, d)."""
     e = np.asarray(error, dtype=float)
@@ -338,19 +317,19 @@ def cross_validated_calibration(
     if not errors:
         raise ConfigurationError("the cross-validated calibration needs held-out errors")
     axis, joint, sizes = [], [], []
+    a_n = student_t_band(n, c)
     for e, cov, n_j in errors:
         if not 2 <= int(n_j) < n:
             raise ConfigurationError(f"a held-out error needs a model of 2..{n - 1} demonstrations, got {n_j}")
         za, m2 = normalised_errors(e, cov)
-        axis.append(za.ravel())
+        axis.append(za.ravel() * (a_n / student_t_band(int(n_j), c)))
         joint.append(m2)
         sizes.append(np.full(m2.size, float(n_j)))
     d = int(np.asarray(errors[0][0]).shape[1])
-    n_mean = float(np.mean(np.concatenate(sizes)))
-    z_held = np.concatenate(axis)
-    q_axis = float(np.quantile(z_held, c)) * axis_carry(z_held, n, n_mean, c)
+    q_axis = float(np.quantile(np.concatenate(axis), c))
     kappa = (q_axis / _z(c)) ** 2
     scale, k = fit_scaled_f(np.concatenate(joint), d)
+    n_mean = float(np.mean(np.concatenate(sizes)))
     q_joint = joint_quantile(scale, k, d, n, n_mean, c)
     nu = k + d - 1 + (n - n_mean)
     return RegionCalibration("cross-validated", n, d, c, float(kappa), float(q_joint / kappa), float(nu))
