@@ -70,7 +70,13 @@ class PlanOptions:
     arm_clearance_retries : tuple of float
         ``robot="panda"``: when the whole-arm stage finds no collision-free way (the tool path is clear but the
         links are not), the plan is made again with the tool this much farther from the obstacles (m, added to
-        ``clearance``), in turn; the diagnostics say which (``arm_clearance_retry``).
+        ``clearance``), in turn; the diagnostics say which (``arm_clearance_retry``).  The arm's own margin
+        stays that of the first attempt (``arm_clearance``): widening it too made the fixed base link or a link
+        far from the tool collide with the margin where the learned covariance is wide (the hammer's sphere at
+        21 % of the path; the pose-held demo request with the sphere 4 cm below the path).
+    arm_clearance : float or None
+        Deterministic clearance (m) of the whole arm beyond its chance margin, on top of
+        :data:`planning.scoring.ARM_CLEARANCE`; ``None``: ``clearance``.
     interpolation_buffer : float
         Extra distance used only inside the optimiser, absorbing the deviation of Ruckig's segments from the
         optimiser's grid points (on top of the chord sagitta ``1.5·c²/(8R)`` between grid points); the final
@@ -124,6 +130,7 @@ class PlanOptions:
     optimisation_dt: float = 0.2
     solver: str = "auto"
     arm_clearance_retries: tuple[float, ...] = (0.02, 0.04)
+    arm_clearance: float | None = None
     weights: TrackingWeights = field(default_factory=TrackingWeights)
     limit_scale: float = 0.9
     clearance: float = 0.0
@@ -323,12 +330,15 @@ def plan_reference(
         raise ConfigurationError(
             "PlanOptions: optimisation_dt > 0, 0 < limit_scale <= 1, clearance >= 0 required"
         )
+    if opt.arm_clearance is not None and not opt.arm_clearance >= 0:
+        raise ConfigurationError(f"PlanOptions.arm_clearance must be None or ≥ 0 m, got {opt.arm_clearance!r}")
     state = run_stages(PlanState.start(ref, request, opt, _t_reference))
     for extra in opt.arm_clearance_retries:
         if state.rejected or state.timings.get("arm_status") != "failed":
             break
         # the whole arm found no way around: plan the tool farther from the obstacles and try the arm again
-        wider = dataclasses.replace(opt, clearance=opt.clearance + extra)
+        arm_clearance = opt.clearance if opt.arm_clearance is None else opt.arm_clearance
+        wider = dataclasses.replace(opt, clearance=opt.clearance + extra, arm_clearance=arm_clearance)
         retry = run_stages(PlanState.start(ref, request, wider, _t_reference))
         retry.timings["arm_clearance_retry"] = float(extra)
         state = retry

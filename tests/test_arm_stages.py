@@ -183,3 +183,31 @@ def test_a_failed_retry_keeps_the_first_result_and_says_why(sweep, monkeypatch):
     monkeypatch.setattr(pipeline, "_refine", lambda problem: next(calls))
     res = pipeline.refine_arm_trajectory(t, tool, joints, (), retry_buffer=0.03)
     assert res is first and res.diagnostics["arm_buffer_retry"] == "0.03 m: obstacle 0 comes within the arm's margin"
+
+
+def test_tool_clearance_retries_keep_the_arms_margin(sweep, monkeypatch):
+    """plan()'s retries plan the tool farther from the obstacles when the whole arm found no way; the arm's own
+    margin stays the first attempt's (widening it made the fixed base collide with the margin): an arm that
+    cannot clear the obstacle engulfing its base goes through both retries, each with the same arm clearance."""
+    import planning.arm
+    from planning import PlanRequest
+    from planning.executable import PlanOptions, plan_reference
+    from planning.reference import reference_from_arrays
+    from planning.scoring import ARM_CLEARANCE
+
+    t, tool, _ = sweep
+    seen: list[float] = []
+    original = planning.arm.refine_arm_trajectory
+
+    def recording(*args, clearance, **kw):
+        seen.append(clearance)
+        return original(*args, clearance=clearance, **kw)
+
+    monkeypatch.setattr(planning.arm, "refine_arm_trajectory", recording)
+    ref = reference_from_arrays(t, tool, np.tile(1e-4 * np.eye(3), (t.size, 1, 1)))
+    base = Sphere(center=(0.0, 0.0, 0.05), radius=0.05)
+    tr = plan_reference(ref, PlanRequest(obstacles=(base,), robot="panda"), options=PlanOptions(clearance=0.005))
+    assert not tr.feasible and tr.diagnostics["arm_clearance_retry"] == 0.04
+    assert seen == [0.005 + ARM_CLEARANCE] * 3
+    with pytest.raises(ConfigurationError, match="arm_clearance"):
+        plan_reference(ref, PlanRequest(robot="panda"), options=PlanOptions(arm_clearance=-0.01))
