@@ -377,6 +377,11 @@ def _repair_round(
     l_all = np.concatenate(lower_b + task_l + clear_l)
     u_all = np.concatenate(upper_b + task_u + clear_u)
     d0 = (Qc[idx] - Q0[idx]).T.reshape(-1)
+    free_step = -d0  # the unconstrained minimiser: when it keeps every row it is the optimum, and OSQP (which
+    # then prints "Polishing not needed" to stdout from C, even with verbose=False) is not called
+    rows = A_all @ free_step
+    if np.all(rows >= l_all) and np.all(rows <= u_all):
+        return free_step.reshape(nq, n).T, "repaired"
     prob = osqp.OSQP()
     prob.setup(sp.identity(n * nq, format="csc"), d0, A_all, l_all, u_all, verbose=False, polishing=True,
                eps_abs=1e-5, eps_rel=1e-5, max_iter=max_iter)  # fmt: skip

@@ -160,7 +160,8 @@ def test_the_objective_decodes_from_the_initialisation_without_an_e_step() -> No
     inputs = build_inputs(_demos(4, 300, N_PHASES, SEED))
     w = np.array([0.4, 0.3, 0.2, 0.1])
     j0, b0 = sod_objective(inputs, w, N_PHASES, hsmm_options={"n_init": 1, "max_iter": 0})
-    j1, b1 = sod_objective(inputs, w, N_PHASES, hsmm_options={"n_init": 1, "max_iter": 1})
+    # (with EM on, align() also fits from the consensus restart; the comparison is of the one fit)
+    j1, b1 = sod_objective(inputs, w, N_PHASES, hsmm_options={"n_init": 1, "max_iter": 1, "consensus_restart": False})
     assert j0 == j1
     for a, b in zip(b0, b1):
         np.testing.assert_array_equal(a, b)
