@@ -35,8 +35,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.ndimage import uniform_filter1d
-from sklearn.cluster import KMeans
 
 from core.boundaries import boundary_instants
 from core.demos import Demonstration, PreparedDemonstration
@@ -96,6 +94,9 @@ def initial_labels(
 ) -> list[np.ndarray]:
     """k-means labels of every sample (all demonstrations pooled, columns smoothed over ``min_length`` samples),
     runs shorter than ``min_length`` absorbed; every kind keeps at least one run."""
+    from scipy.ndimage import uniform_filter1d  # imported here: segment() should not pay for them
+    from sklearn.cluster import KMeans
+
     smoothed = [uniform_filter1d(np.asarray(X, dtype=float), size=max(1, int(min_length)), axis=0, mode="nearest")
                 for X in observations]
     stacked = np.concatenate(smoothed, axis=0)
