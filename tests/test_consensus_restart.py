@@ -58,3 +58,17 @@ def test_no_restart_without_em() -> None:
     a = align(inputs, None, suite.n_phases, max_iter=0, n_init=1)
     b = align(inputs, None, suite.n_phases, max_iter=0, n_init=1, consensus_restart=False)
     assert all(np.array_equal(x, y) for x, y in zip(a.boundaries, b.boundaries))
+
+
+def test_no_consensus_when_the_half_cannot_explain_a_demonstration() -> None:
+    """One demonstration 20 times longer than the others: the half's model (short phases) cannot decode it, so
+    there is no restart (None), and nothing raises."""
+    rng = np.random.default_rng(SEED)
+    means = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 3.0], [0.0, 3.0]])
+
+    def demo(length: int) -> np.ndarray:
+        return np.repeat(means, length, axis=0) + rng.normal(0.0, 0.3, size=(4 * length, 2))
+
+    obs = [demo(25), demo(26), demo(24), demo(500)]
+    init = [np.array([1, 2, 3]) * X.shape[0] // 4 for X in obs]
+    assert consensus_fit(obs, init, 4, dict(n_init=1, decimation=1, min_duration=5)) is None

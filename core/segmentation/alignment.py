@@ -22,7 +22,7 @@ import numpy as np
 
 from core import onsets
 from core.demos import PreparedDemonstration
-from core.errors import ConfigurationError
+from core.errors import ConfigurationError, DemonstrationError
 from core.features import validate_weights
 from core.hsmm import HSMM, HSMMPath
 from core.keyframes import Keyframes
@@ -80,9 +80,15 @@ def consensus_fit(
     distance = np.abs(fractions - np.median(fractions, axis=0)).sum(axis=1)
     keep = np.sort(np.argsort(distance, kind="stable")[: max(2, len(observations) // 2)])
     single = dict(options, n_init=1)
-    subset = HSMM(int(n_phases), **single).fit([observations[i] for i in keep], init_boundaries=[init[i] for i in keep])
-    decoded = [subset.decode(X).boundaries for X in observations]
-    return HSMM(int(n_phases), **single).fit(observations, init_boundaries=decoded)
+    try:
+        subset = HSMM(int(n_phases), **single).fit([observations[i] for i in keep],
+                                                   init_boundaries=[init[i] for i in keep])
+        decoded = [subset.decode(X).boundaries for X in observations]
+        return HSMM(int(n_phases), **single).fit(observations, init_boundaries=decoded)
+    except (DemonstrationError, ConfigurationError):
+        # the half's model cannot explain a demonstration (e.g. one much longer than the half's longest phases
+        # allow): there is no consensus restart, and the caller keeps its own fit
+        return None
 
 
 def align(
