@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -42,6 +43,7 @@ __all__ = [
     "sanitise",
     "pooled_f1",
     "cpu_model",
+    "rewrite_block",
 ]
 
 
@@ -222,7 +224,6 @@ def cpu_model() -> str:
     """The CPU model name (``lscpu``'s "Model name", read from /proc/cpuinfo) that every report prints beside its
     timings."""
     import platform
-    from pathlib import Path
 
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -231,3 +232,14 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def rewrite_block(path: Path | str, begin: str, end: str, block: str) -> None:
+    """Replace the text from the marker ``begin`` to the marker ``end`` (both included) in the file at ``path`` by
+    ``block`` (which carries the markers itself): how every report rewrites its README block."""
+    path = Path(path)
+    text = path.read_text()
+    if begin not in text or end not in text:
+        raise ValueError(f"{path} has no {begin} … {end} block")
+    a, b = text.index(begin), text.index(end) + len(end)
+    path.write_text(text[:a] + block + text[b:])

@@ -243,8 +243,6 @@ def rewrite_readme(readme: Path, report_path: Path) -> None:
     report at ``report_path``."""
     import json
 
-    text = readme.read_text()
-    if BEGIN not in text or END not in text:
-        raise ValueError(f"{readme} has no {BEGIN} … {END} block")
-    a, b = text.index(BEGIN), text.index(END) + len(END)
-    readme.write_text(text[:a] + readme_block(json.loads(report_path.read_text())) + text[b:])
+    from benchmarks.evaluation import rewrite_block
+
+    rewrite_block(readme, BEGIN, END, readme_block(json.loads(report_path.read_text())))

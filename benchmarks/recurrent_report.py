@@ -38,7 +38,7 @@ import numpy as np
 
 from benchmarks.domains.phased import draw_test_seeds
 from benchmarks.domains.recurrent import DEV_SEEDS, RECURRENT_FAMILIES, recurrent_suite
-from benchmarks.evaluation import cpu_model, pooled_f1
+from benchmarks.evaluation import cpu_model, pooled_f1, rewrite_block
 from core.demos import prepare
 from core.metrics import boundary_tolerance
 
@@ -182,9 +182,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(wiping_figure(args.figure))
         return 0
     if args.readme is not None:
-        text = args.readme.read_text()
-        a, b = text.index(BEGIN), text.index(END) + len(END)
-        args.readme.write_text(text[:a] + readme_block(json.loads(args.out.read_text())) + text[b:])
+        rewrite_block(args.readme, BEGIN, END, readme_block(json.loads(args.out.read_text())))
         return 0
     report = run(args.test_seeds, args.entropy)
     args.out.parent.mkdir(parents=True, exist_ok=True)

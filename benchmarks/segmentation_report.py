@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.domains.phased import DEV_SEEDS, FAMILIES, draw_test_seeds, phased_suite
-from benchmarks.evaluation import cpu_model, pooled_f1
+from benchmarks.evaluation import cpu_model, pooled_f1, rewrite_block
 from core.demos import PreparedDemonstration, prepare
 from core.metrics import boundary_tolerance
 
@@ -200,9 +200,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(markdown(json.loads(args.out.read_text())))
         return 0
     if args.readme is not None:
-        text = args.readme.read_text()
-        a, b = text.index(BEGIN), text.index(END) + len(END)
-        args.readme.write_text(text[:a] + readme_block(json.loads(args.out.read_text())) + text[b:])
+        rewrite_block(args.readme, BEGIN, END, readme_block(json.loads(args.out.read_text())))
         return 0
     report = run(args.test_seeds, args.entropy)
     args.out.parent.mkdir(parents=True, exist_ok=True)

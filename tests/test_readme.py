@@ -120,3 +120,17 @@ def test_profile_out_records_figures_machine_and_load(tmp_path: Path, capsys: ob
     assert fig["n_samples"] == 2900 and fig["repeats"] == 50 and fig["n_keyframes"] >= 1
     assert fig["p25_ms"] <= fig["median_ms"] <= fig["p75_ms"]
     assert f"median {fig['median_ms']:.3f} ms" in capsys.readouterr().out  # type: ignore[attr-defined]
+
+
+def test_rewrite_block_replaces_between_the_markers_and_refuses_a_file_without_them(tmp_path: Path) -> None:
+    import pytest
+
+    from benchmarks.evaluation import rewrite_block
+
+    path = tmp_path / "R.md"
+    path.write_text("head\n<!-- a -->\nold\n<!-- b -->\ntail\n")
+    rewrite_block(path, "<!-- a -->", "<!-- b -->", "<!-- a -->\nnew\n<!-- b -->")
+    assert path.read_text() == "head\n<!-- a -->\nnew\n<!-- b -->\ntail\n"
+    path.write_text("no markers\n")
+    with pytest.raises(ValueError, match="no <!-- a -->"):
+        rewrite_block(path, "<!-- a -->", "<!-- b -->", "x")
