@@ -87,13 +87,19 @@ def test_knots_within_finite_difference_limits_can_break_them_in_continuous_time
     assert ex.acceleration > 1.0 and ex.acceleration_joint == 1
 
 
-def test_repair_keeps_the_tool_and_brings_the_spline_inside_the_limits() -> None:
+def _zigzag() -> tuple[ArmKinematics, np.ndarray, np.ndarray, np.ndarray]:
+    """41 knots 0.1 s apart at the Panda's home posture, joint 2 zig-zagging by 0.024 rad on knots 10–28 (a
+    trajectory whose spline breaks the joint limits), and the tool positions they give."""
     arm = ArmKinematics.panda()
     t = np.arange(41) * 0.1
     q = np.tile(arm.home, (41, 1))
     q[10:30:2, 1] -= 0.024
+    return arm, t, q, arm.tool_positions(q)
+
+
+def test_repair_keeps_the_tool_and_brings_the_spline_inside_the_limits() -> None:
     # the tool at the zig-zagging knots is where those knots put it: the repair must keep it there (0.5 mm)
-    position = arm.tool_positions(q)
+    arm, t, q, position = _zigzag()
     fix = repair_joint_limits(t, q, position, arm)
     assert fix.success and fix.changed, fix.status
     assert fix.after.within(JOINT_LIMIT_SCALE, velocity_scale=JOINT_VELOCITY_SCALE)
@@ -108,11 +114,7 @@ def test_repair_keeps_the_tool_and_brings_the_spline_inside_the_limits() -> None
 def test_repair_gives_up_within_its_work_bound() -> None:
     """A repair that would have to move more knots than ``max_free`` stops at once and says so (no QP of the
     whole trajectory); the knots come back unchanged."""
-    arm = ArmKinematics.panda()
-    t = np.arange(41) * 0.1
-    q = np.tile(arm.home, (41, 1))
-    q[10:30:2, 1] -= 0.024
-    position = arm.tool_positions(q)
+    arm, t, q, position = _zigzag()
     fix = repair_joint_limits(t, q, position, arm, max_free=10)
     assert not fix.success and not fix.changed
     assert "at most 10" in fix.status
@@ -122,11 +124,7 @@ def test_repair_gives_up_within_its_work_bound() -> None:
 def test_the_wall_clock_cap_is_reported_not_silent() -> None:
     """The repair's work is bounded by QP rounds and OSQP iterations; its wall-clock cap is only a safety net far
     above that (:data:`REPAIR_TIME_CAP`), and when it is what stops the repair the result says so."""
-    arm = ArmKinematics.panda()
-    t = np.arange(41) * 0.1
-    q = np.tile(arm.home, (41, 1))
-    q[10:30:2, 1] -= 0.024
-    position = arm.tool_positions(q)
+    arm, t, q, position = _zigzag()
     fix = repair_joint_limits(t, q, position, arm)
     assert fix.success and not fix.time_capped and REPAIR_TIME_CAP >= 100.0
     capped = repair_joint_limits(t, q, position, arm, time_cap=0.0)
@@ -139,11 +137,7 @@ def test_keep_clear_holds_the_clearance_at_the_knots_and_quarter_points() -> Non
     without it leaves points of the spline 14 mm short of what they must keep; with ``keep_clear`` every knot and
     quarter point within :data:`CLEAR_BAND` keeps ``min(c₀, CLEAR_TARGET)`` (a point inside, ``0.2·CLEAR_TARGET``)
     up to the QP's tolerance, and the limits are still repaired."""
-    arm = ArmKinematics.panda()
-    t = np.arange(41) * 0.1
-    q = np.tile(arm.home, (41, 1))
-    q[10:30:2, 1] -= 0.024
-    position = arm.tool_positions(q)
+    arm, t, q, position = _zigzag()
     W = sp.vstack([sp.identity(41), spline_operators(t)["inner_position"]], format="csr")
     level = float((W @ q)[:, 1].min()) + 0.02
 
