@@ -141,6 +141,8 @@ def plot_recurrent(
     reference : per demo ndarray of int, optional  Sample indices of reference boundaries.
     names : per demo str, optional
     """
+    from core.segmentation.recurrent import runs
+
     plt = _pyplot()
     n = len(times)
     fig, axes = plt.subplots(n, 1, figsize=(10, 1.9 * n + 0.6), squeeze=False)
@@ -148,8 +150,7 @@ def plot_recurrent(
     colors = plt.cm.tab10(np.arange(n_kinds) % 10)
     for m, ax in enumerate(axes[:, 0]):
         t, v, z = np.asarray(times[m]), np.asarray(speeds[m]), np.asarray(labels[m])
-        starts = np.r_[0, np.flatnonzero(np.diff(z)) + 1]
-        ends = np.r_[starts[1:], z.size]
+        starts, ends = runs(z)
         for a, b in zip(starts, ends):
             ax.axvspan(t[a], t[min(b, t.size - 1)], color=colors[int(z[a])], alpha=0.25, lw=0)
         ax.plot(t, v, color="black", lw=0.8)

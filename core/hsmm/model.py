@@ -654,7 +654,7 @@ class HSMM(BaseEstimator):  # type: ignore[misc]
         best: dict[str, Any] | None = None
         restart_scores = []
         for restart in range(self.n_init):
-            run_states = None if states is None else states
+            run_states = states
             if restart == 0:
                 bnd = base
             elif restart == 1 and equal_restart:

@@ -43,7 +43,7 @@ from core.hsmm import HSMM, HSMMPath
 from core.segmentation.alignment import hsmm_defaults
 from core.segmentation.inputs import DEFAULT_OBSERVATION, EQUAL_WEIGHTS, SegmentationInputs, build_inputs
 
-__all__ = ["RecurrentSegmentation", "segment_recurrent", "initial_labels", "absorb_short_runs"]
+__all__ = ["RecurrentSegmentation", "segment_recurrent", "initial_labels", "absorb_short_runs", "runs"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,13 +73,19 @@ class RecurrentSegmentation:
     paths: list[HSMMPath] = field(repr=False)
 
 
+def runs(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(starts, ends) of the runs of equal labels: run j covers samples ``starts[j]:ends[j]``."""
+    z = np.asarray(labels)
+    starts = np.r_[0, np.flatnonzero(z[1:] != z[:-1]) + 1]
+    return starts, np.r_[starts[1:], z.size]
+
+
 def absorb_short_runs(labels: np.ndarray, min_length: int) -> np.ndarray:
     """Labels with every run shorter than ``min_length`` relabelled as its longer neighbour, shortest run first
     (a run with no neighbour — the whole sequence — is kept)."""
     z = np.asarray(labels).astype(np.int64).copy()
     while True:
-        starts = np.r_[0, np.flatnonzero(z[1:] != z[:-1]) + 1]
-        ends = np.r_[starts[1:], z.size]
+        starts, ends = runs(z)
         lengths = ends - starts
         if starts.size < 2 or lengths.min() >= min_length:
             return z
@@ -105,15 +111,15 @@ def initial_labels(
     out = [absorb_short_runs(z, min_length) for z in np.split(km.labels_.astype(np.int64), cuts)]
     for k in sorted(set(range(int(n_kinds))) - set(np.unique(np.concatenate(out)).tolist())):
         # a cluster lost every run to the absorption: it takes the second half of the longest run there is
-        m = int(np.argmax([_longest_run(z)[1] - _longest_run(z)[0] for z in out]))
-        a, b = _longest_run(out[m])
+        longest = [_longest_run(z) for z in out]
+        m = int(np.argmax([b - a for a, b in longest]))
+        a, b = longest[m]
         out[m][(a + b) // 2 : b] = k
     return out
 
 
 def _longest_run(z: np.ndarray) -> tuple[int, int]:
-    starts = np.r_[0, np.flatnonzero(z[1:] != z[:-1]) + 1]
-    ends = np.r_[starts[1:], z.size]
+    starts, ends = runs(z)
     j = int(np.argmax(ends - starts))
     return int(starts[j]), int(ends[j])
 
