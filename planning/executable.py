@@ -92,8 +92,9 @@ class PlanOptions:
     executor : concurrent.futures.Executor or None
         Process pool (:func:`planning.ompl_planner.detour_executor`) for OMPL; in-process when None.
     ompl_max_iterations : int
-        Work budget of each task-space detour search (planner iterations; ``request.planning_time`` is only a
-        wall-clock safety cap, see :mod:`planning.ompl_budget`).
+        Largest work budget of one task-space detour search (planner iterations); the budget itself comes from
+        ``request.planning_time`` (:func:`planning.ompl_budget.iterations_for`: 10 000 iterations per second,
+        shared by the blocked windows, at most this many each).
     ompl_stall_iterations : int or None
         Early stop of the detour search: once a detour exists, OMPL stops when its cost has not improved by 2 %
         for this many iterations (``None`` always uses all of ``ompl_max_iterations``).  The optimiser

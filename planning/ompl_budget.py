@@ -16,6 +16,10 @@ machine is.  Two things in OMPL 2.0.1 (nanobind) stand in the way, and this modu
   not improved by ``stall_improvement`` for ``stall_iterations`` iterations).  A wall-clock cap remains only as
   a safety net; when it is what stopped the planner, :class:`SolveOutcome` says so (``time_capped``) and the
   result is no longer guaranteed to be reproducible.
+- **Seconds as work.**  A request's ``planning_time`` (the tool-space detours' share of the planning) is turned
+  into planner iterations at a fixed nominal rate (:func:`iterations_for`, :data:`NOMINAL_ITERATION_RATE`), not
+  timed: more planning time buys a longer search, on any machine at any load, and the wall-clock cap of each
+  search (:data:`DETOUR_TIME_CAP`) lies far above what that work takes.
 """
 
 from __future__ import annotations
@@ -28,7 +32,29 @@ import numpy as np
 
 from core.errors import ConfigurationError
 
-__all__ = ["WorkBudget", "SolveOutcome", "reseed", "solve", "ompl_seed", "set_endpoints"]
+__all__ = [
+    "DETOUR_TIME_CAP",
+    "NOMINAL_ITERATION_RATE",
+    "WorkBudget",
+    "SolveOutcome",
+    "iterations_for",
+    "reseed",
+    "solve",
+    "ompl_seed",
+    "set_endpoints",
+]
+
+#: Planner iterations a tool-space detour search gets per second of ``PlanRequest.planning_time``.  Measured on a
+#: shared 2-vCPU Intel Xeon (BIT*, 3-D, one obstacle, the whole 20 000-iteration budget without the stall rule):
+#: about 23 000 iterations/s around a sphere and 12 500 around a box, so a search given ``planning_time`` seconds
+#: of work usually ends well within that many seconds there, and takes longer only on a slower or busier machine —
+#: with the same result.
+NOMINAL_ITERATION_RATE = 10_000
+
+#: Wall-clock safety cap (s) of one tool-space detour search: far above what its iteration budget takes (at most
+#: ``PlanOptions.ompl_max_iterations`` = 20 000 iterations, 0.9–1.6 s on that machine); reached only by a search
+#: that would run away, and then reported (``ompl_time_capped``).
+DETOUR_TIME_CAP = 60.0
 
 
 @dataclass(frozen=True)
@@ -87,6 +113,22 @@ class SolveOutcome:
     solve_time: float
     time_capped: bool
     stopped_by: str
+
+
+def iterations_for(planning_time: float, searches: int, max_iterations: int) -> int:
+    """The iteration budget of each of ``searches`` detour searches sharing ``planning_time`` seconds of nominal
+    work: ``⌈planning_time · NOMINAL_ITERATION_RATE / searches⌉``, at most ``max_iterations`` (and at least 1).
+
+    A function of the request alone (never of the clock), so the budget — and with the seed the detour — is the
+    same in any process at any load.
+    """
+    if not (np.isfinite(planning_time) and planning_time > 0):
+        raise ConfigurationError(f"planning_time must be a positive number of seconds, got {planning_time!r}")
+    if int(searches) < 1 or int(max_iterations) < 1:
+        raise ConfigurationError(f"searches and max_iterations must be ≥ 1, got {searches!r}, {max_iterations!r}")
+    # the 1e-9 keeps 0.07 s (700.0000000000001 iterations in floating point) at 700
+    share = int(np.ceil(float(planning_time) * NOMINAL_ITERATION_RATE / int(searches) - 1e-9))
+    return max(1, min(int(max_iterations), share))
 
 
 def set_endpoints(setup, space, start, goal) -> None:  # type: ignore[no-untyped-def]

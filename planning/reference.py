@@ -182,9 +182,14 @@ class PlanRequest:
     robot : {None, "uav", "car", "panda"}
         ``"panda"`` adds joint trajectories via ``robots.kinematics``; ``"car"`` requires d = 2.
     planning_time : float
-        Wall-clock safety cap (s) of the OMPL searches; their work is bounded by iteration budgets
-        (:class:`planning.executable.PlanOptions`), so the plan does not depend on the machine's load.
-        A search stopped by this cap is reported in the diagnostics (``ompl_time_capped``).
+        Work (s, nominal) of the tool-space OMPL detour searches, in (0, 60]: the blocked windows share it, each
+        search getting ``planning_time · NOMINAL_ITERATION_RATE / windows`` planner iterations, at most
+        ``PlanOptions.ompl_max_iterations`` (:func:`planning.ompl_budget.iterations_for`; 10 000 iterations per
+        second, which a 2-vCPU Intel Xeon runs in 0.4–0.8 s).  It is not timed: the plan does not depend on the
+        machine's load, and a busy machine takes longer for the same plan.  Each search has a wall-clock safety
+        cap far above that (:data:`planning.ompl_budget.DETOUR_TIME_CAP`; ``ompl_time_capped`` in the
+        diagnostics when hit).  The Panda's joint-space searches, posture optimisation and joint-limit repair
+        have their own work budgets and safety caps and ignore it (:func:`planning.arm.refine_arm_trajectory`).
     seed : int
         Seed of every random step (OMPL's samplers): the plan is a function of (skill, request, seed).
     rest_at_ends : bool

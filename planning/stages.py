@@ -29,6 +29,7 @@ from planning.mpc import (
     cartesian_tracking_problem,
     solve_trajectory,
 )
+from planning.ompl_budget import DETOUR_TIME_CAP, iterations_for
 from planning.ompl_planner import (
     DetourProblem,
     blocked_windows,
@@ -264,7 +265,10 @@ def plan_detours(state: PlanState) -> PlanState:
     """Stretches of the mean within the tightened margin of an obstacle, re-planned with OMPL and re-timed.
 
     Options: ``planner``, ``deviation_weight``, ``weights.regularisation``, ``ompl_max_iterations``,
-    ``ompl_stall_iterations``, ``workspace_margin``, ``executor``; seeds from ``request.seed``.
+    ``ompl_stall_iterations``, ``workspace_margin``, ``executor``; seeds from ``request.seed``.  The windows
+    share ``request.planning_time`` as planner iterations (:func:`planning.ompl_budget.iterations_for`, at most
+    ``ompl_max_iterations`` each); each search's wall-clock safety cap is
+    :data:`planning.ompl_budget.DETOUR_TIME_CAP` (``ompl_time_capped`` when hit).
     """
     g, request, opt, obstacles = state.grid, state.request, state.options, list(state.request.obstacles)
     assert g is not None and state.linearisation is not None  # optimisation_grid ran
@@ -282,6 +286,9 @@ def plan_detours(state: PlanState) -> PlanState:
     # margin blocked_windows cleared the window's ends by), not the widest envelope in the window.
     dist = np.array([o.signed_distance(g.mean) for o in obstacles])
     near = np.any(dist <= margins, axis=0)
+    # the windows share request.planning_time as work, not as wall-clock time: the same budget in any process at
+    # any load (the cap of each search, DETOUR_TIME_CAP, lies far above it and is reported when hit)
+    iterations = iterations_for(request.planning_time, len(windows), opt.ompl_max_iterations)
     problems = []
     for a, b in windows:
         window_margin = float(g.iso[a : b + 1][near[a : b + 1]].max())
@@ -295,10 +302,10 @@ def plan_detours(state: PlanState) -> PlanState:
         problems.append(DetourProblem(
             start=g.mean[a], goal=g.mean[b], reference=g.mean[a : b + 1], covariance=g.covariance[a : b + 1],
             obstacles=obstacles_to_payload(obstacles), margins=np.full(len(obstacles), window_margin),
-            lower=w_lo, upper=w_hi, planning_time=float(request.planning_time) / len(windows), planner=opt.planner,
+            lower=w_lo, upper=w_hi, planning_time=DETOUR_TIME_CAP, planner=opt.planner,
             deviation_weight=opt.deviation_weight, regularisation=opt.weights.regularisation,
-            check_resolution=resolution, seed=request.seed + 7919 * len(problems),
-            max_iterations=opt.ompl_max_iterations, stall_iterations=opt.ompl_stall_iterations,
+            check_resolution=resolution, seed=request.seed + 7919 * len(problems), max_iterations=iterations,
+            stall_iterations=opt.ompl_stall_iterations,
             max_travel=_max_travel(state, a, b),
         ))  # fmt: skip
     if opt.executor is not None:
@@ -308,6 +315,7 @@ def plan_detours(state: PlanState) -> PlanState:
     state.timings["time_ompl"] = time.perf_counter() - t1
     state.timings["ompl_status"] = "; ".join(r.status for r in results)
     state.timings["ompl_iterations"] = int(sum(r.iterations for r in results))
+    state.timings["ompl_iteration_budget"] = iterations  # of each window's search
     state.timings["ompl_time_capped"] = bool(any(r.time_capped for r in results))
     reasons = []
     for (a, b), res, pb in zip(windows, results, problems):
