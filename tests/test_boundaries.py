@@ -68,6 +68,29 @@ def test_boundaries_that_are_not_at_a_transport_are_kept() -> None:
     assert out.tolist() == [100, 200] and ons.tolist() == [100, 200]
 
 
+def test_a_transport_whose_phase_holds_a_long_slow_start_next_to_work_in_place_is_still_a_transport() -> None:
+    # work in place (a 1.5 cm circle) at A, then a move to B 8 cm away whose first 100 samples creep (λ ≤ 1 %) and
+    # whose last 40 go the rest of the way, then a hold at B.  The HSMM put the boundary where the work stopped,
+    # so the move's phase is mostly the creep: it spreads less about its median than the working neighbour does,
+    # but it makes the whole way from A to B, which is what makes it a transport.
+    a, b = np.zeros(3), np.array([0.08, 0.0, 0.0])
+    t = np.arange(150)
+    work = a + 0.015 * np.stack([np.zeros(t.size), np.cos(2 * np.pi * t / 25), np.sin(2 * np.pi * t / 25)], axis=1)
+    creep = np.linspace(0.0, 0.01, 100)
+    s = np.linspace(0.0, 1.0, 41)[1:]
+    lam = np.concatenate([creep, 0.01 + 0.99 * s * s * (3 - 2 * s), np.ones(120)])
+    pos = np.concatenate([work, a + lam[:, None] * (b - a)])
+    viterbi = np.array([150, 150 + 140])  # where the work stops, where the move arrives
+    pieces = [pos[:150], pos[150:290], pos[290:]]
+    spread = [float(np.median(np.linalg.norm(p - np.median(p, axis=0), axis=1))) for p in pieces]
+    assert spread[1] < 2.0 * spread[0]  # the old spread test alone would not call it a transport
+    settled, _ = transport_instants(pos, viterbi)
+    full = np.concatenate([np.zeros(150), lam])
+    assert settled[0] == int(np.flatnonzero(full >= SETTLE)[0])  # 2 % of the way: in the fast part, not at 150
+    assert settled[0] > 250
+    assert settled[1] == int(np.flatnonzero(full > 1 - SETTLE)[0])
+
+
 def test_boundary_instants_is_the_one_entry_point_and_keeps_order() -> None:
     s = np.linspace(0.0, 1.0, 40)
     pos, start, end = _still_move_still(s)
