@@ -195,26 +195,6 @@ def test_hammer_reproduction_never_feasible_and_colliding():
         assert any("obstacle 0" in r and "t = " in r for r in tr.reasons), tr.reasons
 
 
-def test_demo_hammer_request_plans_feasible_and_collision_free_in_mujoco():
-    """`make demo`'s Panda stage: the skill and request the demo builds must plan, and execute without contact."""
-    from core.datasets import load_hammer
-    from core.skill import learn_skill
-    from planning import plan
-    from robots.simulation import SimulationOptions
-    from tools.demo import panda_request
-
-    sk = learn_skill(load_hammer(), n_phases="auto", primitive="promp", learn_weights=True, random_state=0)
-    request = panda_request(sk)
-    tr = plan(sk, request)
-    assert tr.feasible, tr.reasons
-    assert not tr.diagnostics.get("ompl_time_capped") and not tr.diagnostics.get("arm_ompl_time_capped")
-    # the whole arm, independently re-checked finer than the planner's resolution, with the obstacle's margin
-    fine = ArmCollisionChecker(tuple(request.obstacles), resolution=0.002)
-    assert fine.check_trajectory(tr.joints, 0.01).collision_free
-    report = check(tr, options=SimulationOptions(seed=0))
-    assert report.collisions == 0 and report.success, report.reasons
-
-
 def test_nullspace_sweep_keeps_the_tool_and_the_rate_bounds_and_clears_the_arm(arm, sweep):
     """The self-motion moves the links, not the tool: fk(q) stays on the path (≤ 1e-4 m), every step keeps the
     velocity/acceleration bounds it was given (backward differences), the arm ends at rest, the wrist clears."""

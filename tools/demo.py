@@ -7,12 +7,14 @@ Stages (each prints what it found and writes its figure into the output folder):
 3. skill (Sec 2.4): a ProMP skill with the tool's orientation (the demonstrations' full poses), generated to a
    new goal (Fig. 6 style);
 4. planning and closed-loop check: the trajectory planned around an obstacle and executed in MuJoCo (the Panda
-   on the full pose: orientation RMSE and goal orientation reported);
+   on the full pose, around a sphere its IK joints would hit: a joint-space detour that holds the tool's
+   orientation; the route, orientation RMSE, maximum angular deviation and goal pose reported);
 5. the service: the same story over HTTP against a server started on loopback.
 """
 
 from __future__ import annotations
 
+import ast
 import json
 import logging
 import sys
@@ -146,6 +148,10 @@ def _execute(out: Path, name: str, skill: Any, request: Any, push: tuple[float, 
     risk = trajectory.risk
     _say(f"    {name}: planned {trajectory.t[-1]:.1f} s around {len(request.obstacles)} obstacle(s) in {took:.2f} s; "
          f"max Mahalanobis {risk.max_mahalanobis:.2f}, inside 2σ {100 * risk.fraction_inside_envelope:.0f} %")
+    route = arm_route(trajectory.diagnostics)
+    if route is not None:
+        result["arm_route"] = route
+        _say(f"    {name}: {describe_arm_route(route)}")
     options = SimulationOptions(seed=0)
     if push is not None:
         options = SimulationOptions(seed=0, push_time=push[0], push_force=push[1])
@@ -167,6 +173,50 @@ def _execute(out: Path, name: str, skill: Any, request: Any, push: tuple[float, 
     return result
 
 
+def arm_route(diagnostics: dict[str, Any]) -> dict[str, Any] | None:
+    """How the arm planner got the Panda around the obstacles, from a plan's diagnostics (``None``: no arm plan).
+
+    Returns ``{"status", "ik_clearance_m", "clearance_m", "windows_s", "orientation_error_deg",
+    "clearance_retry_m"}``: the arm planner's route (``"joint-space detour"`` when it left the IK joints in a
+    window), the least clearance of the arm on the IK joints (negative: inside the margin, a detour is needed) and
+    on the planned joints, the detour windows (s), the largest angle between the tool's orientation on the planned
+    joints and the planned one, and the extra tool clearance of plan()'s retry (``None``: the first attempt).
+    """
+    status = diagnostics.get("arm_status")
+    if status is None:
+        return None
+    windows = diagnostics.get("arm_windows")
+    parsed = [] if windows is None else [(float(a), float(b)) for a, b in ast.literal_eval(str(windows))]
+
+    def number(key: str) -> float | None:
+        value = diagnostics.get(key)
+        return None if value is None else float(value)
+
+    return {"status": str(status), "ik_clearance_m": number("arm_min_clearance_ik"),
+            "clearance_m": number("arm_min_clearance"), "windows_s": parsed,
+            "orientation_error_deg": number("arm_orientation_error_deg"),
+            "clearance_retry_m": number("arm_clearance_retry")}  # fmt: skip
+
+
+def describe_arm_route(route: dict[str, Any]) -> str:
+    """One line for :func:`arm_route`'s dict."""
+    parts = [f"arm route: {route['status']}"]
+    if route["windows_s"]:
+        parts.append("in t = " + ", ".join(f"{a:.1f}–{b:.1f} s" for a, b in route["windows_s"]))
+    if route["ik_clearance_m"] is not None:
+        ik = 1000 * route["ik_clearance_m"]
+        parts.append(f"(on its IK joints the arm comes {-ik:.1f} mm inside its margin)" if ik < 0 else
+                     f"(the IK joints clear the margin by {ik:.1f} mm)")
+    line = " ".join(parts)
+    if route["clearance_m"] is not None:
+        line += f"; planned clearance {1000 * route['clearance_m']:.1f} mm"
+    if route["orientation_error_deg"] is not None:
+        line += f", tool orientation held within {route['orientation_error_deg']:.2f}° of the plan"
+    if route["clearance_retry_m"] is not None:
+        line += f", after a retry with the tool {100 * route['clearance_retry_m']:.0f} cm farther off"
+    return line
+
+
 def _tight_point(skill: Any, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
     """Where to put the demo's obstacle: on the conditioned mean, in the middle 60 % of the motion, at the sample
     where the demonstrations agree most (smallest covariance trace) — the place an obstacle on the learned path
@@ -178,17 +228,22 @@ def _tight_point(skill: Any, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
     return np.asarray(gen.mean[lo + int(np.argmin(spread))], dtype=float)
 
 
-#: where the demo's sphere sits relative to the tight point of the path (m): below it.  The hammer skill carries
-#: the tool's orientation and the Panda holds it (the full pose); with the pose held, the hand and the wrist
-#: (link 7) cannot get around a sphere on the tool path itself — planning reports that infeasible, naming the
-#: link — so the demo's sphere is beside the path, where the whole arm is checked against it.
-SPHERE_OFFSET = (0.0, 0.0, -0.08)
+#: where the demo's sphere sits relative to the tight point of the path (m): 5 cm below it.  The hammer skill
+#: carries the tool's orientation and the Panda holds it (the full pose); with the pose held, the hand and the
+#: wrist (link 7) cannot get around a sphere on the tool path itself — planning reports that infeasible, naming
+#: the link — so the demo's sphere is beside the path, where the whole arm is checked against it.  At 5 cm the
+#: arm on its IK joints would come 17.6 mm inside its margin of the sphere, so the plan takes a joint-space detour
+#: that holds the tool's pose (``arm_status`` in the diagnostics); at 7–8 cm no detour is needed.  Measured on
+#: 4560e83 with the sphere 4–8 cm below: 4.8, 5.0 and 5.2 cm all plan on the first attempt with the same budget
+#: (about 2300 joint-space planner iterations), the orientation held within 1.8–2.0°; 4.5 and 5.5 cm need one
+#: of plan()'s clearance retries, 6.5 cm is the largest offset that still needs a detour.
+SPHERE_OFFSET = (0.0, 0.0, -0.05)
 
 
 def panda_request(hammer_skill: Any) -> Any:
-    """The demo's Panda request: the hammer skill to a goal 7 cm off the learned one, a 3 cm sphere 8 cm below
-    the path where the demonstrations agree most (:data:`SPHERE_OFFSET`; tested in tests/test_arm_planning.py).
-    The skill's orientation comes with the plan (the full pose)."""
+    """The demo's Panda request: the hammer skill to a goal 7 cm off the learned one, a 3 cm sphere 5 cm below
+    the path where the demonstrations agree most (:data:`SPHERE_OFFSET`; tested in tests/test_demo_panda.py).
+    The skill's orientation comes with the plan (the full pose), and the arm must detour to hold it."""
     from planning import Limits, PlanRequest, Sphere
 
     env = hammer_skill.envelope()

@@ -1,0 +1,92 @@
+"""`make demo`'s Panda stage (tools.demo.panda_request): the hammer skill on the full pose around a sphere the
+arm's IK joints would hit — a joint-space detour that holds the tool's orientation, collision-free in MuJoCo, the
+goal pose reached — and the route line the demo prints from a plan's diagnostics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from tools.demo import arm_route, describe_arm_route
+
+
+@pytest.fixture(scope="module")
+def demo_plan():  # type: ignore[no-untyped-def]
+    from core.datasets import load_hammer
+    from core.skill import learn_skill
+    from planning import plan
+    from tools.demo import panda_request
+
+    sk = learn_skill(load_hammer(), n_phases="auto", primitive="promp", learn_weights=True, random_state=0)
+    request = panda_request(sk)
+    return request, plan(sk, request)
+
+
+def test_the_demo_request_needs_a_detour_and_the_plan_takes_one(demo_plan) -> None:  # type: ignore[no-untyped-def]
+    """The sphere is where the IK joints (the tool on its path, no detour) come inside the arm's margin, and the
+    plan is a joint-space detour that clears it; no work budget's wall-clock safety cap was hit."""
+    request, tr = demo_plan
+    assert tr.feasible, tr.reasons
+    d = tr.diagnostics
+    assert not d.get("ompl_time_capped") and not d.get("arm_ompl_time_capped") and not d.get("arm_time_capped")
+    route = arm_route(d)
+    assert route is not None and route["status"] == "joint-space detour", d.get("arm_status")
+    assert route["ik_clearance_m"] is not None and route["ik_clearance_m"] < -0.005  # the IK route would not do
+    assert route["clearance_m"] is not None and route["clearance_m"] > 0.0
+    assert len(route["windows_s"]) >= 1
+    a, b = route["windows_s"][0]
+    centre = np.asarray(request.obstacles[0].center)
+    closest = int(np.argmin(np.linalg.norm(np.asarray(tr.position) - centre, axis=1)))
+    assert a <= tr.t[closest] <= b  # the detour window is where the tool passes the sphere
+
+
+def test_the_detour_holds_the_tool_pose_and_clears_the_arm(demo_plan) -> None:  # type: ignore[no-untyped-def]
+    """Independently of the planner's own figures: the tool's orientation on the planned joints (Pinocchio FK)
+    against the planned orientations, within the request's tolerance; the whole arm re-checked finer than the
+    planner's resolution with the obstacle's margin."""
+    from planning.arm import ArmCollisionChecker
+    from robots.kinematics import ArmKinematics
+
+    request, tr = demo_plan
+    kin = ArmKinematics.panda()
+    on_joints = Rotation.from_matrix(np.array([kin.fk(q).rotation for q in tr.joints]))
+    angle = np.degrees((on_joints.inv() * Rotation.from_quat(tr.orientations)).magnitude())
+    assert float(angle.max()) <= request.orientation_tolerance
+    assert float(angle.max()) == pytest.approx(tr.diagnostics["arm_orientation_error_deg"], abs=1e-6)
+    assert float(angle.max()) > 0.2  # the detour did turn the joints: the IK route holds the pose to 0.05°
+    fine = ArmCollisionChecker(tuple(request.obstacles), resolution=0.002)
+    assert fine.check_trajectory(tr.joints, 0.01).collision_free
+
+
+def test_the_demo_plan_runs_collision_free_in_mujoco_with_the_goal_pose_reached(demo_plan) -> None:  # type: ignore[no-untyped-def]
+    """The figures the demo prints: orientation RMSE and maximum angular deviation reported, no collision, the
+    goal pose within 1 cm and 2°."""
+    from planning.closed_loop import check
+    from robots.simulation import SimulationOptions
+
+    _, tr = demo_plan
+    report = check(tr, options=SimulationOptions(seed=0))
+    assert report.collisions == 0 and report.success, report.reasons
+    assert report.orientation_rmse_deg is not None and report.max_orientation_deviation_deg is not None
+    assert 0.0 <= report.orientation_rmse_deg <= report.max_orientation_deviation_deg <= 5.0
+    assert report.goal_error < 0.01 and report.goal_orientation_error_deg < 2.0
+
+
+def test_arm_route_reads_the_diagnostics_and_the_line_says_it() -> None:
+    diagnostics = {"arm_status": "joint-space detour", "arm_min_clearance_ik": -0.0176, "arm_min_clearance": 0.0069,
+                   "arm_windows": "[(17.05, 23.15), (25.0, 26.5)]", "arm_orientation_error_deg": 1.95,
+                   "arm_clearance_retry": 0.02, "time_arm_check": 0.1}  # fmt: skip
+    route = arm_route(diagnostics)
+    assert route == {"status": "joint-space detour", "ik_clearance_m": -0.0176, "clearance_m": 0.0069,
+                     "windows_s": [(17.05, 23.15), (25.0, 26.5)], "orientation_error_deg": 1.95,
+                     "clearance_retry_m": 0.02}  # fmt: skip
+    line = describe_arm_route(route)
+    assert line == ("arm route: joint-space detour in t = 17.1–23.1 s, 25.0–26.5 s (on its IK joints the arm comes "
+                    "17.6 mm inside its margin); planned clearance 6.9 mm, tool orientation held within 1.95° of "
+                    "the plan, after a retry with the tool 2 cm farther off")  # fmt: skip
+    ik_only = arm_route({"arm_status": "IK joint trajectory collision-free", "arm_min_clearance_ik": 0.0093})
+    assert ik_only is not None and ik_only["windows_s"] == [] and ik_only["clearance_retry_m"] is None
+    assert describe_arm_route(ik_only) == ("arm route: IK joint trajectory collision-free (the IK joints clear the "
+                                           "margin by 9.3 mm)")  # fmt: skip
+    assert arm_route({"stage": "done"}) is None  # a UAV's plan has no arm route
