@@ -8,9 +8,9 @@ boundary between a stationary phase (still or working in place) and a transport 
   with how much each neighbour moves about its own median (‖c_{k+1} − c_{k−1}‖ > 4 max(r_{k−1}, r_{k+1}),
   r = median distance to the median) and phase k itself either spreads more than twice as much as either
   neighbour, or makes at least half of the way from c_{k−1} to c_{k+1} (from its first to its last sample, along
-  c_{k+1} − c_{k−1}) while neither neighbour makes more than a quarter of it — a transport whose Viterbi phase
-  also holds a long slow start, next to a neighbour that works in place, spreads little about its median but
-  still makes the way;
+  c_{k+1} − c_{k−1}) while neither neighbour gets further than a quarter of that distance from where it started
+  (a transport whose Viterbi phase also holds a long slow start, next to a neighbour that works in place,
+  spreads little about its median but still makes the way; a stroke between two strokes does not qualify);
 - its covered fraction is λ(t) = (p(t) − c_{k−1})·(c_{k+1} − c_{k−1}) / ‖c_{k+1} − c_{k−1}‖²;
 - the **boundary** into the transport is the first sample at which λ ≥ ``settle`` (2 %) for good (after the
   last crossing before the transport's half-way sample), the boundary out of it the first sample at which
@@ -305,8 +305,9 @@ def transports(positions: np.ndarray, boundaries: np.ndarray, *, settle: float =
         if dist <= 0:
             continue
         neighbours = max(spread[k - 1], spread[k + 1])
-        made = [float((pieces[j][-1] - pieces[j][0]) @ chord) / dist for j in (k - 1, k, k + 1)]  # way along it
-        makes_the_way = made[1] >= 0.5 * dist and max(abs(made[0]), abs(made[2])) <= 0.25 * dist
+        made = float((pieces[k][-1] - pieces[k][0]) @ chord) / dist  # the way phase k makes along the chord
+        moved = max(float(np.linalg.norm(pieces[j][-1] - pieces[j][0])) for j in (k - 1, k + 1))
+        makes_the_way = made >= 0.5 * dist and moved <= 0.25 * dist
         if not (dist > 4.0 * neighbours and (spread[k] > 2.0 * neighbours or makes_the_way)):
             continue
         lo = int(edges[k - 1] + (edges[k] - edges[k - 1]) // 2)
