@@ -59,14 +59,18 @@ def test_the_detour_holds_the_tool_pose_and_clears_the_arm(demo_plan) -> None:  
     assert fine.check_trajectory(tr.joints, 0.01).collision_free
 
 
-def test_the_demo_plan_runs_collision_free_in_mujoco_with_the_goal_pose_reached(demo_plan) -> None:  # type: ignore[no-untyped-def]
-    """The figures the demo prints: orientation RMSE and maximum angular deviation reported, no collision, the
-    goal pose within 1 cm and 2°."""
+@pytest.fixture(scope="module")
+def demo_report(demo_plan):  # type: ignore[no-untyped-def]
     from planning.closed_loop import check
     from robots.simulation import SimulationOptions
 
-    _, tr = demo_plan
-    report = check(tr, options=SimulationOptions(seed=0))
+    return check(demo_plan[1], options=SimulationOptions(seed=0))
+
+
+def test_the_demo_plan_runs_collision_free_in_mujoco_with_the_goal_pose_reached(demo_report) -> None:  # type: ignore[no-untyped-def]
+    """The figures the demo prints: orientation RMSE and maximum angular deviation reported, no collision, the
+    goal pose within 1 cm and 2°."""
+    report = demo_report
     assert report.collisions == 0 and report.success, report.reasons
     assert report.orientation_rmse_deg is not None and report.max_orientation_deviation_deg is not None
     assert 0.0 <= report.orientation_rmse_deg <= report.max_orientation_deviation_deg <= 5.0
@@ -90,3 +94,19 @@ def test_arm_route_reads_the_diagnostics_and_the_line_says_it() -> None:
     assert describe_arm_route(ik_only) == ("arm route: IK joint trajectory collision-free (the IK joints clear the "
                                            "margin by 9.3 mm)")  # fmt: skip
     assert arm_route({"stage": "done"}) is None  # a UAV's plan has no arm route
+
+
+def test_the_pose_hold_figure_shows_the_planned_and_the_executed_pose(demo_plan, demo_report, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The series behind fig_pose_panda_hammer.png agree with the planner's and the simulator's own figures: the
+    largest angle on the planned joints is the plan's ``arm_orientation_error_deg``, the largest in MuJoCo is the
+    report's maximum deviation, and the arm stays off the sphere's surface, planned and executed."""
+    from tools.demo import plot_pose_hold, pose_hold_series
+
+    _, tr = demo_plan
+    s = pose_hold_series(tr, demo_report)
+    assert float(s["planned_angle_deg"].max()) == pytest.approx(tr.diagnostics["arm_orientation_error_deg"], abs=1e-6)
+    assert float(s["sim_angle_deg"].max()) == pytest.approx(demo_report.max_orientation_deviation_deg, abs=0.05)
+    assert s["sim_t"].shape == s["sim_angle_deg"].shape == s["sim_distance_m"].shape
+    assert float(s["planned_distance_m"].min()) > 0.01 and float(s["sim_distance_m"].min()) > 0.01
+    path = plot_pose_hold(tr, demo_report, arm_route(tr.diagnostics), tmp_path / "pose.png", title="pose")
+    assert path.stat().st_size > 10_000

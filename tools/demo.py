@@ -8,7 +8,8 @@ Stages (each prints what it found and writes its figure into the output folder):
    new goal (Fig. 6 style);
 4. planning and closed-loop check: the trajectory planned around an obstacle and executed in MuJoCo (the Panda
    on the full pose, around a sphere its IK joints would hit: a joint-space detour that holds the tool's
-   orientation; the route, orientation RMSE, maximum angular deviation and goal pose reported);
+   orientation; the route, orientation RMSE, maximum angular deviation and goal pose reported, and a figure of
+   the tool's orientation error and the arm's distance to the sphere, planned and in MuJoCo);
 5. the service: the same story over HTTP against a server started on loopback.
 """
 
@@ -165,6 +166,10 @@ def _execute(out: Path, name: str, skill: Any, request: Any, push: tuple[float, 
         f"collisions {report.collisions}, goal reached {report.goal_reached}, "
         f"controller fallbacks {report.controller_fallbacks}, {report.real_time_factor:.1f}× real time"
     )
+    if route is not None and report.joints is not None and trajectory.orientations is not None:
+        fig_pose = plot_pose_hold(trajectory, report, route, out / f"fig_pose_{name}.png",
+                                  title=f"{name}: the tool's pose held around the sphere")  # fmt: skip
+        result["figure_pose"] = str(fig_pose)
     if report.orientation_rmse_deg is not None:
         _say(f"    {name}: full pose: orientation RMSE {report.orientation_rmse_deg:.2f}°, max deviation "
              f"{report.max_orientation_deviation_deg:.2f}°, goal {report.goal_error * 1000:.1f} mm and "
@@ -215,6 +220,66 @@ def describe_arm_route(route: dict[str, Any]) -> str:
     if route["clearance_retry_m"] is not None:
         line += f", after a retry with the tool {100 * route['clearance_retry_m']:.0f} cm farther off"
     return line
+
+
+def pose_hold_series(trajectory: Any, report: Any) -> dict[str, np.ndarray]:
+    """What the pose-hold figure shows, per time: the angle (°) between the tool's orientation and the planned
+    one, on the planned joints (Pinocchio FK) and on the joints MuJoCo executed (the plan's orientation slerped to
+    the simulator's times), and the least distance (m) from the arm's collision capsules to the obstacles'
+    surfaces along both (no margin).
+
+    Returns ``{"t", "planned_angle_deg", "planned_distance_m", "sim_t", "sim_angle_deg", "sim_distance_m"}``.
+    """
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from planning.arm import ArmCollisionChecker
+    from robots.kinematics import ArmKinematics
+
+    kin = ArmKinematics.panda()
+    t, Q = np.asarray(trajectory.t, dtype=float), np.asarray(trajectory.joints, dtype=float)
+    planned = Rotation.from_quat(np.asarray(trajectory.orientations, dtype=float))
+    sim_t, sim_Q = np.asarray(report.t, dtype=float), np.asarray(report.joints, dtype=float)
+
+    def angle(joints: np.ndarray, reference: Any) -> np.ndarray:
+        on_joints = Rotation.from_matrix(np.array([kin.fk(q).rotation for q in joints]))
+        return np.degrees((on_joints.inv() * reference).magnitude())
+
+    at_sim = Slerp(t, planned)(np.clip(sim_t, t[0], t[-1]))
+    checker = ArmCollisionChecker(tuple(trajectory.obstacles))
+    return {
+        "t": t, "planned_angle_deg": angle(Q, planned), "planned_distance_m": checker.clearance(Q),
+        "sim_t": sim_t, "sim_angle_deg": angle(sim_Q, at_sim), "sim_distance_m": checker.clearance(sim_Q),
+    }  # fmt: skip
+
+
+def plot_pose_hold(trajectory: Any, report: Any, route: dict[str, Any], path: Path, *, title: str) -> Path:
+    """Save a PNG of :func:`pose_hold_series`: the tool's angle from the planned orientation (top) and the arm's
+    distance to the obstacles (bottom), planned and executed in MuJoCo, the detour windows shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s = pose_hold_series(trajectory, report)
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    for ax in (top, bottom):
+        for k, (a, b) in enumerate(route["windows_s"]):
+            ax.axvspan(a, b, color="tab:green", alpha=0.12, label="joint-space detour" if k == 0 else None)
+    top.plot(s["t"], s["planned_angle_deg"], color="tab:blue", label="planned joints")
+    top.plot(s["sim_t"], s["sim_angle_deg"], "--", color="tab:orange", lw=1, label="MuJoCo")
+    top.set_ylabel("tool orientation error [°]")
+    top.legend(fontsize=8, loc="upper left")
+    bottom.plot(s["t"], 1000 * s["planned_distance_m"], color="tab:blue", label="planned joints")
+    bottom.plot(s["sim_t"], 1000 * s["sim_distance_m"], "--", color="tab:orange", lw=1, label="MuJoCo")
+    bottom.set_ylabel("arm to sphere [mm]")
+    bottom.set_xlabel("t [s]")
+    bottom.set_ylim(bottom=0.0)
+    bottom.legend(fontsize=8, loc="upper left")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
 
 
 def _tight_point(skill: Any, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
