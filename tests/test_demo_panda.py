@@ -12,15 +12,20 @@ from tools.demo import arm_route, describe_arm_route
 
 
 @pytest.fixture(scope="module")
-def demo_plan():  # type: ignore[no-untyped-def]
+def hammer_skill():  # type: ignore[no-untyped-def]
     from core.datasets import load_hammer
     from core.skill import learn_skill
+
+    return learn_skill(load_hammer(), n_phases="auto", primitive="promp", learn_weights=True, random_state=0)
+
+
+@pytest.fixture(scope="module")
+def demo_plan(hammer_skill):  # type: ignore[no-untyped-def]
     from planning import plan
     from tools.demo import panda_request
 
-    sk = learn_skill(load_hammer(), n_phases="auto", primitive="promp", learn_weights=True, random_state=0)
-    request = panda_request(sk)
-    return request, plan(sk, request)
+    request = panda_request(hammer_skill)
+    return request, plan(hammer_skill, request)
 
 
 def test_the_demo_request_needs_a_detour_and_the_plan_takes_one(demo_plan) -> None:  # type: ignore[no-untyped-def]
@@ -110,3 +115,44 @@ def test_the_pose_hold_figure_shows_the_planned_and_the_executed_pose(demo_plan,
     assert float(s["planned_distance_m"].min()) > 0.01 and float(s["sim_distance_m"].min()) > 0.01
     path = plot_pose_hold(tr, demo_report, arm_route(tr.diagnostics), tmp_path / "pose.png", title="pose")
     assert path.stat().st_size > 10_000
+
+
+def test_the_sweep_moves_only_the_sphere(hammer_skill) -> None:  # type: ignore[no-untyped-def]
+    """tools.demo_panda_sweep's requests are the demo's with the sphere elsewhere: same start, goal, limits and
+    seed; the centre moved by exactly the difference of the offsets."""
+    from tools.demo import SPHERE_OFFSET, panda_request
+
+    demo = panda_request(hammer_skill)
+    other = panda_request(hammer_skill, offset=(0.0, 0.0, -0.08))
+    np.testing.assert_allclose(np.subtract(other.obstacles[0].center, demo.obstacles[0].center),
+                               [0.0, 0.0, -0.08 - SPHERE_OFFSET[2]], atol=1e-15)  # fmt: skip
+    assert other.obstacles[0].radius == demo.obstacles[0].radius == 0.03
+    for name in ("start", "goal", "limits", "seed", "robot", "dt", "planning_time"):
+        a, b = getattr(other, name), getattr(demo, name)
+        assert (np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b), name
+
+
+def test_the_sweep_rows_read_as_lines_and_bad_distances_are_refused() -> None:
+    from tools.demo_panda_sweep import format_row, main
+
+    route = {"status": "joint-space detour", "ik_clearance_m": -0.0176, "clearance_m": 0.0069, "windows_s": [],
+             "orientation_error_deg": 1.95, "clearance_retry_m": None}  # fmt: skip
+    row = {"below_m": 0.05, "feasible": True, "plan_wall_s": 8.04, "plan_cpu_s": 7.61, "route": route,
+           "iterations": 2292, "reason": None,
+           "closed_loop": {"success": True, "collisions": 0, "orientation_rmse_deg": 0.42,
+                           "max_orientation_deviation_deg": 1.93, "goal_error_m": 0.00004,
+                           "goal_orientation_error_deg": 0.01}}  # fmt: skip
+    assert format_row(row) == (
+        "  5.0 cm below: feasible, route 'joint-space detour', IK clearance -17.6 mm, planned 6.9 mm, iterations "
+        "2292, retry -, orientation 1.95°, plan 8.0 s wall / 7.6 s CPU; MuJoCo success, collisions 0, orientation "
+        "RMSE 0.42° max 1.93°, goal 0.0 mm / 0.01°"
+    )
+    failed = {"below_m": 0.06, "feasible": False, "plan_wall_s": 8.3, "plan_cpu_s": 6.3, "route": None,
+              "iterations": None, "reason": "obstacle 0 collides with the arm (panda_link0_0)"}  # fmt: skip
+    assert format_row(failed) == (
+        "  6.0 cm below: INFEASIBLE, route '-', IK clearance -, planned -, iterations -, retry -, orientation -, "
+        "plan 8.3 s wall / 6.3 s CPU; obstacle 0 collides with the arm (panda_link0_0)"
+    )
+    with pytest.raises(SystemExit) as exc:
+        main(["--below", "2.0"])
+    assert exc.value.code == 2

@@ -305,15 +305,16 @@ def _tight_point(skill: Any, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
 SPHERE_OFFSET = (0.0, 0.0, -0.05)
 
 
-def panda_request(hammer_skill: Any) -> Any:
-    """The demo's Panda request: the hammer skill to a goal 7 cm off the learned one, a 3 cm sphere 5 cm below
-    the path where the demonstrations agree most (:data:`SPHERE_OFFSET`; tested in tests/test_demo_panda.py).
-    The skill's orientation comes with the plan (the full pose), and the arm must detour to hold it."""
+def panda_request(hammer_skill: Any, offset: tuple[float, float, float] = SPHERE_OFFSET) -> Any:
+    """The demo's Panda request: the hammer skill to a goal 7 cm off the learned one, a 3 cm sphere ``offset``
+    from the path where the demonstrations agree most (default :data:`SPHERE_OFFSET`, 5 cm below; tested in
+    tests/test_demo_panda.py; ``python -m tools.demo_panda_sweep`` tries other offsets).  The skill's orientation
+    comes with the plan (the full pose), and the arm must detour to hold it."""
     from planning import Limits, PlanRequest, Sphere
 
     env = hammer_skill.envelope()
     arm_goal = env.mean[-1] + np.array([0.05, -0.04, 0.03])
-    centre = _tight_point(hammer_skill, env.mean[0], arm_goal) + np.asarray(SPHERE_OFFSET)
+    centre = _tight_point(hammer_skill, env.mean[0], arm_goal) + np.asarray(offset, dtype=float)
     return PlanRequest(
         start=env.mean[0], goal=arm_goal, obstacles=(Sphere(center=tuple(centre), radius=0.03),),
         limits=Limits(velocity=0.5, acceleration=2.0, jerk=20.0), robot="panda", dt=0.05, planning_time=2.0,
