@@ -115,7 +115,7 @@ def _rows(parts: dict[str, Any]) -> list[str]:
             row(f"Panda hammer skill, one {sig(100 * pa['radius_m'])} cm sphere at {pa['n_positions']} positions "
                 "along the path", "–", "≥ 95 % feasible",
                 _goal(f"{100 * pa['success_rate']:.0f} % feasible", pa["success_rate"] >= 0.95)
-                + f", median {sig(pa['median_ms'])} ms, p95 {sig(pa['p95_ms'])} ms")
+                + f", median {sig(pa['median_ms'] / 1e3)} s, p95 {sig(pa['p95_ms'] / 1e3)} s" + _panda_cpu(pa))
     if "simulation" in parts:
         s = parts["simulation"]["figures"]
         d = sig(s["duration"])
@@ -142,6 +142,14 @@ def _rows(parts: dict[str, Any]) -> list[str]:
             + _goal(f"p95 {sig(med['p95_ms'], 3)} ms", med["p95_ms"] <= SERVICE_GOAL["p95_ms"])
             + f" (median of {len(runs)} runs: {p95s})")
     return rows
+
+
+def _panda_cpu(pa: dict[str, Any]) -> str:
+    """`` (CPU median …, p95 … s)`` of the Panda sphere case: the planning process's CPU time, the figure to
+    compare on a shared machine ("" in reports from before it was measured)."""
+    if "cpu_median_ms" not in pa:
+        return ""
+    return f" (CPU {sig(pa['cpu_median_ms'] / 1e3)} s, p95 {sig(pa['cpu_p95_ms'] / 1e3)} s)"
 
 
 def table(report: dict[str, Any]) -> str:

@@ -52,3 +52,26 @@ def test_the_table_prints_cpu_time_and_load(capsys):
     out = capsys.readouterr().out
     assert "CPU time (planning process): median 812.5 ms  p95 1500.2 ms" in out
     assert "1-minute load average 0.5 before, 2.2 after" in out
+
+
+def test_the_readme_row_gives_seconds_and_cpu_time():
+    """The README's Panda row (benchmarks.profile_readme): wall and CPU figures in seconds, two significant digits,
+    and a missed 95 % goal marked missed."""
+    import copy
+    import json
+    from pathlib import Path
+
+    from benchmarks.profile_readme import table
+
+    report = json.loads((Path(__file__).resolve().parents[1] / "docs" / "performance.json").read_text())
+    pa = {"radius_m": 0.03, "n_positions": 100, "success_rate": 0.99, "median_ms": 10492.8, "p95_ms": 27307.9,
+          "cpu_median_ms": 7422.4, "cpu_p95_ms": 19887.8}
+    report["parts"]["planning"]["figures"]["panda_sphere"] = pa
+    row = [r for r in table(report).splitlines() if r.startswith("| Panda hammer skill")]
+    assert row == ["| Panda hammer skill, one 3.0 cm sphere at 100 positions along the path | – | ≥ 95 % feasible | "
+                   "**99 % feasible**, median 10 s, p95 27 s (CPU 7.4 s, p95 20 s) |"]
+    older = copy.deepcopy(pa)
+    del older["cpu_median_ms"], older["cpu_p95_ms"]
+    older["success_rate"] = 0.94
+    report["parts"]["planning"]["figures"]["panda_sphere"] = older
+    assert "| 94 % feasible — **missed**, median 10 s, p95 27 s |" in table(report)
