@@ -77,6 +77,32 @@ def test_channels_and_features_are_optional_observation_parts() -> None:
     assert inputs.observations()[0].shape[1] == 3 + 4 + 4  # xyz, four descriptors, quaternion
 
 
+def test_a_channel_constant_in_some_demonstrations_only_is_warned_about(caplog: pytest.LogCaptureFixture) -> None:
+    """A force sensor that recorded one value throughout one demonstration (the first ICSC wiping recording does
+    this) makes the pooled channel tell the recordings apart: build_inputs says so, naming the channel and the
+    demonstration; a channel that varies everywhere, or is constant everywhere, gives no warning."""
+    rng = np.random.default_rng(3)
+    t = np.linspace(0.0, 2.0, 101)
+    pos = np.stack([np.sin(t), np.cos(t), t], axis=1)
+
+    def demo(name: str, force: np.ndarray) -> Demonstration:
+        return Demonstration(pos + rng.normal(scale=1e-3, size=pos.shape), dt=0.02, channels={"force": force},
+                             name=name)
+
+    varying = [demo(f"v{i}", rng.normal(size=(101, 3))) for i in range(2)]
+    dead = demo("dead", np.full((101, 3), -12.4))
+    with caplog.at_level("WARNING", logger="core.segmentation.inputs"):
+        build_inputs([*varying, dead])
+    assert len(caplog.records) == 1
+    assert "'force'" in caplog.text and "1 of 3" in caplog.text and "dead" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="core.segmentation.inputs"):
+        build_inputs(varying)
+        build_inputs([demo(f"c{i}", np.zeros((101, 3))) for i in range(2)])
+        build_inputs([*varying, dead], observation=("motion", "velocity"))  # the channel is not observed
+    assert not caplog.records
+
+
 def test_align_depends_on_the_weights() -> None:
     """With the saliency among the observations w shapes the alignment (the default observations leave w only
     the keyframe candidates of the initialisation)."""

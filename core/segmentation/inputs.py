@@ -7,6 +7,7 @@ and the default are described in :mod:`core.segmentation`.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -36,6 +37,27 @@ OBSERVATION_PARTS = (
 DEFAULT_OBSERVATION: tuple[str, ...] = ("motion", "velocity", "angular", "orientation", "channels")
 EQUAL_WEIGHTS = np.full(4, 0.25)
 MOTION_WINDOW_S = 0.25
+
+logger = logging.getLogger(__name__)
+
+
+def _warn_constant_channels(prepared: Sequence[PreparedDemonstration], channels: Sequence[str]) -> None:
+    """Log a warning for a channel that is constant in some demonstrations but varies in others (a sensor that did
+    not record, or a stream filled with one value): pooled over the demonstrations, such a channel tells the
+    recordings apart rather than their phases."""
+    for name in channels:
+        flat = []
+        for p in prepared:
+            x = np.asarray(p.channels[name], dtype=float).reshape(p.n_samples, -1)
+            flat.append(bool(np.all(np.ptp(x, axis=0) <= 1e-9 * np.maximum(1.0, np.abs(x).max(axis=0)))))
+        if any(flat) and not all(flat):
+            which = [p.name or str(m) for m, (p, f) in enumerate(zip(prepared, flat)) if f]
+            logger.warning(
+                "channel %r is constant in %d of %d demonstrations (%s) but varies in the others: a sensor that did "
+                "not record? The segmentation may then tell those recordings apart instead of their phases; leave "
+                "the channel out (observation without \"channels\") or fix the recording",
+                name, len(which), len(flat), ", ".join(which),
+            )
 
 
 def motion_columns(
@@ -195,6 +217,8 @@ def build_inputs(
     dt = float(prepared[0].dt)
     features = [kinematic_features(p.positions, p.dt, v_min=v_min) for p in prepared]
     channels = tuple(sorted(prepared[0].channels))
+    if "channels" in parts:
+        _warn_constant_channels(prepared, channels)
     blocks: list[list[np.ndarray]] = [[] for _ in prepared]
     used: list[str] = []
     for part in [p for p in OBSERVATION_PARTS if p in parts and p != "saliency"]:
