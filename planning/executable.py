@@ -149,6 +149,11 @@ class PlanOptions:
     repair_iterations: int = 4
     limit_stage: str = "certified"
 
+    @property
+    def whole_arm_clearance(self) -> float:
+        """The deterministic clearance (m) of the whole arm: ``arm_clearance``, or ``clearance`` when that is None."""
+        return self.clearance if self.arm_clearance is None else self.arm_clearance
+
 
 def _array(a: np.ndarray | None) -> list | None:
     if a is None:
@@ -338,8 +343,7 @@ def plan_reference(
         if state.rejected or state.timings.get("arm_status") != "failed":
             break
         # the whole arm found no way around: plan the tool farther from the obstacles and try the arm again
-        arm_clearance = opt.clearance if opt.arm_clearance is None else opt.arm_clearance
-        wider = dataclasses.replace(opt, clearance=opt.clearance + extra, arm_clearance=arm_clearance)
+        wider = dataclasses.replace(opt, clearance=opt.clearance + extra, arm_clearance=opt.whole_arm_clearance)
         retry = run_stages(PlanState.start(ref, request, wider, _t_reference))
         retry.timings["arm_clearance_retry"] = float(extra)
         state = retry

@@ -659,9 +659,8 @@ def arm(state: PlanState) -> PlanState:
     if not jt.success:
         state.reasons.extend(jt.reasons())
     if request.obstacles:
-        arm_clearance = opt.clearance if opt.arm_clearance is None else opt.arm_clearance  # not the retries' widening
-        arm_plan = refine_arm_trajectory(
-            out.t, out.position, jt.q, list(request.obstacles), clearance=arm_clearance + ARM_CLEARANCE,
+        arm_plan = refine_arm_trajectory(  # the arm's own clearance: not the tool retries' widening
+            out.t, out.position, jt.q, list(request.obstacles), clearance=opt.whole_arm_clearance + ARM_CLEARANCE,
             risk=scored.eps, reference_mean=scored.reference_mean, covariance=scored.covariance,
             velocity=out.velocity, acceleration=out.acceleration, planner=opt.planner,
             deviation_weight=opt.deviation_weight, seed=request.seed, tool_limits=request.limits, rotations=R,
