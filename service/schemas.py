@@ -464,8 +464,8 @@ class TrajectoryRequest(_Strict):
     robot: Robot | None = Field(default=None, description="defaults to the skill's configured robot")
     planning_time: Annotated[float, Field(gt=0.0, le=5.0, allow_inf_nan=False)] = Field(
         default=1.0,
-        description="work budget (nominal s, 10 000 planner iterations per s) shared by the tool-space detour "
-        "searches; not timed, so the plan does not depend on machine load",
+        description="work budget (nominal s, turned into planner iterations: planning.ompl_budget.iterations_for) "
+        "shared by the tool-space detour searches; not timed, so the plan does not depend on machine load",
     )
     seed: int = Field(
         default=0, ge=0, le=2**31 - 1, description="seed of the planner's random steps: same request, same plan"

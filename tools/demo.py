@@ -298,10 +298,9 @@ def _tight_point(skill: Any, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
 #: wrist (link 7) cannot get around a sphere on the tool path itself — planning reports that infeasible, naming
 #: the link — so the demo's sphere is beside the path, where the whole arm is checked against it.  At 5 cm the
 #: arm on its IK joints would come 17.6 mm inside its margin of the sphere, so the plan takes a joint-space detour
-#: that holds the tool's pose (``arm_status`` in the diagnostics); at 7–8 cm no detour is needed.  Measured on
-#: 4560e83 with the sphere 4–8 cm below: 4.8, 5.0 and 5.2 cm all plan on the first attempt with the same budget
-#: (about 2300 joint-space planner iterations), the orientation held within 1.8–2.0°; 4.5 and 5.5 cm need one
-#: of plan()'s clearance retries, 6.5 cm is the largest offset that still needs a detour.
+#: that holds the tool's pose (``arm_status`` in the diagnostics); at 7–8 cm no detour is needed.  5 cm was
+#: chosen with ``python -m tools.demo_panda_sweep`` (its neighbours plan the same way; the table is in issue 14's
+#: notes) — re-run it when the hammer skill changes.
 SPHERE_OFFSET = (0.0, 0.0, -0.05)
 
 

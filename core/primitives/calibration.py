@@ -26,10 +26,9 @@ Two derivations, neither tuned to a data set:
     - **per axis**: the q-quantile of ``|e_i| / σ̂_i`` (all samples and axes), each error carried by the ratio
       ``a_t(n)/a_t(n_j)`` of the Student-t band ``a_t(n) = t_{n−1}((1+q)/2)·√(1 + 1/n)``, is ``z_q·√κ``.
       Measured and not kept: carrying them instead by their own fitted law (``c·F_{1,k}`` of the squares, one
-      dof per demonstration, as the joint region is) raised the six-demonstration dev cuts' orientation bands
-      from 92.9 / 92.8 % to 94.7 / 94.6 % (positions and the full dev suites within ±0.5), but the ML fit on
-      every (sample, axis) value cost UAV-sized ``learn_skill`` 0.7 s and 29 MB of peak RSS (297 → 326 MB,
-      over its 300 MB goal); a fit on a thinned sample would be the next step;
+      dof per demonstration, as the joint region is) brought the six-demonstration dev cuts' orientation bands
+      closer to nominal, but the ML fit on every (sample, axis) value took UAV-sized ``learn_skill`` over its
+      300 MB peak-RSS goal (the figures are in issue 13's notes); a fit on a thinned sample would be the next step;
     - **joint**: the squared Mahalanobis distances ``m² = eᵀ Σ̂⁻¹ e`` of all held-out samples are fitted, by
       maximum likelihood, with the distribution a Gaussian predictive with an estimated covariance gives them:
       ``m² ~ c·F_{d,k}`` — Hotelling's T², a multivariate t in e — with its *own* scale c and degrees of
