@@ -13,7 +13,7 @@ subject to, at every free sample ``k`` (linearised at the current iterate ``Q``)
 - the tool task ``J_k δ_k = −e_k`` (position, and the orientation ``log3(R(q)R*ᵀ)`` with the pose), within 0.1 mm;
 - the whole-arm clearance ``c_{kgo}(Q_k) + ∇c_{kgo}·δ_k + s_{kgo} ≥ m_k + target``, ``s ≥ 0`` for every shape ``g`` and
   obstacle ``o`` nearer than ``target + band`` (``c`` the signed distance minus the directional chance margin
-  ``√(nᵀS_k n)`` of :class:`planning.arm.ArmCollisionChecker`, gradients by forward differences);
+  ``√(nᵀAS_kAᵀn)`` of :class:`planning.arm.ArmCollisionChecker`, gradients by forward differences);
 - joint positions inside the limits, finite-difference velocities inside ``velocity_scale``, accelerations and jerks
   inside ``rate_scale`` of the joint limits; once clear, a few polishing rounds bound the accelerations and jerks
   of the cubic spline through the knots (the controller's reference) to ``spline_scale`` of them instead;
@@ -313,10 +313,9 @@ def _clearance_rows(ctx: _Context, Q: np.ndarray) -> tuple[np.ndarray, np.ndarra
     free, nq, checker = ctx.win.free, Q.shape[1], ctx.checker
     Qw = Q[free]
     batch = np.concatenate([Qw[None], Qw[None] + h * np.eye(nq)[:, None, :]], axis=0).reshape(-1, nq)
-    a, b = checker.segments(batch)
     sp_b = np.tile(ctx.spread[free], (nq + 1, 1, 1))
     G = checker.capsules.radius.size
-    dist = checker._tightened(a, b, sp_b).reshape(nq + 1, free.size, G, -1)
+    dist = checker.tightened(batch, sp_b).reshape(nq + 1, free.size, G, -1)
     dist = dist - (ctx.margin[free] + ctx.cfg.target)[None, :, None, None]
     c0 = dist[0]  # (n, G, O)
     return c0, (dist[1:] - c0[None]) / h

@@ -7,18 +7,26 @@ unchanged), every sphere as a zero-length capsule.  For a batch of configuration
 placements come from the Pinocchio model's joint placements composed with ``Rz(q_j)`` for all configurations at
 once (:meth:`ArmCollisionChecker.joint_poses`, equal to ``pin.forwardKinematics`` to 1e-12; a single
 configuration — the OMPL validity check — uses ``pin.forwardKinematics`` itself); the capsule segments ``[a, b]``
-of all shapes are then placed with one ``einsum`` and their signed distances to every obstacle computed at once:
+of all shapes are then placed (one matmul per joint) and their signed distances to every obstacle computed at once:
 
 - sphere ``(c, r)``: ``‖a + s*(b − a) − c‖ − r − ρ`` with ``s*`` the clamped projection (exact);
 - box: ``min_s sd_box(a + s(b − a)) − ρ`` by golden-section search over ``s`` — exact up to 1e-6 of the
   segment length, because the signed distance to a convex set is convex along a segment.
 
 A shape is clear at sample ``k`` when its distance to every obstacle exceeds the **tightened margin**
-``clearance + z_{1−ε_k}·√(nᵀΣ_k n)``, ``n`` the unit vector from the obstacle to the shape's closest point:
-the chance-constraint margin of the tool's learned covariance ``Σ_k`` in that direction (the same tightening
-the planner applies to the tool), applied to every link — the arm executes one realisation of the skill, and
-the tool's spread is the spread the demonstrations give us.  ``clearance`` (1 cm in :func:`planning.plan`)
-absorbs the joint controller's tracking error.
+``clearance + z_{1−ε_k}·√(nᵀA Σ_k Aᵀn)``, ``n`` the unit vector from the obstacle to the shape's closest point and
+``Σ_k`` the tool's learned covariance.  The arm executes one realisation of the skill: a tool deviation ``δx``
+moves a point ``p`` of link ``i`` by ``A δx``, ``A = J_p(q) J_tool(q)⁺`` — the IK following the tool, its damped
+least-squares steps (:meth:`ArmCollisionChecker.deviation_maps`; with the full pose the orientation is held and
+only the position deviates: the arm stage has no orientation covariance to spread).  So the point's covariance is
+``A Σ_k Aᵀ``: zero on the fixed base, ``Σ_k`` itself at the tool point, growing along the chain; link 1 (a capsule
+on its own axis) only turns about itself.  Per capsule the margin is a **bound over its axis**: ``A`` is affine
+along the segment, the margin ``‖Σ_k^½ Aᵀn‖`` convex, so the larger of the two ends' margins covers every point of
+it — whichever point comes closest, also between the checked configurations of a motion — at the cost of
+twice the single closest point's.  (Until this rule, every link was tightened by the tool's own margin
+``z√(nᵀΣ_k n)``: the base as much as the hand.)  Every check — the batched ones, the dense ones and the OMPL
+validity test of a single configuration — goes through one function (``_tightened_at``).  ``clearance`` (1 cm in
+:func:`planning.plan`) absorbs the joint controller's tracking error.
 
 Motions are re-checked **densely**: between two configurations the joints are interpolated linearly (as the
 joint controller does) with sub-steps small enough that no point of the arm moves more than ``resolution``
@@ -30,6 +38,7 @@ gives the tool point so that the hand can keep the arm's.
 from __future__ import annotations
 
 import functools
+import inspect
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -38,6 +47,7 @@ import pinocchio as pin
 
 from core.errors import ConfigurationError
 from planning.reference import Box, Sphere
+from robots.kinematics import ArmKinematics
 
 __all__ = [
     "ArmCollisionChecker",
@@ -50,6 +60,17 @@ __all__ = [
 ]
 
 _GOLDEN = 0.5 * (np.sqrt(5.0) - 1.0)
+
+#: λ of the damped least-squares IK step and its metres per radian on the orientation rows: the defaults of
+#: :meth:`robots.kinematics.ArmKinematics.ik`, which the trajectory IK (``cartesian_to_joint``) uses
+IK_DAMPING = float(inspect.signature(ArmKinematics.ik).parameters["damping"].default)
+IK_ORIENTATION_WEIGHT = float(inspect.signature(ArmKinematics.ik).parameters["orientation_weight"].default)
+
+#: damped steps of the IK's response to a tool deviation in :meth:`ArmCollisionChecker.deviation_maps`: the IK
+#: iterates until it converges, and on the linearised task ``n`` steps leave ``(λ/(σ²+λ))ⁿ`` of a deviation along a
+#: singular direction σ of ``J`` unfollowed (3 steps: < 1e-6 for σ > 0.05, while the gain stays bounded near a
+#: singularity, ``≤ n/(2√λ)``)
+IK_STEPS = 3
 
 
 @dataclass(frozen=True)
@@ -173,8 +194,10 @@ class ArmCollisionChecker:
         Largest displacement (m) of any arm point between two checked configurations of a motion.
     """
 
-    def __init__(self, obstacles: Sequence[Sphere | Box], *, resolution: float = 0.005) -> None:
-        from robots.kinematics import arm_model
+    def __init__(
+        self, obstacles: Sequence[Sphere | Box], *, resolution: float = 0.005, holds_orientation: bool = False
+    ) -> None:
+        from robots.kinematics import SPECS, arm_model
 
         self.obstacles = tuple(obstacles)
         for i, ob in enumerate(self.obstacles):
@@ -200,6 +223,17 @@ class ArmCollisionChecker:
         # row 4j + i of the stacked homogeneous transforms times point g gives coordinate i of g in the world
         self._rows = 4 * self._point_joint[:, None] + np.arange(3)[None, :]
         self._cols = np.repeat(np.arange(len(pts))[:, None], 3, axis=1)
+        # the capsule ends grouped by their joint (placed with one matmul per joint) and the shapes that move
+        self._by_joint = [(j, np.flatnonzero(self._point_joint == j), pts[self._point_joint == j])
+                          for j in range(self.model.njoints) if np.any(self._point_joint == j)]  # fmt: skip
+        self._moving = np.flatnonzero(self.capsules.joint > 0)
+        frame = SPECS["panda"].tool_frame
+        if not self.model.existFrame(frame):
+            raise ConfigurationError(f"the panda tool frame {frame!r} is missing from the collision model")
+        tool = self.model.frames[self.model.getFrameId(frame)]
+        self.holds_orientation = bool(holds_orientation)
+        self._tool_joint = int(tool.parentJoint)
+        self._tool_p = np.asarray(tool.placement.translation, dtype=float)
         self._sph = [(np.asarray(o.center), o.radius) for o in self.obstacles if isinstance(o, Sphere)]
         self._box = [(np.asarray(o.center), np.asarray(o.half_extents)) for o in self.obstacles if isinstance(o, Box)]
         self._order = [i for i, o in enumerate(self.obstacles) if isinstance(o, Sphere)] + [
@@ -254,12 +288,7 @@ class ArmCollisionChecker:
         Q = np.atleast_2d(np.asarray(Q, dtype=float))
         if Q.shape[1] != self.nq:
             raise ConfigurationError(f"configurations must have shape (T, {self.nq}), got {Q.shape}")
-        rot, trans = self.joint_poses(Q)
-        c = self.capsules
-        Rg, pg = rot[:, c.joint], trans[:, c.joint]  # (T, G, 3, 3), (T, G, 3)
-        a = np.einsum("tgij,gj->tgi", Rg, c.a) + pg
-        b = np.einsum("tgij,gj->tgi", Rg, c.b) + pg
-        return a, b
+        return self._place(*self.joint_poses(Q))
 
     def distances(self, Q: np.ndarray) -> np.ndarray:
         """Signed distance of every shape to every obstacle.
@@ -306,19 +335,125 @@ class ArmCollisionChecker:
             col += 1
         return (out, nrm) if normals else out
 
-    def _tightened(self, a: np.ndarray, b: np.ndarray, spread: np.ndarray | None, radius=None) -> np.ndarray:
-        """Distances (T, G, O) minus the directional margin ``√(nᵀ S_t n)`` (``S = z²Σ``, (T, 3, 3) or (3, 3))."""
-        if spread is None:
-            return self._segment_distances(a, b, radius=radius)
-        dist, nrm = self._segment_distances(a, b, normals=True, radius=radius)
-        if spread.ndim == 2:
-            quad = np.einsum("tgoi,ij,tgoj->tgo", nrm, spread, nrm)
-        else:
-            quad = np.einsum("tgoi,tij,tgoj->tgo", nrm, spread, nrm)
-        return dist - np.sqrt(np.clip(quad, 0.0, None))
+    # ------------------------------------------------------------------ chance margins
+    def deviation_maps(self, rot: np.ndarray, trans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """How each body moves per unit tool deviation: a point ``p`` of joint ``i``'s body moves by ``A δx``,
+        ``A = V_i − [p]_× W_i`` (3, 3), when the tool moves by ``δx`` (3,) and the IK follows it.
+
+        The IK's response is its damped least-squares steps ``δq ← δq + J_λ(δx − Jδq)``, ``J_λ = Jᵀ(J Jᵀ + λI)⁻¹``
+        (λ and the orientation weight ``w`` of :meth:`robots.kinematics.ArmKinematics.ik`; :data:`IK_STEPS` of
+        them from ``δq = 0``, which is ``J⁺δx`` to < 1e-6 away from singularities): ``J`` is the tool point's
+        linear Jacobian (3 × nq), or with :attr:`holds_orientation` the pose task ``[J_lin; w J_ang]`` (6 × nq)
+        with the orientation held (``δθ = 0``: the columns of ``J⁺`` for the position rows).  For RZ joints with
+        world axes ``z_j`` through ``o_j``, a point of body ``i`` moves by ``Σ_{j≤i} z_j × (p − o_j) δq_j``,
+        i.e. ``ω_i × p + v_i`` with ``ω_i = W_i δx``, ``v_i = V_i δx``, ``W_i = Σ_{j≤i} z_j g_jᵀ`` and
+        ``V_i = Σ_{j≤i} (o_j × z_j) g_jᵀ`` (``g_jᵀ`` row ``j`` of the gain ``∂δq/∂δx``): cumulative sums down the
+        chain, zero for the fixed base.
+
+        Parameters
+        ----------
+        rot, trans : ndarray, shape (T, njoints, 3, 3) and (T, njoints, 3)
+            Joint placements (:meth:`joint_poses`).
+
+        Returns
+        -------
+        V, W : ndarray, shape (T, njoints, 3, 3)
+        """
+        n, nj = trans.shape[0], trans.shape[1]
+        Z = rot[:, 1:, :, 2]  # (T, nq, 3) joint axes
+        O = trans[:, 1:]  # (T, nq, 3) points on them
+        tj = self._tool_joint
+        tool = np.einsum("tij,j->ti", rot[:, tj], self._tool_p) + trans[:, tj]  # (T, 3)
+        moves_tool = (np.arange(1, nj) <= tj)[None, :, None]
+        J = np.swapaxes(_cross(Z, tool[:, None, :] - O) * moves_tool, 1, 2)  # (T, 3, nq) linear
+        if self.holds_orientation:
+            J = np.concatenate([J, IK_ORIENTATION_WEIGHT * np.swapaxes(Z * moves_tool, 1, 2)], axis=1)  # (T, 6, nq)
+        m = J.shape[1]
+        Jt = np.swapaxes(J, 1, 2)
+        step = Jt @ np.linalg.inv(J @ Jt + IK_DAMPING * np.eye(m))  # (T, nq, m): one damped step
+        E = np.eye(m)[:, :3]  # δx = [δp; 0]
+        gain = step[:, :, :3]  # (T, nq, 3): δq per unit δp
+        for _ in range(IK_STEPS - 1):  # the IK's next steps on the residual (linearised)
+            gain = gain + step @ (E - J @ gain)
+        W = np.zeros((n, nj, 3, 3))
+        V = np.zeros((n, nj, 3, 3))
+        W[:, 1:] = np.cumsum(Z[..., :, None] * gain[..., None, :], axis=1)
+        V[:, 1:] = np.cumsum(_cross(O, Z)[..., :, None] * gain[..., None, :], axis=1)
+        return V, W
+
+    def _chance_quads(self, rot, trans, a, b, nrm, spreads: Sequence[np.ndarray]) -> np.ndarray:
+        """``max_{s∈[0,1]} max_S nᵀ A(s) S A(s)ᵀ n`` (T, G, O): the squared chance margin of each capsule, a bound
+        over its axis ``a + s(b − a)``.
+
+        ``A(s)`` (:meth:`deviation_maps`) is affine in ``s``, so ``√(nᵀA(s)SA(s)ᵀn) = ‖S^½A(s)ᵀn‖`` is convex in
+        ``s`` and its maximum over the segment is at an end: the larger of the two ends bounds every point of the
+        capsule, whichever of them comes closest as the arm moves.  ``spreads``: each (T, 3, 3) or (3, 3).
+        """
+        V, W = self.deviation_maps(rot, trans)
+        g = self._moving  # the base's shapes keep a zero margin
+        jg = self.capsules.joint[g]
+        # componentwise on contiguous (T, G', ·) arrays: numpy is slow on stacks of 3 × 3 matrices
+        Vc = np.ascontiguousarray(V.transpose(2, 3, 0, 1))[:, :, :, jg, None]  # (3, 3, T, G', 1)
+        Wc = np.ascontiguousarray(W.transpose(2, 3, 0, 1))[:, :, :, jg, None]
+        n = np.ascontiguousarray(np.moveaxis(nrm[:, g], -1, 0))  # (3, T, G', O)
+        vn = np.einsum("kitg,ktgo->itgo", Vc[..., 0], n)  # Vᵀn
+        moving = None
+        for end in (a, b):
+            p = np.ascontiguousarray(np.moveaxis(end[:, g], -1, 0))[..., None]  # (3, T, G', 1)
+            c = np.stack([p[1] * n[2] - p[2] * n[1], p[2] * n[0] - p[0] * n[2], p[0] * n[1] - p[1] * n[0]])  # p × n
+            u = vn + np.einsum("kitg,ktgo->itgo", Wc[..., 0], c)  # Aᵀn = Vᵀn + Wᵀ(p × n)
+            for S in spreads:
+                s_ = S[:, :, None, None, None] if S.ndim == 2 else np.moveaxis(S, 0, -1)[:, :, :, None, None]
+                quad = (s_[0, 0] * u[0] * u[0] + s_[1, 1] * u[1] * u[1] + s_[2, 2] * u[2] * u[2]
+                        + 2.0 * (s_[0, 1] * u[0] * u[1] + s_[0, 2] * u[0] * u[2] + s_[1, 2] * u[1] * u[2]))  # fmt: skip
+                moving = quad if moving is None else np.maximum(moving, quad)
+        out = np.zeros(nrm.shape[:-1])
+        out[:, g] = moving
+        return np.clip(out, 0.0, None)
+
+    def _tightened_at(self, rot, trans, spreads: Sequence[np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distances (T, G, O) minus each capsule's chance margin (the rule of the module docstring), and
+        the distances themselves — the one function behind every check."""
+        a, b = self._place(rot, trans)
+        if spreads is None:
+            dist = self._segment_distances(a, b)
+            return dist, dist
+        dist, nrm = self._segment_distances(a, b, normals=True)
+        return dist - np.sqrt(self._chance_quads(rot, trans, a, b, nrm, spreads)), dist
+
+    def _place(self, rot: np.ndarray, trans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World capsule ends ``a``, ``b`` (T, G, 3) from the joint placements (one matmul per joint)."""
+        G = self.capsules.radius.size
+        ends = np.empty((rot.shape[0], 2 * G, 3))
+        for j, idx, local in self._by_joint:
+            ends[:, idx] = local @ np.swapaxes(rot[:, j], 1, 2) + trans[:, j, None]
+        return ends[:, :G], ends[:, G:]
+
+    def _poses(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        Q = np.atleast_2d(np.asarray(Q, dtype=float))
+        if Q.ndim != 2 or Q.shape[1] != self.nq:
+            raise ConfigurationError(f"configurations must have shape (T, {self.nq}), got {Q.shape}")
+        return self.joint_poses(Q)
+
+    def tightened(self, Q: np.ndarray, spread: np.ndarray | None = None) -> np.ndarray:
+        """Signed distance minus the chance margin of every shape to every obstacle.
+
+        Parameters
+        ----------
+        Q : ndarray, shape (T, nq) or (nq,)
+        spread : ndarray, shape (T, 3, 3) or (3, 3), optional
+            ``S_k = z_k²Σ_k`` of the tool (none when omitted).
+
+        Returns
+        -------
+        ndarray, shape (T, G, n_obstacles)
+            ``distance − z√(nᵀA Σ_k Aᵀn)`` (m), ``A`` bounded over each capsule (module docstring).
+        """
+        rot, trans = self._poses(Q)
+        return self._tightened_at(rot, trans, None if spread is None else [np.asarray(spread, dtype=float)])[0]
 
     def clearance_one(self, q: np.ndarray, margin: float = 0.0, spread: np.ndarray | None = None) -> float:
-        """:meth:`clearance` of a single configuration (nq,) — the fast path of the OMPL validity check.
+        """:meth:`clearance` of a single configuration (nq,) — the OMPL validity check.
 
         Parameters
         ----------
@@ -326,38 +461,26 @@ class ArmCollisionChecker:
         margin : float
             Deterministic clearance (m).
         spread : ndarray, shape (3, 3), optional
-            ``S = z²Σ``: the margin ``√(nᵀS n)`` in the direction ``n`` from the obstacle to each shape.
+            ``S = z²Σ`` of the tool: each shape's margin ``√(nᵀA S Aᵀn)`` (the same rule as :meth:`clearance`).
 
         Returns
         -------
         float
-            ``min (distance − √(nᵀS n)) − margin``; shapes farther than ``√λ_max(S)`` + 1 mm beyond the margin
-            are bounded by ``distance − √λ_max(S)`` (a lower bound: they cannot make a valid state invalid).
+            ``min (distance − √(nᵀA S Aᵀn)) − margin``.
         """
         if not self.obstacles:
             return float("inf")
         pin.forwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
         oMi = self.data.oMi
-        H = np.array([oMi[j].homogeneous for j in range(self.model.njoints)])  # (nj, 4, 4)
-        W = (H.reshape(-1, 4) @ self._points_hT)[self._rows, self._cols]  # (2G, 3)
-        G = self.capsules.radius.size
-        if spread is None:
-            return float(self._segment_distances(W[:G], W[G:]).min()) - float(margin)
-        spread = np.asarray(spread, dtype=float)
-        bound = float(np.sqrt(max(np.linalg.eigvalsh(spread)[-1], 0.0)))
-        dist, nrm = self._segment_distances(W[:G], W[G:], normals=True)  # (G, O), (G, O, 3)
-        lower = dist - bound
-        near = lower <= float(margin) + 1e-3
-        if not near.any():
-            return float(lower.min()) - float(margin)
-        n = nrm[near]
-        exact = dist[near] - np.sqrt(np.clip(((n @ spread) * n).sum(axis=1), 0.0, None))
-        return float(min(exact.min(), lower[~near].min(initial=np.inf))) - float(margin)
+        rot = np.array([oMi[j].rotation for j in range(self.model.njoints)])[None]
+        trans = np.array([oMi[j].translation for j in range(self.model.njoints)])[None]
+        spreads = None if spread is None else [np.asarray(spread, dtype=float)]
+        return float(self._tightened_at(rot, trans, spreads)[0].min()) - float(margin)
 
     def clearance(
         self, Q: np.ndarray, margin: float | np.ndarray = 0.0, spread: np.ndarray | None = None
     ) -> np.ndarray:
-        """``min over shapes and obstacles of (signed distance − √(nᵀS_k n) − margin)`` per configuration.
+        """``min over shapes and obstacles of (signed distance − √(nᵀA S_k Aᵀn) − margin)`` per configuration.
 
         Parameters
         ----------
@@ -365,8 +488,9 @@ class ArmCollisionChecker:
         margin : float or ndarray, shape (T,)
             Deterministic clearance (m).
         spread : ndarray, shape (T, 3, 3) or (3, 3), optional
-            ``S_k = z_k²Σ_k``: the chance-constraint margin ``z_k√(nᵀΣ_k n)`` in the direction ``n`` from the
-            obstacle to each shape (none when omitted; one matrix for all configurations when (3, 3)).
+            ``S_k = z_k²Σ_k`` of the tool: the chance-constraint margin ``z_k√(nᵀA Σ_k Aᵀn)`` of each shape in the
+            direction ``n`` from the obstacle to it, ``A`` the shape's motion per unit tool deviation
+            (:meth:`deviation_maps`; none when omitted; one matrix for all configurations when (3, 3)).
 
         Returns
         -------
@@ -376,9 +500,7 @@ class ArmCollisionChecker:
         Q = np.atleast_2d(np.asarray(Q, dtype=float))
         if not self.obstacles:
             return np.full(Q.shape[0], np.inf)
-        a, b = self.segments(Q)
-        spread = None if spread is None else np.asarray(spread, dtype=float)
-        dist = self._tightened(a, b, spread)
+        dist = self.tightened(Q, spread)
         return dist.min(axis=(1, 2)) - np.broadcast_to(np.asarray(margin, dtype=float), Q.shape[:1])
 
     def substeps(self, Q: np.ndarray) -> np.ndarray:
@@ -412,7 +534,8 @@ class ArmCollisionChecker:
             Deterministic clearance per sample; a motion ``k−1 → k`` uses ``max(m_{k−1}, m_k)``.  The check
             keeps an extra ``resolution / 2`` (the most a point can move to the nearest checked configuration).
         spread : ndarray, shape (T, 3, 3), optional
-            ``S_k = z_k²Σ_k`` (see :meth:`clearance`); a motion uses the larger margin of its two samples.
+            ``S_k = z_k²Σ_k`` (see :meth:`clearance`); a configuration of the motion ``k−1 → k`` keeps the larger
+            of the margins ``S_{k−1}`` and ``S_k`` give its shapes there.
         t : ndarray, shape (T,), optional
             Knot times: check the spline between the knots (one more sub-step per motion than the linear
             sweep needs) instead of the straight joint-space segments.
@@ -442,17 +565,12 @@ class ArmCollisionChecker:
         else:
             dense = Q[prev] + frac[:, None] * (Q[owner] - Q[prev])
         need = np.maximum(m[owner], m[prev]) + 0.5 * self.resolution
-        a, b = self.segments(dense)
+        rot, trans = self.joint_poses(dense)
         if spread is None:
-            tight = dist = self._segment_distances(a, b)  # (n_dense, G, n_obs)
+            tight, dist = self._tightened_at(rot, trans, None)  # (n_dense, G, n_obs)
         else:
             S = np.asarray(spread, dtype=float)
-            dist, nrm = self._segment_distances(a, b, normals=True)
-            quad = np.maximum(
-                np.einsum("ngoi,nij,ngoj->ngo", nrm, S[owner], nrm),
-                np.einsum("ngoi,nij,ngoj->ngo", nrm, S[prev], nrm),
-            )
-            tight = dist - np.sqrt(np.clip(quad, 0.0, None))
+            tight, dist = self._tightened_at(rot, trans, [S[owner], S[prev]])
         flat = tight.reshape(tight.shape[0], -1)
         worst = flat.argmin(axis=1)
         slack = flat[np.arange(flat.shape[0]), worst] - need
@@ -496,6 +614,13 @@ def bounding_spread(spreads: np.ndarray) -> np.ndarray:
     inv_sqrt = (V / np.sqrt(w)) @ V.T
     c = float(np.linalg.eigvalsh(inv_sqrt @ spreads @ inv_sqrt)[:, -1].max())
     return max(c, 0.0) * M * (1.0 + 1e-9)
+
+
+def _cross(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``x × y`` over the last axis (broadcast), without :func:`numpy.cross`'s axis handling."""
+    x0, x1, x2 = x[..., 0], x[..., 1], x[..., 2]
+    y0, y1, y2 = y[..., 0], y[..., 1], y[..., 2]
+    return np.stack([x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0], axis=-1)
 
 
 def _segment_box_distance(

@@ -1,7 +1,8 @@
 """One joint-space OMPL search from ``q_a`` to ``q_b`` for the arm planner's detour stage.
 
 - state validity: inside the joint limits and whole-arm collision-free by ``clearance + buffer`` plus the
-  directional chance margin ``√(nᵀS̄n)``, with ``S̄ ⪰ z_k²Σ_k`` for every colliding sample of the window
+  directional chance margin ``√(nᵀAS̄Aᵀn)`` of each shape (``A`` its motion per unit tool deviation,
+  :mod:`planning.arm.collision`), with ``S̄ ⪰ z_k²Σ_k`` for every colliding sample of the window
   (:func:`planning.arm.collision.bounding_spread`; a state does not know its time, so the margin is the window's
   largest, taken over the samples being replaced as in the task-space planner);
 - motion validity: a Python ``ob.MotionValidator`` that checks the whole straight joint motion in one

@@ -193,7 +193,8 @@ def plan_arm_trajectory(
         Deterministic clearance (m) every shape keeps beyond its chance-constraint margin (absorbs the joint
         controller's tracking error); default 0.01.
     risk : float or ndarray, shape (T,)
-        ``ε_k`` (default 0.05); the margin of a shape at sample ``k`` is ``clearance + z_{1−ε_k}·√(nᵀΣ_k n)``.
+        ``ε_k`` (default 0.05); the margin of a shape at sample ``k`` is ``clearance + z_{1−ε_k}·√(nᵀAΣ_kAᵀn)``,
+        ``A`` its motion per unit tool deviation (:mod:`planning.arm.collision`: zero on the base).
     reference_mean : ndarray, shape (T, 3), optional
         Learned mean of the tool on the same time base (default: ``position``) — the OMPL deviation term.
     covariance : ndarray, shape (T, 3, 3), optional

@@ -277,5 +277,7 @@ def make_problem(
     S = z[:, None, None] ** 2 * cov  # spread z_k²Σ_k: margin √(nᵀS_k n) in direction n
     m = np.full(T, float(options.check.clearance))
     arm = ArmKinematics.panda()
-    checker = ArmCollisionChecker(obstacles, resolution=options.check.resolution)
+    # the chance margins follow the IK: with the pose it holds the tool's orientation while the position deviates
+    checker = ArmCollisionChecker(obstacles, resolution=options.check.resolution,
+                                  holds_orientation=rotations is not None)  # fmt: skip
     return ArmProblem(t, P, V, A, Q, mean, cov, S, m, tool_limits, rotations, checker, arm, options)

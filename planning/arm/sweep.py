@@ -146,7 +146,7 @@ def nullspace_clearance_sweep(
     ``Δq = −J⁺ e + N ∇c · α``,  ``N = I − J⁺J``,  ``J⁺ = Jᵀ(JJᵀ + λI)⁻¹``,
 
     ``e`` the tool error, ``c(q)`` the whole-arm clearance of sample ``k`` (tightened by its own chance margin
-    ``√(nᵀS_k n)`` and ``margin_k``; gradient by forward differences, 1e-5 rad), and ``α`` chosen so that the
+    ``√(nᵀAS_kAᵀn)`` and ``margin_k``; gradient by forward differences, 1e-5 rad), and ``α`` chosen so that the
     linearised clearance reaches ``target + activation`` (capped at ``max_step`` rad per step) whenever ``c`` is below
     it; above it a weak pull ``posture_gain·N(Q_k − q)`` brings the arm back to the original posture; the task
     step is the bounded damped least-squares step of :mod:`robots.kinematics`, and a few task-only steps end
