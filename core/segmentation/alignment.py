@@ -10,6 +10,17 @@ to the median ones, decodes every demonstration with it — a Viterbi path is th
 demonstration alone, so a misaligned one can move by whole phases — and runs EM on all of them from those paths;
 the likelier of the two fits is kept.  Chosen on the dev seeds 0–7 of every family of
 ``benchmarks.domains.phased`` (the figures are in the closing notes of issue 12).
+
+Template restarts (not in the paper).  EM can also stop in a basin where every demonstration is consistently
+wrong — a state spent on splitting one phase while another phase stays whole — which the consensus of the
+change points shares.  Each demonstration's own initial boundaries, as fractions of its length, are a template
+that every demonstration then starts from; :func:`template_fit` runs a short EM (``TEMPLATE_SHORT_ITER``
+iterations) from each of at most ``MAX_TEMPLATES`` templates (spread over the demonstrations' distance from the
+median fractions, the farthest included), continues the ``TEMPLATE_KEEP`` likeliest to convergence, and the
+likeliest of all fits is kept.  Ranking the templates by their starting likelihood does not find the good one; a few
+EM iterations mostly do.  The three constants were chosen on the dev seeds 0–13 of ``benchmarks.domains.phased``
+(issue 12's notes): eight templates with eight iterations, the two likeliest continued, doubled the alignment's
+time for the same gain.
 """
 
 from __future__ import annotations
@@ -30,7 +41,21 @@ from core.metrics import boundary_tolerance
 from core.segmentation.initialisation import initial_boundaries, keyframes_for
 from core.segmentation.inputs import EQUAL_WEIGHTS, SegmentationInputs
 
-__all__ = ["Alignment", "align", "consensus_fit", "hsmm_defaults", "refined_onsets"]
+__all__ = [
+    "Alignment",
+    "align",
+    "consensus_fit",
+    "template_fit",
+    "hsmm_defaults",
+    "refined_onsets",
+    "MAX_TEMPLATES",
+    "TEMPLATE_SHORT_ITER",
+    "TEMPLATE_KEEP",
+]
+
+MAX_TEMPLATES = 4
+TEMPLATE_SHORT_ITER = 5
+TEMPLATE_KEEP = 1
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,6 +116,37 @@ def consensus_fit(
         return None
 
 
+def template_fit(
+    observations: Sequence[np.ndarray], init: Sequence[np.ndarray], n_phases: int, options: dict[str, Any]
+) -> HSMM | None:
+    """The template restarts (module docstring): the likeliest of the fits started with every demonstration on one
+    demonstration's initial boundary fractions; None with fewer than three demonstrations or no valid template."""
+    if len(observations) < 3:
+        return None
+    lengths = np.array([X.shape[0] for X in observations], dtype=float)
+    fractions = np.array([np.asarray(b, dtype=float) / T for b, T in zip(init, lengths)])
+    distance = np.abs(fractions - np.median(fractions, axis=0)).sum(axis=1)
+    ranked = np.argsort(distance, kind="stable")
+    chosen = ranked[np.unique(np.round(np.linspace(0, ranked.size - 1, min(MAX_TEMPLATES, ranked.size))).astype(int))]
+    single = dict(options, n_init=1)
+    short: list[tuple[float, int]] = []
+    templates = {}
+    for m in chosen:
+        templates[int(m)] = [np.round(fractions[m] * T).astype(np.int64) for T in lengths]
+        try:
+            fit = HSMM(int(n_phases), **dict(single, max_iter=TEMPLATE_SHORT_ITER)).fit(
+                observations, init_boundaries=templates[int(m)])
+        except (DemonstrationError, ConfigurationError):
+            continue  # this demonstration's fractions do not fit every other demonstration (a phase too short)
+        short.append((float(fit.log_likelihood_), int(m)))
+    best: HSMM | None = None
+    for _, m in sorted(short, key=lambda item: (-item[0], item[1]))[:TEMPLATE_KEEP]:
+        fit = HSMM(int(n_phases), **single).fit(observations, init_boundaries=templates[m])
+        if best is None or fit.log_likelihood_ > best.log_likelihood_:
+            best = fit
+    return best
+
+
 def align(
     inputs: SegmentationInputs,
     weights: np.ndarray | Sequence[float] | None = None,
@@ -119,8 +175,8 @@ def align(
     keyframe_init : {"change-points", "least-squares", "equal-split"}
         How N − 1 of the keyframes become the initial boundaries (module docstring).
     consensus_restart : bool
-        Also fit from the consensus of the best-agreeing half (module docstring; only with EM, ``max_iter`` > 0,
-        and three or more demonstrations); the likelier fit is kept.
+        Also fit from the consensus of the best-agreeing half and from the demonstrations' templates (module
+        docstring; only with EM, ``max_iter`` > 0, and three or more demonstrations); the likeliest fit is kept.
     **hsmm_options
         Keyword arguments of :class:`core.hsmm.HSMM` (topology, duration, n_init, random_state, ...).
     """
@@ -135,9 +191,11 @@ def align(
     model = HSMM(int(n_phases), **options).fit(observations, init_boundaries=init, callback=callback)
     if consensus_restart and int(options.get("max_iter", 100)) > 0:
         # the same decimation, so that both likelihoods describe one observation stream
-        alternative = consensus_fit(observations, init, int(n_phases), dict(options, decimation=model.decimation_))
-        if alternative is not None and alternative.log_likelihood_ > model.log_likelihood_:
-            model = alternative
+        same_stream = dict(options, decimation=model.decimation_)
+        for restart in (consensus_fit, template_fit):
+            alternative = restart(observations, init, int(n_phases), same_stream)
+            if alternative is not None and alternative.log_likelihood_ > model.log_likelihood_:
+                model = alternative
     paths = [model.decode(X) for X in observations]
     return Alignment(
         boundaries=[p.boundaries for p in paths],
