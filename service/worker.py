@@ -220,6 +220,10 @@ class Worker:
                     slot.respawn()
                 return
             except Exception:  # a result that cannot be unpickled or similar: the child caught everything else
+                if self._stopping.is_set():
+                    # stop() terminated the child under it (the future then ends cancelled): stop() releases the
+                    # job, so marking it failed here would race with that release
+                    return
                 log.error("job %s raised in its child", claim.job_id, exc_info=True)
                 self.store.fail_job(claim.job_id, claim.attempt, "internal error while training (see the worker log)")
                 return
