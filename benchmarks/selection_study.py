@@ -1,20 +1,21 @@
 """How the constants of ``n_phases="auto"`` were chosen: a grid over the effective-sample BIC's correlation time,
-the smallest state separation and the skipped-state limit, scored on dev seeds only.
+the transitional-state rule (separation and brevity) and the skipped-state limit, scored on dev seeds only.
 
 ``python -m benchmarks.selection_study [--out docs/selection_study.json] [--seeds 8]``
 
 For every family of :mod:`benchmarks.domains.phased` and every dev seed, and for the paper's UAV-, AV- and
 Manip-Sim at seeds 100.. (half as many), it runs the N sweep of :func:`core.segment` once (diagonal covariances,
 candidates 2..8) and keeps, per candidate N, the log-likelihood, the parameter count, the model steps, the
-decimation, the smallest :func:`core.selection.state_separation`, D_min and every demonstration's decoded phase
-durations.  These constants only enter the choice, not the fits, so one sweep serves the whole grid: each cell
-(c, s, θ, f) re-chooses N* with :func:`core.selection.effective_bic`, :func:`core.selection.collapsed_fraction` and
+decimation, every interior state's :func:`core.selection.state_separation`, D_min and every demonstration's decoded
+phase durations.  These constants only enter the choice, not the fits, so one sweep serves the whole grid: each
+cell (c, s, ρ, θ, f) re-chooses N* with :func:`core.selection.effective_bic`,
+:func:`core.selection.transition_separation`, :func:`core.selection.collapsed_fraction` and
 :func:`core.selection.choose_admitted`, exactly as :func:`core.selection.select_n_phases` does, and counts the
-suites where N* is the true N.  Seeds 0..7 (``DEV_SEEDS`` and the next five) and 100.. are dev seeds; test seeds
-are drawn from 10 000 up, and ``benchmarks.profile_learn`` uses UAV-Sim seed 7.  The pipeline's
-``SELECTION_CORRELATION_S``, ``SELECTION_MIN_SEPARATION``, ``SELECTION_MAX_COLLAPSED`` and
-``SELECTION_COLLAPSE_FACTOR`` are the best cell (``tests/test_selection_study.py`` fails when they are not).  Test
-seeds are never used here.
+suites where N* is the true N.  Seeds 0..13 (``DEV_SEEDS`` and the next eleven) and 100.. are dev seeds; test
+seeds are drawn from 10 000 up, and ``benchmarks.profile_learn`` uses UAV-Sim seed 7.  The pipeline's
+``SELECTION_CORRELATION_S``, ``SELECTION_MIN_SEPARATION``, ``SELECTION_TRANSITION_RATIO``,
+``SELECTION_MAX_COLLAPSED`` and ``SELECTION_COLLAPSE_FACTOR`` are the best cell (``tests/test_selection_study.py``
+fails when they are not).  Test seeds are never used here.
 """
 
 from __future__ import annotations
@@ -33,16 +34,23 @@ import numpy as np
 from benchmarks.domains import av, manip, uav
 from benchmarks.domains.phased import FAMILIES, phased_suite
 from benchmarks.evaluation import cpu_model
-from core.selection import choose_admitted, collapsed_fraction, effective_bic, state_separation
+from core.selection import (
+    choose_admitted,
+    collapsed_fraction,
+    effective_bic,
+    state_separation,
+    transition_separation,
+)
 
-__all__ = ["CORRELATION_TIMES", "SEPARATIONS", "MAX_COLLAPSED", "COLLAPSE_FACTORS", "sweep_rows", "choose", "grid",
-           "run", "main"]
+__all__ = ["CORRELATION_TIMES", "SEPARATIONS", "TRANSITION_RATIOS", "MAX_COLLAPSED", "COLLAPSE_FACTORS",
+           "sweep_rows", "choose", "grid", "run", "main"]
 
-CORRELATION_TIMES = (0.25, 0.35, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
-SEPARATIONS: tuple[float | None, ...] = (None, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0)
+CORRELATION_TIMES = (0.25, 0.35, 0.5, 0.75, 1.0, 1.5, 2.0)
+SEPARATIONS: tuple[float | None, ...] = (None, 0.25, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+TRANSITION_RATIOS: tuple[float | None, ...] = (None, 0.35, 0.5, 0.65, 0.8)
 MAX_COLLAPSED: tuple[float | None, ...] = (None, 0.1, 0.2, 0.3, 0.4, 0.5)
 COLLAPSE_FACTORS = (1.0, 1.5, 2.0)
-STUDY_SEEDS = tuple(range(8))
+STUDY_SEEDS = tuple(range(14))
 PAPER_SIMULATORS = {"uav-sim": uav, "av-sim": av, "manip-sim": manip}
 PAPER_SEED_OFFSET = 100
 
@@ -76,7 +84,7 @@ def sweep_rows(seeds: Sequence[int], log: Callable[[str], None] = print) -> list
             candidates=[dict(n=int(c.n_states), log_likelihood=float(c.log_likelihood),
                              n_parameters=int(c.n_parameters), n_obs=int(c.n_obs),
                              decimation=int(c.model.decimation_),
-                             separation=float(np.min(state_separation(c.model.means_), initial=np.inf)),
+                             separations=state_separation(c.model.means_).tolist(),
                              min_duration=int(c.model.min_duration_ * c.model.decimation_),
                              durations=[np.diff(np.r_[0, b, T]).astype(int).tolist()
                                         for b, T in zip(c.boundaries, lengths)])
@@ -103,12 +111,20 @@ def _collapsed(row: dict[str, Any], collapse_factor: float) -> np.ndarray:
     ])
 
 
+def _separation(row: dict[str, Any], ratio: float | None) -> np.ndarray:
+    return np.array([
+        transition_separation(np.array(c["separations"], dtype=float), np.array(c["durations"]), ratio)
+        for c in row["candidates"]
+    ])
+
+
 def choose(row: dict[str, Any], correlation_time: float, min_separation: float | None,
-           max_collapsed: float | None = None, collapse_factor: float = 1.0) -> int:
+           max_collapsed: float | None = None, collapse_factor: float = 1.0,
+           transition_ratio: float | None = None) -> int:
     """N* of one sweep for one grid cell, by the rule of :func:`core.selection.select_n_phases`."""
     cands = row["candidates"]
     collapsed = None if max_collapsed is None else _collapsed(row, collapse_factor)
-    chosen, _ = choose_admitted(_bic_eff(row, correlation_time), np.array([c["separation"] for c in cands]),
+    chosen, _ = choose_admitted(_bic_eff(row, correlation_time), _separation(row, transition_ratio),
                                 min_separation, collapsed, max_collapsed)
     return int(cands[chosen]["n"])
 
@@ -116,24 +132,28 @@ def choose(row: dict[str, Any], correlation_time: float, min_separation: float |
 def grid(rows: Sequence[dict[str, Any]], correlation_times: Sequence[float] = CORRELATION_TIMES,
          separations: Sequence[float | None] = SEPARATIONS,
          max_collapsed: Sequence[float | None] = MAX_COLLAPSED,
-         collapse_factors: Sequence[float] = COLLAPSE_FACTORS) -> list[dict[str, Any]]:
-    """Every cell: (c, s, θ, f), how many suites get the true N, and how many get too few / too many phases
-    (θ = None: no skipped-state limit, listed once with f = 1).  The same choice as :func:`choose`, with each
-    row's BIC_eff curve and skipped-state fractions computed once per c and f."""
+         collapse_factors: Sequence[float] = COLLAPSE_FACTORS,
+         transition_ratios: Sequence[float | None] = TRANSITION_RATIOS) -> list[dict[str, Any]]:
+    """Every cell: (c, s, ρ, θ, f), how many suites get the true N, and how many get too few / too many phases
+    (s = None: no transitional rule, listed once with ρ = None; θ = None: no skipped-state limit, listed once with
+    f = 1).  The same choice as :func:`choose`, with each row's BIC_eff curve, separations and skipped-state
+    fractions computed once per c, ρ and f."""
     bic = {c: [_bic_eff(r, c) for r in rows] for c in correlation_times}
     coll = {f: [_collapsed(r, f) for r in rows] for f in collapse_factors}
-    seps = [np.array([c["separation"] for c in r["candidates"]]) for r in rows]
+    seps = {rho: [_separation(r, rho) for r in rows] for rho in transition_ratios}
     ns = [np.array([c["n"] for c in r["candidates"]]) for r in rows]
     cells = []
     for c in correlation_times:
         for s in separations:
-            for theta in max_collapsed:
-                for f in (collapse_factors[:1] if theta is None else collapse_factors):
-                    picks = [int(ns[i][choose_admitted(bic[c][i], seps[i], s, coll[f][i], theta)[0]])
-                             - r["n_true"] for i, r in enumerate(rows)]
-                    cells.append(dict(correlation_time=float(c), min_separation=s, max_collapsed=theta,
-                                      collapse_factor=float(f), right=int(sum(p == 0 for p in picks)),
-                                      under=int(sum(p < 0 for p in picks)), over=int(sum(p > 0 for p in picks))))
+            for rho in (transition_ratios[:1] if s is None else transition_ratios):
+                for theta in max_collapsed:
+                    for f in (collapse_factors[:1] if theta is None else collapse_factors):
+                        picks = [int(ns[i][choose_admitted(bic[c][i], seps[rho][i], s, coll[f][i], theta)[0]])
+                                 - r["n_true"] for i, r in enumerate(rows)]
+                        cells.append(dict(correlation_time=float(c), min_separation=s, transition_ratio=rho,
+                                          max_collapsed=theta, collapse_factor=float(f),
+                                          right=int(sum(p == 0 for p in picks)), under=int(sum(p < 0 for p in picks)),
+                                          over=int(sum(p > 0 for p in picks))))
     return cells
 
 
@@ -146,10 +166,12 @@ def run(seeds: Sequence[int] = STUDY_SEEDS, log: Callable[[str], None] = print) 
                 rows=rows, grid=cells, best=best)
 
 
-def _table(report: dict[str, Any], max_collapsed: float | None, collapse_factor: float) -> str:
-    """N right per (c, s) at one skipped-state cell (θ, f)."""
+def _table(report: dict[str, Any], max_collapsed: float | None, collapse_factor: float,
+           transition_ratio: float | None) -> str:
+    """N right per (c, s) at one skipped-state cell (θ, f) and one brevity ratio ρ (s = None at any ρ)."""
     cells_here = [cell for cell in report["grid"] if cell["max_collapsed"] == max_collapsed
-                  and cell["collapse_factor"] == collapse_factor]
+                  and cell["collapse_factor"] == collapse_factor
+                  and (cell["min_separation"] is None or cell["transition_ratio"] == transition_ratio)]
     seps = list(dict.fromkeys(cell["min_separation"] for cell in cells_here))
     head = "| c (s) | " + " | ".join("none" if s is None else f"s = {s:g}" for s in seps) + " |"
     lines = [head, "|---" * (len(seps) + 1) + "|"]
@@ -179,10 +201,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     report = run(tuple(range(args.seeds)))
     args.out.write_text(dumps(report))
     best = report["best"]
-    for theta, f in ((None, 1.0), (best["max_collapsed"], best["collapse_factor"])):
+    for theta, f, rho in ((None, 1.0, None), (best["max_collapsed"], best["collapse_factor"], None),
+                          (best["max_collapsed"], best["collapse_factor"], best["transition_ratio"])):
         print(f"N right out of {report['n_suites']} dev suites, per correlation time c and separation s, "
-              f"skipped-state limit {theta} (factor {f:g}):")
-        print(_table(report, theta, f))
+              f"brevity ratio {rho}, skipped-state limit {theta} (factor {f:g}):")
+        print(_table(report, theta, f, rho))
     print(f"best: {report['best']}; wrote {args.out}")
     return 0
 

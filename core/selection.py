@@ -16,8 +16,8 @@ The default criterion is the *effective-sample BIC*
 BIC_eff(N) = −2 log L(Θ*_N) / c + κ_N log(n / c), with n the model steps (samples after decimation) and c the
 number of model steps spanned by ``correlation_time`` (≥ 1).  Eq (20) treats every sample as an independent
 observation; the observation columns are not (smoothing, the motion columns' 0.5 s windows and the slow drift of
-a demonstrator's motion make neighbouring samples share information — :mod:`core.segmentation` uses c = 0.5 s
-with diagonal covariances, chosen on dev seeds), and the likelihood of n correlated
+a demonstrator's motion make neighbouring samples share information — :mod:`core.segmentation` uses c = 0.25 s
+with diagonal covariances, chosen on dev seeds together with the rules below), and the likelihood of n correlated
 samples counts about n / c independent ones.  Without the correction BIC keeps falling with N; what J(N) does
 with it instead — AE grows with N (more boundary terms), BIC falls, and J = ÃE + B̃IC of two monotone curves picks
 whichever middle their normalisation happens to favour — is the behaviour the paper's Sec 3.10 does not describe.
@@ -28,12 +28,17 @@ How often each criterion picks the true N is measured on dev and test seeds by `
 ramp into or out of a move recurs in every demonstration: fitted with one state more, the HSMM spends it on a
 short state whose mean lies between its two neighbours' (half-way up the speed, half-turned towards the new
 direction).  That is a transition between two phases, not a phase.  With ``min_separation`` set, a candidate is
-admitted only if every interior state's mean lies at least that far from the segment joining its neighbours'
-means (Euclidean distance in the standardised observation space, i.e. in pooled standard deviations —
-:func:`state_separation`); N* is the best admitted candidate.  A state that repeats a neighbour has distance 0
-and is refused as well.  With ``min_separation`` the effective-sample BIC can use a shorter correlation time,
-because over-splitting no longer pays: :mod:`core.segmentation` uses c = 0.5 s and a separation of 0.5, chosen
-on dev seeds by ``benchmarks.selection_study`` (its grid is in ``docs/selection_study.json``).
+admitted only if every interior state it examines has its mean at least that far from the segment joining its
+neighbours' means (Euclidean distance in the standardised observation space, i.e. in pooled standard deviations
+— :func:`state_separation`); N* is the best admitted candidate.  A state that repeats a neighbour has distance 0.
+Which states are examined is ``transition_ratio``'s: None examines every interior state; a number ρ only the
+*brief* ones, whose median duration over the demonstrations is under ρ times the shorter median of its two
+neighbours (:func:`transition_separation`).  A transition is brief and intermediate; a phase that really lies
+between its neighbours — a car's slow-down between cruising and waiting, a slow insertion between aligning and
+releasing — lasts as long as they do and is a phase.  With the rule the effective-sample BIC can use a short
+correlation time, because over-splitting no longer pays.  :mod:`core.segmentation`'s constants (c, s, ρ and the
+skipped-state limit below) are the best cell of the grid that ``benchmarks.selection_study`` measures on dev
+seeds (``docs/selection_study.json``).
 
 *Skipped states.*  A phase of the task happens in every demonstration.  A left-to-right fit with one state too
 many can also spend it on something only some demonstrations do (a hesitation, a correction): in the others the
@@ -82,6 +87,7 @@ __all__ = [
     "fit_candidate",
     "common_decimation",
     "state_separation",
+    "transition_separation",
     "choose_admitted",
     "merge_weakest_state",
     "collapsed_fraction",
@@ -120,6 +126,27 @@ def state_separation(means: np.ndarray) -> np.ndarray:
     return out
 
 
+def transition_separation(separation: np.ndarray, durations: np.ndarray, ratio: float | None) -> float:
+    """The smallest of a fit's interior-state separations (:func:`state_separation`, (N − 2,)) among the states the
+    transitional rule examines; inf when it examines none.
+
+    ``durations`` is (M, N): every demonstration's decoded duration of every state.  With ``ratio`` None every
+    interior state is examined; otherwise only those whose median duration is below ``ratio`` × the smaller
+    median duration of its two neighbours (module docstring, "transitional states").
+    """
+    sep = np.asarray(separation, dtype=float).reshape(-1)
+    d = np.asarray(durations, dtype=float)
+    if d.ndim != 2 or d.shape[1] != sep.size + 2:
+        raise ConfigurationError(f"durations must be (M, {sep.size + 2}), got shape {d.shape}")
+    if ratio is not None:
+        if not ratio > 0:
+            raise ConfigurationError(f"transition_ratio must be None or positive, got {ratio}")
+        med = np.median(d, axis=0)
+        brief = med[1:-1] < ratio * np.minimum(med[:-2], med[2:])
+        sep = sep[brief]
+    return float(np.min(sep, initial=np.inf))
+
+
 def merge_weakest_state(means: np.ndarray, boundaries: Sequence[np.ndarray]) -> list[np.ndarray]:
     """Boundaries of a fit with one state fewer: the weakest interior state merged into its nearer neighbour.
 
@@ -136,13 +163,18 @@ def merge_weakest_state(means: np.ndarray, boundaries: Sequence[np.ndarray]) -> 
     return [np.delete(np.asarray(b, dtype=np.int64), drop) for b in boundaries]
 
 
+def _durations(boundaries: Sequence[np.ndarray], lengths: Sequence[int]) -> np.ndarray:
+    """(M, N) decoded state durations from every demonstration's N − 1 boundaries and its length."""
+    return np.array([np.diff(np.concatenate([[0], np.asarray(b, dtype=np.int64), [int(T)]]))
+                     for b, T in zip(boundaries, lengths)])
+
+
 def collapsed_fraction(
     boundaries: Sequence[np.ndarray], lengths: Sequence[int], min_duration: int, factor: float
 ) -> float:
     """The largest fraction of demonstrations in which one state lasts at most ``factor`` × ``min_duration``
     samples (module docstring, "skipped states"); 0 without demonstrations."""
-    durations = np.array([np.diff(np.concatenate([[0], np.asarray(b, dtype=np.int64), [int(T)]]))
-                          for b, T in zip(boundaries, lengths)])
+    durations = _durations(boundaries, lengths)
     if durations.size == 0:
         return 0.0
     return float(np.max(np.mean(durations <= factor * min_duration, axis=0)))
@@ -157,9 +189,9 @@ def choose_admitted(
 ) -> tuple[int, np.ndarray]:
     """The index of the smallest BIC_eff among the admitted candidates, and the (C,) admitted mask.
 
-    Admitted: the smallest state separation is ≥ ``min_separation`` (all when None) and the
-    :func:`collapsed_fraction` is ≤ ``max_collapsed`` (no limit when None); when none passes, the first candidate
-    (smallest N) alone.
+    Admitted: the candidate's separation (:func:`transition_separation`) is ≥ ``min_separation`` (all when None)
+    and its :func:`collapsed_fraction` is ≤ ``max_collapsed`` (no limit when None); when none passes, the first
+    candidate (smallest N) alone.
     """
     sep = np.asarray(separation, dtype=float)
     admitted = np.ones(sep.shape, dtype=bool) if min_separation is None else sep >= min_separation
@@ -242,7 +274,7 @@ class SelectionResult:
     ae, bic : ndarray (C,)              AE(N) in seconds (Eq 19), BIC(N) (Eq 20)
     ae_norm, bic_norm, j : ndarray (C,) normalised curves and J(N) = ÃE + B̃IC
     bic_eff : ndarray (C,)              the effective-sample BIC (module docstring)
-    separation : ndarray (C,)           smallest :func:`state_separation` of each candidate (inf for N ≤ 2)
+    separation : ndarray (C,)           :func:`transition_separation` of each candidate (inf: no state examined)
     collapsed : ndarray (C,)            :func:`collapsed_fraction` of each candidate
     admitted : ndarray (C,) bool        candidates that pass ``min_separation`` and ``max_collapsed``
     best : int                          N* by ``criterion``
@@ -344,6 +376,7 @@ def select_n_phases(
     criterion: str = "effective-bic",
     correlation_time: float = 0.5,
     min_separation: float | None = None,
+    transition_ratio: float | None = None,
     max_collapsed: float | None = None,
     collapse_factor: float = 1.0,
     refit_merged: bool = True,
@@ -376,6 +409,9 @@ def select_n_phases(
         Admit only candidates whose interior states all lie at least this far from their neighbours' segment
         (module docstring, "transitional states"; left-to-right topology only).  The effective-sample BIC then
         chooses among the admitted ones; when none is admitted, the smallest N.  None admits every candidate.
+    transition_ratio : float, optional
+        Examine only the brief interior states, whose median duration is under this times the shorter one of
+        their neighbours (:func:`transition_separation`); None examines every interior state.
     max_collapsed, collapse_factor : float
         Refuse candidates with a state that lasts at most ``collapse_factor`` × D_min in more than
         ``max_collapsed`` of the demonstrations (module docstring, "skipped states"; None: no limit).
@@ -392,6 +428,8 @@ def select_n_phases(
         raise ConfigurationError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
     if min_separation is not None and not min_separation >= 0:
         raise ConfigurationError(f"min_separation must be None or non-negative, got {min_separation}")
+    if transition_ratio is not None and not transition_ratio > 0:
+        raise ConfigurationError(f"transition_ratio must be None or positive, got {transition_ratio}")
     if max_collapsed is not None and not 0 <= max_collapsed <= 1:
         raise ConfigurationError(f"max_collapsed must be None or in [0, 1], got {max_collapsed}")
     if not collapse_factor > 0:
@@ -429,10 +467,11 @@ def select_n_phases(
         effective_bic(r.log_likelihood, r.n_parameters, r.n_obs, correlation_time / (dt * r.model.decimation_))
         for r in results
     ])
-    separation = np.array([
-        float(np.min(state_separation(r.model.means_), initial=np.inf)) for r in results
-    ])
     lengths = [X.shape[0] for X in obs]
+    separation = np.array([
+        transition_separation(state_separation(r.model.means_), _durations(r.boundaries, lengths), transition_ratio)
+        for r in results
+    ])
     collapsed = np.array([
         collapsed_fraction(r.boundaries, lengths, r.model.min_duration_ * r.model.decimation_, collapse_factor)
         for r in results

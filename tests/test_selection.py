@@ -23,6 +23,7 @@ from core.selection import (
     normalise_curve,
     select_n_phases,
     state_separation,
+    transition_separation,
 )
 
 SEED = 31
@@ -205,6 +206,58 @@ def test_min_separation_refuses_ramp_states() -> None:
     assert res.to_dict()["admitted"] == res.admitted.tolist()
     with pytest.raises(ConfigurationError, match="min_separation"):
         select_n_phases(obs, (2, 3), hsmm_options=options, min_separation=-1.0)
+
+
+def test_transition_separation_by_hand() -> None:
+    sep = np.array([0.3, 2.0, 0.1])  # interior states 1, 2, 3 of a 5-state fit
+    # medians over three demonstrations: 100, 20, 100, 90, 40
+    durations = np.array([[100, 20, 100, 90, 40], [90, 25, 110, 80, 45], [110, 15, 90, 100, 35]])
+    assert transition_separation(sep, durations, None) == pytest.approx(0.1)  # every interior state examined
+    # ρ = 0.5: state 1 (20 < 0.5·100) is brief, state 2 (100 vs 0.5·90) and state 3 (90 vs 0.5·40) are not
+    assert transition_separation(sep, durations, 0.5) == pytest.approx(0.3)
+    assert transition_separation(sep, durations, 0.1) == np.inf  # no state is that brief: nothing examined
+    assert transition_separation(np.zeros(0), np.array([[50, 50]]), 0.5) == np.inf  # N = 2 has no interior state
+    with pytest.raises(ConfigurationError, match="durations"):
+        transition_separation(sep, durations[:, :4], 0.5)
+    with pytest.raises(ConfigurationError, match="transition_ratio"):
+        transition_separation(sep, durations, 0.0)
+
+
+def _line_data(seed: int = 5, n_demos: int = 6) -> list[np.ndarray]:
+    """Three dwell phases A → M → C on one line, M half-way (2-D, noise 0.3), joined by ramps of 8–11 samples."""
+    rng = np.random.default_rng(seed)
+    A, M, C = np.array([0.0, 0.0]), np.array([2.0, 0.0]), np.array([4.0, 0.0])
+
+    def ramp(p: np.ndarray, q: np.ndarray, n: int) -> np.ndarray:
+        return p + np.linspace(0.0, 1.0, n, endpoint=False)[:, None] * (q - p)
+
+    out = []
+    for _ in range(n_demos):
+        a, r1, m, r2, c = (int(v) for v in rng.integers([55, 8, 55, 8, 55], [70, 12, 70, 12, 70]))
+        X = np.concatenate([np.tile(A, (a, 1)), ramp(A, M, r1), np.tile(M, (m, 1)), ramp(M, C, r2),
+                            np.tile(C, (c, 1))])
+        out.append(X + rng.normal(scale=0.3, size=X.shape))
+    return out
+
+
+def test_a_long_phase_between_its_neighbours_is_a_phase_with_the_brevity_ratio() -> None:
+    """M's mean lies on the segment from A's to C's (separation ≈ 0), as a transition's would, but M lasts as long
+    as they do: the separation rule alone refuses N = 3; with the brevity ratio only the brief ramp states are
+    examined and N = 3 is chosen."""
+    obs = _line_data()
+    options = {"n_init": 1, "random_state": 0, "covariance": "diag"}
+    values = (2, 3, 4, 5)
+    strict = select_n_phases(obs, values, hsmm_options=options, correlation_time=1.0, min_separation=1.0)
+    brief = select_n_phases(obs, values, hsmm_options=options, correlation_time=1.0, min_separation=1.0,
+                            transition_ratio=0.5)
+    np.testing.assert_array_equal(strict.bic_eff, brief.bic_eff)  # same fits, same curve
+    three = strict.candidate(3)
+    assert state_separation(three.model.means_)[0] < 0.2
+    assert strict.best == 2 and not strict.admitted[1]
+    assert brief.best == 3 and brief.admitted[1]
+    assert brief.separation[1] == np.inf  # M is not brief, so N = 3 has no state the rule examines
+    with pytest.raises(ConfigurationError, match="transition_ratio"):
+        select_n_phases(obs, (2, 3), hsmm_options=options, transition_ratio=-1.0)
 
 
 def test_merge_weakest_state_by_hand() -> None:

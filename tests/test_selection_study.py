@@ -14,6 +14,7 @@ from core.segmentation.pipeline import (
     SELECTION_CORRELATION_S,
     SELECTION_MAX_COLLAPSED,
     SELECTION_MIN_SEPARATION,
+    SELECTION_TRANSITION_RATIO,
 )
 
 STUDY = Path(__file__).resolve().parents[1] / "docs" / "selection_study.json"
@@ -23,11 +24,11 @@ def _row() -> dict:
     # dt = 0.1 s, decimation 1: c = 1 s is 10 model steps.  BIC_eff = −2 ll / 10 + κ log(n / 10).
     # Two demonstrations of 500 samples, D_min = 5: N = 4's third state lasts 5 samples in one of the two.
     cands = [
-        dict(n=2, log_likelihood=-1000.0, n_parameters=4, n_obs=1000, decimation=1, separation=math.inf,
+        dict(n=2, log_likelihood=-1000.0, n_parameters=4, n_obs=1000, decimation=1, separations=[],
              min_duration=5, durations=[[250, 250], [240, 260]]),
-        dict(n=3, log_likelihood=-700.0, n_parameters=6, n_obs=1000, decimation=1, separation=0.4,
+        dict(n=3, log_likelihood=-700.0, n_parameters=6, n_obs=1000, decimation=1, separations=[0.4],
              min_duration=5, durations=[[200, 100, 200], [190, 110, 200]]),
-        dict(n=4, log_likelihood=-690.0, n_parameters=20, n_obs=1000, decimation=1, separation=2.0,
+        dict(n=4, log_likelihood=-690.0, n_parameters=20, n_obs=1000, decimation=1, separations=[2.0, 3.0],
              min_duration=5, durations=[[200, 100, 5, 195], [190, 110, 50, 150]]),
     ]
     return dict(family="hand", seed=0, n_true=2, dt=0.1, candidates=cands)
@@ -49,17 +50,20 @@ def test_choose_by_hand() -> None:
     assert choose(row, 0.05, 0.5, 0.5, 1.0) == 4
     # with the factor 20 (100 samples) the second state of N = 3 and N = 4 counts as squeezed too (in 1 of 2)
     assert choose(row, 0.05, None, 0.4, 20.0) == 2
+    # the brevity ratio: N = 3's middle state (medians 105 against 195 and 200) is not brief at ρ = 0.5, so the
+    # separation rule does not examine it and N = 3 is admitted again; at ρ = 0.6 it is (105 < 117)
+    assert choose(row, 1.0, 0.5, transition_ratio=0.5) == 3
+    assert choose(row, 1.0, 0.5, transition_ratio=0.6) == 2
     cells = grid([row], correlation_times=(1.0,), separations=(None, 0.5), max_collapsed=(None, 0.4),
-                 collapse_factors=(1.0,))
-    assert cells == [
-        dict(correlation_time=1.0, min_separation=None, max_collapsed=None, collapse_factor=1.0, right=0, under=0,
-             over=1),
-        dict(correlation_time=1.0, min_separation=None, max_collapsed=0.4, collapse_factor=1.0, right=0, under=0,
-             over=1),
-        dict(correlation_time=1.0, min_separation=0.5, max_collapsed=None, collapse_factor=1.0, right=1, under=0,
-             over=0),
-        dict(correlation_time=1.0, min_separation=0.5, max_collapsed=0.4, collapse_factor=1.0, right=1, under=0,
-             over=0),
+                 collapse_factors=(1.0,), transition_ratios=(None, 0.5))
+    def cell(s, rho, theta, right, over):
+        return dict(correlation_time=1.0, min_separation=s, transition_ratio=rho, max_collapsed=theta,
+                    collapse_factor=1.0, right=right, under=0, over=over)
+
+    assert cells == [  # s = None is listed once (at ρ = None): without the rule ρ changes nothing
+        cell(None, None, None, 0, 1), cell(None, None, 0.4, 0, 1),
+        cell(0.5, None, None, 1, 0), cell(0.5, None, 0.4, 1, 0),
+        cell(0.5, 0.5, None, 0, 1), cell(0.5, 0.5, 0.4, 0, 1),
     ]
 
 
@@ -70,10 +74,12 @@ def test_pipeline_constants_are_the_best_cell_of_the_committed_study() -> None:
     recomputed = grid(report["rows"], sorted({c["correlation_time"] for c in report["grid"]}),
                       list(dict.fromkeys(c["min_separation"] for c in report["grid"])),
                       list(dict.fromkeys(c["max_collapsed"] for c in report["grid"])),
-                      sorted({c["collapse_factor"] for c in report["grid"]}))
+                      sorted({c["collapse_factor"] for c in report["grid"]}),
+                      list(dict.fromkeys(c["transition_ratio"] for c in report["grid"])))
     assert sorted(recomputed, key=str) == sorted(report["grid"], key=str)  # the grid comes from its rows
     ours = [c for c in report["grid"] if c["correlation_time"] == pytest.approx(SELECTION_CORRELATION_S)
-            and c["min_separation"] == SELECTION_MIN_SEPARATION and c["max_collapsed"] == SELECTION_MAX_COLLAPSED
+            and c["min_separation"] == SELECTION_MIN_SEPARATION and c["transition_ratio"] == SELECTION_TRANSITION_RATIO
+            and c["max_collapsed"] == SELECTION_MAX_COLLAPSED
             and c["collapse_factor"] == pytest.approx(SELECTION_COLLAPSE_FACTOR)]
     assert len(ours) == 1
     assert ours[0]["right"] == max(c["right"] for c in report["grid"])
@@ -86,3 +92,13 @@ def test_readme_quotes_the_study() -> None:
     without = max(c["right"] for c in report["grid"] if c["min_separation"] is None and c["max_collapsed"] is None)
     text = " ".join(readme.split())
     assert f"{best} of {report['n_suites']} dev suites right, against {without} for the best correlation time" in text
+    cell = max(report["grid"], key=lambda c: c["right"])
+    args = (cell["correlation_time"], cell["min_separation"], cell["max_collapsed"], cell["collapse_factor"])
+    right = {True: 0, False: 0}
+    total = {True: 0, False: 0}
+    for row in report["rows"]:
+        paper = row["family"].endswith("-sim")
+        total[paper] += 1
+        right[paper] += choose(row, *args, transition_ratio=cell["transition_ratio"]) == row["n_true"]
+    assert (f"{right[False]} of the {total[False]} phased suites, {right[True]} of the {total[True]} "
+            "paper-simulator ones") in text

@@ -68,8 +68,9 @@ T_min / (2 N_max) so that every candidate N stays feasible.  A phase is a macro-
 5–10-sample acceleration ramps between dwells (widened by the Savitzky–Golay smoothing, and salient by
 construction) become phases of their own, BIC keeps falling and the selected N over-segments; on data
 sampled from a known 4-phase HSMM, N* is 7 without D_min and 4 with it.  Ramps longer than D_min are what the
-N sweep's transitional-phase rule refuses (:mod:`core.selection`, ``min_separation``); states that some
-demonstrations squeeze to D_min are what its skipped-state rule refuses (``max_collapsed``).
+N sweep's transitional-phase rule refuses when they are brief (:mod:`core.selection`, ``min_separation`` and
+``transition_ratio``); states that some demonstrations squeeze to D_min are what its skipped-state rule refuses
+(``max_collapsed``).
 
 Onset refinement (``segment(refine_onsets=True)``, off by default, the older rule): :mod:`core.onsets` moves
 dwell ↔ move boundaries onto the movement's onset by a local polynomial fit of the Viterbi boundaries; it replaces

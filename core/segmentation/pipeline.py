@@ -36,29 +36,34 @@ __all__ = [
     "SELECTION_COVARIANCE",
     "SELECTION_CORRELATION_S",
     "SELECTION_MIN_SEPARATION",
+    "SELECTION_TRANSITION_RATIO",
     "SELECTION_MAX_COLLAPSED",
     "SELECTION_COLLAPSE_FACTOR",
     "SELECTION_RULE",
 ]
 
 #: The N sweep of ``n_phases="auto"``: diagonal covariances, the effective-sample BIC's correlation time (s), the
-#: smallest separation of a phase from its neighbours (:func:`core.selection.state_separation`, in pooled
-#: standard deviations) and the skipped-state limit (a candidate is refused when one of its states lasts at most
-#: ``SELECTION_COLLAPSE_FACTOR`` × D_min in more than ``SELECTION_MAX_COLLAPSED`` of the demonstrations,
-#: :func:`core.selection.collapsed_fraction`).  With full covariances the parameter count per phase grows with the
-#: square of the observation width (force channels) and BIC_eff under-selects.  The four numbers are the best
+#: smallest separation of a brief phase from its neighbours (:func:`core.selection.state_separation`, in pooled
+#: standard deviations; a phase is brief when its median duration is under ``SELECTION_TRANSITION_RATIO`` × the
+#: shorter of its neighbours', :func:`core.selection.transition_separation`) and the skipped-state limit (a
+#: candidate is refused when one of its states lasts at most ``SELECTION_COLLAPSE_FACTOR`` × D_min in more than
+#: ``SELECTION_MAX_COLLAPSED`` of the demonstrations, :func:`core.selection.collapsed_fraction`).  With full
+#: covariances the parameter count per phase grows with the square of the observation width (force channels) and
+#: BIC_eff under-selects.  The five numbers are the best
 #: cell of the grid that ``benchmarks.selection_study`` measures on dev seeds of every family of
 #: ``benchmarks.domains.phased`` and of the paper's simulators (``docs/selection_study.json``;
 #: ``tests/test_selection_study.py`` fails when they stop being the best).  ``SELECTION_RULE`` is them as keyword
 #: arguments of :func:`core.selection.select_n_phases`.
 SELECTION_COVARIANCE = "diag"
-SELECTION_CORRELATION_S = 0.5
-SELECTION_MIN_SEPARATION = 0.5
+SELECTION_CORRELATION_S = 0.25
+SELECTION_MIN_SEPARATION = 2.5
+SELECTION_TRANSITION_RATIO: float | None = 0.5
 SELECTION_MAX_COLLAPSED: float | None = 0.3
 SELECTION_COLLAPSE_FACTOR = 1.5
 SELECTION_RULE: dict[str, Any] = dict(
     correlation_time=SELECTION_CORRELATION_S,
     min_separation=SELECTION_MIN_SEPARATION,
+    transition_ratio=SELECTION_TRANSITION_RATIO,
     max_collapsed=SELECTION_MAX_COLLAPSED,
     collapse_factor=SELECTION_COLLAPSE_FACTOR,
 )
