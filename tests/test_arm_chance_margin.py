@@ -102,17 +102,15 @@ def test_the_capsule_bound_covers_every_point_of_its_axis(arm):
     L = rng.normal(size=(3, 3))
     S = 1e-3 * L @ L.T
     for q in _configurations(arm, 3):
-        rot, trans = checker.joint_poses(q[None])
         a, b = checker.segments(q[None])
         dist, nrm = checker._segment_distances(a, b, normals=True)
-        bound = np.sqrt(checker._chance_quads(rot, trans, a, b, nrm, [S]))[0, :, 0]
+        bound = dist[0, :, 0] - checker.tightened(q, S)[0, :, 0]
         for g in range(len(checker.capsules.names)):
             joint, n = int(checker.capsules.joint[g]), nrm[0, g, 0]
             points = a[0, g] + np.linspace(0.0, 1.0, 11)[:, None] * (b[0, g] - a[0, g])
             along = [np.sqrt(n @ A @ S @ A.T @ n) for A in (_point_map(checker, q, joint, p) for p in points)]
             assert max(along) <= bound[g] + 1e-12
             assert max(along[0], along[-1]) == pytest.approx(bound[g], rel=1e-9, abs=1e-15)
-        np.testing.assert_allclose(checker.tightened(q, S)[0], dist[0] - bound[:, None], atol=1e-15)
 
 
 @pytest.mark.parametrize("holds_orientation", [False, True])
@@ -128,6 +126,7 @@ def test_the_validity_check_and_the_dense_check_apply_one_rule(arm, holds_orient
         assert checker.clearance_one(q, 0.01, S[k]) == pytest.approx(batched[k], abs=1e-12)
         one = checker.check_trajectory(q[None], 0.01, S[k : k + 1])
         assert one.clearance[0] == pytest.approx(batched[k] - 0.5 * checker.resolution, abs=1e-12)
+    np.testing.assert_array_equal(batched, checker.tightened(Q, S).min(axis=(1, 2)) - 0.01)
     # a zero spread is the geometric distance
     np.testing.assert_allclose(checker.clearance(Q, 0.0, np.zeros((10, 3, 3))), checker.clearance(Q), atol=1e-15)
 

@@ -46,6 +46,7 @@ import numpy as np
 import pinocchio as pin
 
 from core.errors import ConfigurationError
+from planning.arm import margin_kernels
 from planning.reference import Box, Sphere
 from robots.kinematics import ArmKinematics
 
@@ -226,7 +227,6 @@ class ArmCollisionChecker:
         # the capsule ends grouped by their joint (placed with one matmul per joint) and the shapes that move
         self._by_joint = [(j, np.flatnonzero(self._point_joint == j), pts[self._point_joint == j])
                           for j in range(self.model.njoints) if np.any(self._point_joint == j)]  # fmt: skip
-        self._moving = np.flatnonzero(self.capsules.joint > 0)
         frame = SPECS["panda"].tool_frame
         if not self.model.existFrame(frame):
             raise ConfigurationError(f"the panda tool frame {frame!r} is missing from the collision model")
@@ -348,7 +348,9 @@ class ArmCollisionChecker:
         world axes ``z_j`` through ``o_j``, a point of body ``i`` moves by ``Σ_{j≤i} z_j × (p − o_j) δq_j``,
         i.e. ``ω_i × p + v_i`` with ``ω_i = W_i δx``, ``v_i = V_i δx``, ``W_i = Σ_{j≤i} z_j g_jᵀ`` and
         ``V_i = Σ_{j≤i} (o_j × z_j) g_jᵀ`` (``g_jᵀ`` row ``j`` of the gain ``∂δq/∂δx``): cumulative sums down the
-        chain, zero for the fixed base.
+        chain, zero for the fixed base.  Computed per configuration by
+        :func:`planning.arm.margin_kernels.deviation_maps`
+        (the steps in closed form, ``g = Jᵀ Σ_{k≤n} λ^{k−1} M^{−k} E``, ``M = JJᵀ + λI``).
 
         Parameters
         ----------
@@ -359,67 +361,44 @@ class ArmCollisionChecker:
         -------
         V, W : ndarray, shape (T, njoints, 3, 3)
         """
-        n, nj = trans.shape[0], trans.shape[1]
-        Z = rot[:, 1:, :, 2]  # (T, nq, 3) joint axes
-        O = trans[:, 1:]  # (T, nq, 3) points on them
-        tj = self._tool_joint
-        tool = np.einsum("tij,j->ti", rot[:, tj], self._tool_p) + trans[:, tj]  # (T, 3)
-        moves_tool = (np.arange(1, nj) <= tj)[None, :, None]
-        J = np.swapaxes(_cross(Z, tool[:, None, :] - O) * moves_tool, 1, 2)  # (T, 3, nq) linear
-        if self.holds_orientation:
-            J = np.concatenate([J, IK_ORIENTATION_WEIGHT * np.swapaxes(Z * moves_tool, 1, 2)], axis=1)  # (T, 6, nq)
-        m = J.shape[1]
-        Jt = np.swapaxes(J, 1, 2)
-        step = Jt @ np.linalg.inv(J @ Jt + IK_DAMPING * np.eye(m))  # (T, nq, m): one damped step
-        E = np.eye(m)[:, :3]  # δx = [δp; 0]
-        gain = step[:, :, :3]  # (T, nq, 3): δq per unit δp
-        for _ in range(IK_STEPS - 1):  # the IK's next steps on the residual (linearised)
-            gain = gain + step @ (E - J @ gain)
-        W = np.zeros((n, nj, 3, 3))
-        V = np.zeros((n, nj, 3, 3))
-        W[:, 1:] = np.cumsum(Z[..., :, None] * gain[..., None, :], axis=1)
-        V[:, 1:] = np.cumsum(_cross(O, Z)[..., :, None] * gain[..., None, :], axis=1)
-        return V, W
+        rot, trans = np.ascontiguousarray(rot), np.ascontiguousarray(trans)
+        return margin_kernels.deviation_maps(rot, trans, self._tool_joint, self._tool_p, self.holds_orientation,
+                                             IK_DAMPING, IK_ORIENTATION_WEIGHT, IK_STEPS)  # fmt: skip
 
-    def _chance_quads(self, rot, trans, a, b, nrm, spreads: Sequence[np.ndarray]) -> np.ndarray:
-        """``max_{s∈[0,1]} max_S nᵀ A(s) S A(s)ᵀ n`` (T, G, O): the squared chance margin of each capsule, a bound
-        over its axis ``a + s(b − a)``.
-
-        ``A(s)`` (:meth:`deviation_maps`) is affine in ``s``, so ``√(nᵀA(s)SA(s)ᵀn) = ‖S^½A(s)ᵀn‖`` is convex in
-        ``s`` and its maximum over the segment is at an end: the larger of the two ends bounds every point of the
-        capsule, whichever of them comes closest as the arm moves.  ``spreads``: each (T, 3, 3) or (3, 3).
-        """
-        V, W = self.deviation_maps(rot, trans)
-        g = self._moving  # the base's shapes keep a zero margin
-        jg = self.capsules.joint[g]
-        # componentwise on contiguous (T, G', ·) arrays: numpy is slow on stacks of 3 × 3 matrices
-        Vc = np.ascontiguousarray(V.transpose(2, 3, 0, 1))[:, :, :, jg, None]  # (3, 3, T, G', 1)
-        Wc = np.ascontiguousarray(W.transpose(2, 3, 0, 1))[:, :, :, jg, None]
-        n = np.ascontiguousarray(np.moveaxis(nrm[:, g], -1, 0))  # (3, T, G', O)
-        vn = np.einsum("kitg,ktgo->itgo", Vc[..., 0], n)  # Vᵀn
-        moving = None
-        for end in (a, b):
-            p = np.ascontiguousarray(np.moveaxis(end[:, g], -1, 0))[..., None]  # (3, T, G', 1)
-            c = np.stack([p[1] * n[2] - p[2] * n[1], p[2] * n[0] - p[0] * n[2], p[0] * n[1] - p[1] * n[0]])  # p × n
-            u = vn + np.einsum("kitg,ktgo->itgo", Wc[..., 0], c)  # Aᵀn = Vᵀn + Wᵀ(p × n)
-            for S in spreads:
-                s_ = S[:, :, None, None, None] if S.ndim == 2 else np.moveaxis(S, 0, -1)[:, :, :, None, None]
-                quad = (s_[0, 0] * u[0] * u[0] + s_[1, 1] * u[1] * u[1] + s_[2, 2] * u[2] * u[2]
-                        + 2.0 * (s_[0, 1] * u[0] * u[1] + s_[0, 2] * u[0] * u[2] + s_[1, 2] * u[1] * u[2]))  # fmt: skip
-                moving = quad if moving is None else np.maximum(moving, quad)
-        out = np.zeros(nrm.shape[:-1])
-        out[:, g] = moving
-        return np.clip(out, 0.0, None)
-
-    def _tightened_at(self, rot, trans, spreads: Sequence[np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
+    def _tightened_at(
+        self, rot, trans, spreads: Sequence[np.ndarray] | None, ends=None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Signed distances (T, G, O) minus each capsule's chance margin (the rule of the module docstring), and
-        the distances themselves — the one function behind every check."""
-        a, b = self._place(rot, trans)
+        the distances themselves — the one function behind every check (``spreads``: each (3, 3) or (T, 3, 3); a
+        shape keeps the largest margin they give it; ``ends``: the capsule ends ``a``, ``b`` if already placed)."""
+        a, b = self._place(rot, trans) if ends is None else ends
         if spreads is None:
             dist = self._segment_distances(a, b)
             return dist, dist
         dist, nrm = self._segment_distances(a, b, normals=True)
-        return dist - np.sqrt(self._chance_quads(rot, trans, a, b, nrm, spreads)), dist
+        V, W = self.deviation_maps(rot, trans)
+        T = dist.shape[0]
+        if len(spreads) == 1 and np.ndim(spreads[0]) == 2:  # one matrix for all (the OMPL validity test)
+            one = np.ascontiguousarray(spreads[0], dtype=float)[None]
+            quad = margin_kernels.shape_quads(
+                V, W, self.capsules.joint, nrm, a, b, one, np.zeros((T, 1), dtype=np.int64)
+            )
+            return dist - np.sqrt(quad), dist
+        mats, index = [], []
+        for S in spreads:
+            S = np.asarray(S, dtype=float)
+            first = sum(len(m) for m in mats)
+            if S.ndim == 2:
+                mats.append(S[None])
+                index.append(np.full(T, first))
+            else:
+                mats.append(S)
+                index.append(first + np.arange(T))
+        mats_all, index_all = np.ascontiguousarray(np.concatenate(mats)), np.ascontiguousarray(np.stack(index, axis=1))
+        quad = margin_kernels.shape_quads(
+            V, W, self.capsules.joint, np.ascontiguousarray(nrm), a, b, mats_all, index_all
+        )
+        return dist - np.sqrt(quad), dist
 
     def _place(self, rot: np.ndarray, trans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World capsule ends ``a``, ``b`` (T, G, 3) from the joint placements (one matmul per joint)."""
@@ -472,10 +451,12 @@ class ArmCollisionChecker:
             return float("inf")
         pin.forwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
         oMi = self.data.oMi
-        rot = np.array([oMi[j].rotation for j in range(self.model.njoints)])[None]
-        trans = np.array([oMi[j].translation for j in range(self.model.njoints)])[None]
+        H = np.array([oMi[j].homogeneous for j in range(self.model.njoints)])  # (nj, 4, 4)
+        P = (H.reshape(-1, 4) @ self._points_hT)[self._rows, self._cols]  # (2G, 3): all ends with one matmul
+        G = self.capsules.radius.size
         spreads = None if spread is None else [np.asarray(spread, dtype=float)]
-        return float(self._tightened_at(rot, trans, spreads)[0].min()) - float(margin)
+        tight = self._tightened_at(H[None, :, :3, :3], H[None, :, :3, 3], spreads, ends=(P[None, :G], P[None, G:]))[0]
+        return float(tight.min()) - float(margin)
 
     def clearance(
         self, Q: np.ndarray, margin: float | np.ndarray = 0.0, spread: np.ndarray | None = None
@@ -614,13 +595,6 @@ def bounding_spread(spreads: np.ndarray) -> np.ndarray:
     inv_sqrt = (V / np.sqrt(w)) @ V.T
     c = float(np.linalg.eigvalsh(inv_sqrt @ spreads @ inv_sqrt)[:, -1].max())
     return max(c, 0.0) * M * (1.0 + 1e-9)
-
-
-def _cross(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """``x × y`` over the last axis (broadcast), without :func:`numpy.cross`'s axis handling."""
-    x0, x1, x2 = x[..., 0], x[..., 1], x[..., 2]
-    y0, y1, y2 = y[..., 0], y[..., 1], y[..., 2]
-    return np.stack([x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0], axis=-1)
 
 
 def _segment_box_distance(
