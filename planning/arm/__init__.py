@@ -11,7 +11,8 @@ options grouped per stage (:class:`~planning.arm.problem.ArmOptions`):
 Modules
 -------
 problem      options per stage, the problem (inputs, margins, checker), the state, the result
-collision    capsules, batched FK, signed distances with the directional chance margin, dense checks
+collision    capsules, batched FK, signed distances with each link's directional chance margin, dense checks
+margin_kernels  numba kernels of that margin: the IK's deviation maps, each capsule's bound over its axis
 rates        joint velocities and accelerations by finite differences, their limit excess
 sweep        the null-space sweep (the IK re-solved sample by sample, clearance in the null space)
 posture      the posture optimisation stage (:mod:`planning.arm_posture`) and the detours' start posture

@@ -13,20 +13,22 @@ of all shapes are then placed (one matmul per joint) and their signed distances 
 - box: ``min_s sd_box(a + s(b − a)) − ρ`` by golden-section search over ``s`` — exact up to 1e-6 of the
   segment length, because the signed distance to a convex set is convex along a segment.
 
-A shape is clear at sample ``k`` when its distance to every obstacle exceeds the **tightened margin**
-``clearance + z_{1−ε_k}·√(nᵀA Σ_k Aᵀn)``, ``n`` the unit vector from the obstacle to the shape's closest point and
-``Σ_k`` the tool's learned covariance.  The arm executes one realisation of the skill: a tool deviation ``δx``
-moves a point ``p`` of link ``i`` by ``A δx``, ``A = J_p(q) J_tool(q)⁺`` — the IK following the tool, its damped
-least-squares steps (:meth:`ArmCollisionChecker.deviation_maps`; with the full pose the orientation is held and
-only the position deviates: the arm stage has no orientation covariance to spread).  So the point's covariance is
-``A Σ_k Aᵀ``: zero on the fixed base, ``Σ_k`` itself at the tool point, growing along the chain; link 1 (a capsule
-on its own axis) only turns about itself.  Per capsule the margin is a **bound over its axis**: ``A`` is affine
-along the segment, the margin ``‖Σ_k^½ Aᵀn‖`` convex, so the larger of the two ends' margins covers every point of
-it — whichever point comes closest, also between the checked configurations of a motion — at the cost of
-twice the single closest point's.  (Until this rule, every link was tightened by the tool's own margin
-``z√(nᵀΣ_k n)``: the base as much as the hand.)  Every check — the batched ones, the dense ones and the OMPL
-validity test of a single configuration — goes through one function (``_tightened_at``).  ``clearance`` (1 cm in
-:func:`planning.plan`) absorbs the joint controller's tracking error.
+A shape is clear at sample ``k`` when its distance to every obstacle exceeds the **tightened margin** ``clearance +
+z_{1−ε_k}·√(nᵀA Σ_k Aᵀn)``, ``n`` the unit vector from the obstacle to the shape's closest point and ``Σ_k`` the
+tool's learned covariance. The arm executes one realisation of the skill: a tool deviation ``δx`` moves a point
+``p`` of link ``i`` by ``A δx``, ``A = J_p(q) J_tool(q)⁺`` — the IK following the tool, its damped least-squares
+steps (:meth:`ArmCollisionChecker.deviation_maps`; with the full pose the orientation is held and only the position
+deviates: the arm stage has no orientation covariance to spread). So the point's covariance is ``A Σ_k Aᵀ``: zero on
+the fixed base, ``Σ_k`` itself at the tool point, in general growing along the chain; link 1 (a capsule on its own
+axis) only turns about itself, and with the orientation held the hand and link 7 translate with the tool (``A = I``:
+they keep the tool's whole margin, in their own direction to the obstacle). Per capsule the margin is a **bound over
+its axis**: ``A`` is affine along the segment, the margin ``‖Σ_k^½ Aᵀn‖`` convex, so the larger of the two ends'
+margins covers every point of it — whichever point comes closest, also between the checked configurations of a
+motion — at the cost of twice the single closest point's. (Until this rule, every link was tightened by the tool's
+own margin ``z√(nᵀΣ_k n)``: the base as much as the hand.) Every check — the batched ones, the dense ones and the
+OMPL validity test of a single configuration — goes through one function (``_tightened_at``, its loops in
+:mod:`planning.arm.margin_kernels`). ``clearance`` (1 cm in :func:`planning.plan`) absorbs the joint controller's
+tracking error.
 
 Motions are re-checked **densely**: between two configurations the joints are interpolated linearly (as the
 joint controller does) with sub-steps small enough that no point of the arm moves more than ``resolution``
