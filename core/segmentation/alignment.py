@@ -93,6 +93,16 @@ def hsmm_defaults(inputs: SegmentationInputs, n_max: int, options: dict[str, Any
     return out
 
 
+def _start_fractions(
+    observations: Sequence[np.ndarray], init: Sequence[np.ndarray]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every demonstration's length (M,), its initial boundaries as fractions of it (M, N − 1), and how far those
+    fractions lie from their median over the demonstrations (M,; L1) — what both restarts rank demonstrations by."""
+    lengths = np.array([X.shape[0] for X in observations], dtype=float)
+    fractions = np.array([np.asarray(b, dtype=float) / T for b, T in zip(init, lengths)])
+    return lengths, fractions, np.abs(fractions - np.median(fractions, axis=0)).sum(axis=1)
+
+
 def consensus_fit(
     observations: Sequence[np.ndarray], init: Sequence[np.ndarray], n_phases: int, options: dict[str, Any]
 ) -> HSMM | None:
@@ -100,9 +110,7 @@ def consensus_fit(
     to the half whose initial boundaries are closest to the median ones; None with fewer than three."""
     if len(observations) < 3:
         return None
-    lengths = np.array([X.shape[0] for X in observations], dtype=float)
-    fractions = np.array([np.asarray(b, dtype=float) / T for b, T in zip(init, lengths)])
-    distance = np.abs(fractions - np.median(fractions, axis=0)).sum(axis=1)
+    _, _, distance = _start_fractions(observations, init)
     keep = np.sort(np.argsort(distance, kind="stable")[: max(2, len(observations) // 2)])
     single = dict(options, n_init=1)
     try:
@@ -123,9 +131,7 @@ def template_fit(
     demonstration's initial boundary fractions; None with fewer than three demonstrations or no valid template."""
     if len(observations) < 3:
         return None
-    lengths = np.array([X.shape[0] for X in observations], dtype=float)
-    fractions = np.array([np.asarray(b, dtype=float) / T for b, T in zip(init, lengths)])
-    distance = np.abs(fractions - np.median(fractions, axis=0)).sum(axis=1)
+    lengths, fractions, distance = _start_fractions(observations, init)
     ranked = np.argsort(distance, kind="stable")
     chosen = ranked[np.unique(np.round(np.linspace(0, ranked.size - 1, min(MAX_TEMPLATES, ranked.size))).astype(int))]
     single = dict(options, n_init=1)
