@@ -3,20 +3,15 @@
 from __future__ import annotations
 
 import numpy as np
+from _synthetic import four_state_observations
 
-from core.hsmm.reference import sample_left_to_right
 from core.segmentation.alignment import consensus_fit
 
 SEED = 5
 
 
-def _demos(n_demos: int = 8):
-    rng = np.random.default_rng(SEED)
-    means = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 3.0], [0.0, 3.0]])
-    stds = np.full((4, 2), 0.7)
-    shape = np.full(4, 20.0)
-    scale = np.array([40.0, 25.0, 45.0, 30.0]) / shape
-    return sample_left_to_right(means, stds, shape, scale, n_demos, rng)
+def _demos(n_demos: int = 8) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    return four_state_observations(SEED, n_demos)
 
 
 def test_needs_three_demonstrations() -> None:

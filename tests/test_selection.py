@@ -173,21 +173,29 @@ def test_state_separation_by_hand() -> None:
         state_separation(np.zeros(3))
 
 
-def _ramp_data(seed: int = 3, n_demos: int = 6) -> list[np.ndarray]:
-    """Three dwell phases A → B → C joined by linear ramps of 25–34 samples (2-D, noise 0.3)."""
+def _dwells_and_ramps(dwells: list[list[float]], dwell_samples: tuple[int, int], ramp_samples: tuple[int, int],
+                      seed: int, n_demos: int) -> list[np.ndarray]:
+    """Three dwell phases at the points ``dwells`` joined by linear ramps, each length drawn in its range (ends
+    excluded), 2-D, noise 0.3."""
     rng = np.random.default_rng(seed)
-    A, B, C = np.array([0.0, 0.0]), np.array([4.0, 0.0]), np.array([4.0, 4.0])
+    A, B, C = (np.array(p) for p in dwells)
+    (d0, d1), (r0, r1) = dwell_samples, ramp_samples
 
     def ramp(p: np.ndarray, q: np.ndarray, n: int) -> np.ndarray:
         return p + np.linspace(0.0, 1.0, n, endpoint=False)[:, None] * (q - p)
 
     out = []
     for _ in range(n_demos):
-        a, r1, b, r2, c = (int(v) for v in rng.integers([50, 25, 50, 25, 50], [70, 35, 70, 35, 70]))
-        X = np.concatenate([np.tile(A, (a, 1)), ramp(A, B, r1), np.tile(B, (b, 1)), ramp(B, C, r2),
+        a, n1, b, n2, c = (int(v) for v in rng.integers([d0, r0, d0, r0, d0], [d1, r1, d1, r1, d1]))
+        X = np.concatenate([np.tile(A, (a, 1)), ramp(A, B, n1), np.tile(B, (b, 1)), ramp(B, C, n2),
                             np.tile(C, (c, 1))])
         out.append(X + rng.normal(scale=0.3, size=X.shape))
     return out
+
+
+def _ramp_data(seed: int = 3, n_demos: int = 6) -> list[np.ndarray]:
+    """Three dwell phases A → B → C joined by linear ramps of 25–34 samples (2-D, noise 0.3)."""
+    return _dwells_and_ramps([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0]], (50, 70), (25, 35), seed, n_demos)
 
 
 def test_min_separation_refuses_ramp_states() -> None:
@@ -225,19 +233,7 @@ def test_transition_separation_by_hand() -> None:
 
 def _line_data(seed: int = 5, n_demos: int = 6) -> list[np.ndarray]:
     """Three dwell phases A → M → C on one line, M half-way (2-D, noise 0.3), joined by ramps of 8–11 samples."""
-    rng = np.random.default_rng(seed)
-    A, M, C = np.array([0.0, 0.0]), np.array([2.0, 0.0]), np.array([4.0, 0.0])
-
-    def ramp(p: np.ndarray, q: np.ndarray, n: int) -> np.ndarray:
-        return p + np.linspace(0.0, 1.0, n, endpoint=False)[:, None] * (q - p)
-
-    out = []
-    for _ in range(n_demos):
-        a, r1, m, r2, c = (int(v) for v in rng.integers([55, 8, 55, 8, 55], [70, 12, 70, 12, 70]))
-        X = np.concatenate([np.tile(A, (a, 1)), ramp(A, M, r1), np.tile(M, (m, 1)), ramp(M, C, r2),
-                            np.tile(C, (c, 1))])
-        out.append(X + rng.normal(scale=0.3, size=X.shape))
-    return out
+    return _dwells_and_ramps([[0.0, 0.0], [2.0, 0.0], [4.0, 0.0]], (55, 70), (8, 12), seed, n_demos)
 
 
 def test_a_long_phase_between_its_neighbours_is_a_phase_with_the_brevity_ratio() -> None:

@@ -3,21 +3,16 @@
 from __future__ import annotations
 
 import numpy as np
+from _synthetic import four_state_observations
 
 from core.hsmm import HSMM
-from core.hsmm.reference import sample_left_to_right
 from core.segmentation.alignment import MAX_TEMPLATES, template_fit
 
 SEED = 7
 
 
 def _demos(n_demos: int = 6) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    rng = np.random.default_rng(SEED)
-    means = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 3.0], [0.0, 3.0]])
-    stds = np.full((4, 2), 0.7)
-    shape = np.full(4, 20.0)
-    scale = np.array([40.0, 25.0, 45.0, 30.0]) / shape
-    return sample_left_to_right(means, stds, shape, scale, n_demos, rng)
+    return four_state_observations(SEED, n_demos)
 
 
 def test_needs_three_demonstrations() -> None:
