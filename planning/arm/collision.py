@@ -380,12 +380,6 @@ class ArmCollisionChecker:
         dist, nrm = self._segment_distances(a, b, normals=True)
         V, W = self.deviation_maps(rot, trans)
         T = dist.shape[0]
-        if len(spreads) == 1 and np.ndim(spreads[0]) == 2:  # one matrix for all (the OMPL validity test)
-            one = np.ascontiguousarray(spreads[0], dtype=float)[None]
-            quad = margin_kernels.shape_quads(
-                V, W, self.capsules.joint, nrm, a, b, one, np.zeros((T, 1), dtype=np.int64)
-            )
-            return dist - np.sqrt(quad), dist
         mats, index = [], []
         for S in spreads:
             S = np.asarray(S, dtype=float)
