@@ -102,3 +102,9 @@ def test_readme_quotes_the_study() -> None:
         right[paper] += choose(row, *args, transition_ratio=cell["transition_ratio"]) == row["n_true"]
     assert (f"{right[False]} of the {total[False]} phased suites, {right[True]} of the {total[True]} "
             "paper-simulator ones") in text
+    # the prose that states the pipeline's constants states these constants
+    assert f"counts correlated samples once per {SELECTION_CORRELATION_S:g} s" in text
+    assert f"under {SELECTION_TRANSITION_RATIO:g} × the shorter of its neighbours'" in text
+    assert f"within {SELECTION_MIN_SEPARATION:g} pooled standard deviations" in text
+    assert f"at most {SELECTION_COLLAPSE_FACTOR:g} × the shortest allowed duration" in text
+    assert f"in more than {SELECTION_MAX_COLLAPSED:.0%}".replace("%", " %") + " of the demonstrations" in text
