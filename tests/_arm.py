@@ -29,7 +29,8 @@ LOW_WRIST_OBSTACLE = Sphere(center=(0.297, 0.022, 0.70), radius=0.05)
 def arm_work(seed: int = 0) -> dict[str, np.ndarray]:
     """The arm planner's load-bounded work on the joint-1 sweep: the whole plan around :data:`LOW_WRIST_OBSTACLE`
     (null-space sweep, posture optimisation, knot repair), and one joint-space OMPL search around
-    :data:`WRIST_OBSTACLE` across the window where the IK joints hit it.  Run in two processes and compared."""
+    :data:`WRIST_OBSTACLE` across the window where the IK joints hit it, and the time-aware search across it with a
+    margin growing in time.  Run in two processes and compared."""
     from planning.arm import ArmCollisionChecker, refine_arm_trajectory
     from planning.arm.ompl_detour import solve_joint_detour
     from planning.ompl_budget import WorkBudget
@@ -48,7 +49,17 @@ def arm_work(seed: int = 0) -> dict[str, np.ndarray]:
         deviation_weight=1.0, regularisation=1e-4, seed=seed, motion_resolution=0.02,
     )  # fmt: skip
     assert path is not None, status
+    # the time-aware search (planning.arm.timed_detour) across the same window, its margin growing with time
+    from planning.arm.timed_detour import TimedSearch, solve_timed_detour
+
+    sigma = 0.002 + 0.02 * t / t[-1]
+    spread = 1.6448536269514722**2 * sigma[:, None, None] ** 2 * np.eye(3)
+    search = TimedSearch(checker, t[a : b + 1], joints[a], joints[b], 0.02, spread[a : b + 1], arm.lower,
+                         arm.upper, arm.velocity_limit, acceleration_limit=arm.acceleration_limit)  # fmt: skip
+    timed, status, timed_outcome = solve_timed_detour(search, budget=WorkBudget(max_iterations=2000), seed=seed)
+    assert timed is not None, status
     return {
+        "timed": timed, "timed_iterations": np.array(timed_outcome.iterations),
         "joints": res.joints, "position": res.position, "success": np.array(res.success),
         "status": np.array(res.diagnostics["arm_status"]), "capped": np.array(res.diagnostics["arm_time_capped"]),
         "path": path, "search_capped": np.array(outcome.time_capped), "iterations": np.array(outcome.iterations),

@@ -20,13 +20,16 @@ import numpy as np
 from planning.arm.pose import hold_orientation
 from planning.arm.problem import ArmProblem, ArmState
 from planning.arm.retime import fit_window, pull_to_original, retime
+from planning.arm.timed_detour import TimedSearch, local_spreads, solve_timed_detour, timed_window
 from planning.arm.windows import WindowEnds, colliding_windows, collision_at
 
 __all__ = ["detour_windows", "fall_back_to_sweep"]
 
 
 def detour_windows(problem: ArmProblem, state: ArmState) -> ArmState:
-    """Find the colliding windows of ``state.joints`` and detour around each in joint space."""
+    """Find the colliding windows of ``state.joints`` and detour around each in joint space: the time-free search
+    first, the time-aware one (:func:`_timed_detour`) where its ends are blocked, the window is too short or no
+    search's detour could be re-timed and smoothed."""
     opt, checker, arm = problem.options, problem.checker, problem.arm
     Q, report = state.joints, state.report
     assert report is not None
@@ -35,27 +38,94 @@ def detour_windows(problem: ArmProblem, state: ArmState) -> ArmState:
     ends = WindowEnds(
         checker, Q, problem.spread, bad, float(opt.check.clearance) + opt.check.buffer + checker.resolution
     )
-    state.windows = colliding_windows(bad, ends.ok, opt.detour.pad)
+    windows = colliding_windows(bad, ends.ok, opt.detour.pad)
     state.planned = Q.copy()
     bounds = (arm.lower.copy(), arm.upper.copy())  # IK configurations may sit exactly on a limit
     state.detour_started = time.perf_counter()
-    for a, b in state.windows:
+    state.windows = []
+    for i, (a, b) in enumerate(windows):
         where = collision_at(problem.t, report, checker.capsules.names, a, b)
         if not (ends.ok(a, [a, b]) and ends.ok(b, [a, b])):
-            state.reasons.append(f"{where}; no collision-free configuration before/after it to detour from")
+            failure = f"{where}; no collision-free configuration before/after it to detour from"
             state.statuses.append("blocked ends")
-            continue
-        if b - a < 4:
-            state.reasons.append(f"{where}; the colliding window is too short to re-plan")
+        elif b - a < 4:
+            failure = f"{where}; the colliding window is too short to re-plan"
             state.statuses.append("window too short")
+        else:
+            spliced, path, failure = _detour(problem, state, a, b, ends.spread_of([a, b]), bounds, where)
+            if spliced is not None:
+                state.planned = spliced
+                state.paths.append(path)
+                state.windows.append([a, b])
+                continue
+        low = state.windows[-1][1] + 1 if state.windows else 0
+        high = windows[i + 1][0] - 1 if i + 1 < len(windows) else problem.t.size - 1
+        timed, why = _timed_detour(problem, state, [a, b], bad, low, high, bounds)
+        if timed is None:
+            state.reasons.append(f"{failure}; {why}")
+            state.windows.append([a, b])
             continue
-        spliced, path, failure = _detour(problem, state, a, b, ends.spread_of([a, b]), bounds, where)
-        if spliced is None:
-            state.reasons.append(failure)
-            continue
-        state.planned = spliced
+        window, state.planned, path = timed
         state.paths.append(path)
+        state.windows.append(window)
     return state
+
+
+def _timed_detour(problem: ArmProblem, state: ArmState, w: list[int], bad: np.ndarray, low: int, high: int, bounds):
+    """The time-aware search (:mod:`planning.arm.timed_detour`) for the colliding samples of window ``w``, its ends
+    chosen by each sample's own margin within ``[low, high]`` and widened attempt by attempt
+    (``DetourOptions.timed_attempts``); returns ``((window, spliced joints, joint path) or None, why not)``."""
+    opt, check, checker, arm = problem.options.detour, problem.options.check, problem.checker, problem.arm
+    Q, t, m, S, R = state.joints, problem.t, problem.margin, problem.spread, problem.rotations
+    plan_margin = float(check.clearance) + check.buffer
+    local = local_spreads(S)
+    dt = float(np.median(np.diff(t)))
+    tool_v, tool_a = (None, None) if problem.tool_limits is None else problem.tool_limits.arrays(3)[:2]
+
+    def ok_end(k: int) -> bool:  # the search's own state test at the sample's time, plus the dense check's slack
+        return checker.clearance_one(Q[k], plan_margin + checker.resolution, local[k]) > 0.0
+
+    why = "the time-aware search found no window"
+    for attempt, (widen, fraction) in enumerate(opt.timed_attempts):
+        win = timed_window(bad, ok_end, w, low, high, int(opt.pad) + int(round(float(widen) / dt)))
+        if win is None:
+            why = "no sample around it keeps its own margin for the time-aware search to start from"
+            break
+        a, b = win
+        if b - a < 4:
+            continue
+        search = TimedSearch(checker, t[a : b + 1], Q[a], Q[b], plan_margin, S[a : b + 1], bounds[0], bounds[1],
+                             arm.velocity_limit, speed_fraction=float(fraction),
+                             motion_resolution=max(checker.resolution, 2.0 * check.buffer),
+                             rotations=None if R is None else R[a : b + 1], hold=opt.orientation_hold,
+                             acceleration_limit=arm.acceleration_limit, tool_velocity=tool_v,
+                             tool_acceleration=tool_a)  # fmt: skip
+        target, status, outcome = solve_timed_detour(
+            search, budget=opt.budget(), seed=int(problem.options.seed) + 7919 * attempt + 104729 * len(state.statuses)
+        )
+        state.statuses.append(f"time-aware [{t[a]:.2f}, {t[b]:.2f}] s at {fraction:g} of the velocity limits: {status}")
+        state.iterations += outcome.iterations
+        state.time_capped = state.time_capped or outcome.time_capped
+        if target is None:
+            why = (f"the time-aware search found no detour in [{t[a]:.2f}, {t[b]:.2f}] s within {fraction:g} of the "
+                   f"joint velocity limits in {outcome.iterations} iterations ({outcome.stopped_by})")  # fmt: skip
+            continue
+        if R is not None:  # each sample's tool turned to the orientation planned for its time
+            target = hold_orientation(arm, target, R[a : b + 1])
+        pulled = pull_to_original(target, Q[a : b + 1], checker, plan_margin, S[a : b + 1])
+        held = None if R is None else (R[a : b + 1], float(opt.orientation_tolerance))
+        spliced, fit = fit_window(t, state.planned, a, b, pulled, checker, m, S, arm, problem.tool, held)
+        if spliced is None:
+            spliced, fit = fit_window(t, state.planned, a, b, target, checker, m, S, arm, problem.tool, held)
+        if spliced is not None:
+            state.diagnostics.setdefault("arm_timed_detours", []).append(
+                {"window_s": (float(t[a]), float(t[b])), "speed_fraction": float(fraction), "attempt": attempt,
+                 "iterations": int(outcome.iterations), "time_added_s": 0.0}
+            )  # fmt: skip
+            return ([a, b], spliced, target), ""
+        why = f"the time-aware detour in [{t[a]:.2f}, {t[b]:.2f}] s {fit}"
+        state.statuses[-1] += f" ({fit})"
+    return None, why
 
 
 def _detour(problem: ArmProblem, state: ArmState, a: int, b: int, spread: np.ndarray, bounds, where: str):

@@ -69,7 +69,9 @@ class PostureOptions:
 class DetourOptions:
     """The joint-space detours (see :func:`planning.arm.pipeline.plan_arm_trajectory` for each field;
     the full pose: ``orientation_hold``, rad within which a search keeps the tool of one of the window's planned
-    orientations; ``orientation_tolerance``, rad within which the fitted window keeps it of each sample's)."""
+    orientations; ``orientation_tolerance``, rad within which the fitted window keeps it of each sample's;
+    ``timed_attempts``, the time-aware search's tries where the time-free one fails, each ``(seconds the window is
+    widened by on each side, fraction of the joint velocity limits)``, :mod:`planning.arm.timed_detour`)."""
 
     planner: str = "BITstar"
     deviation_weight: float = 1.0
@@ -81,6 +83,7 @@ class DetourOptions:
     planning_time: float = SEARCH_TIME_CAP
     orientation_hold: float = float(np.radians(6.0))
     orientation_tolerance: float = float(np.radians(5.0))
+    timed_attempts: tuple[tuple[float, float], ...] = ((0.0, 0.5), (1.0, 0.4), (2.5, 0.3))
 
     def budget(self) -> WorkBudget:
         """The work budget of one OMPL search."""
