@@ -16,6 +16,7 @@ from planning.arm import ArmCollisionChecker, bounding_spread, joint_limit_viola
 from planning.arm.timed_detour import (
     TimedSearch,
     _Validity,
+    blended,
     local_spreads,
     shortcut,
     solve_timed_detour,
@@ -84,6 +85,31 @@ def test_the_sampling_box_is_what_the_speed_bound_can_reach(arm):
     # every point of the box's interior beyond it is unreachable: |q − q_a| ≤ v̄τ and |q − q_b| ≤ v̄(D − τ)
     assert np.all(lo >= arm.lower) and np.all(hi <= arm.upper)
     assert np.all(lo <= np.minimum(q_a, q_b)) and np.all(hi >= np.maximum(q_a, q_b))
+
+
+def test_a_blended_corner_is_the_hand_worked_parabola_within_the_acceleration_limit():
+    # one joint: up at 1 rad/s for 1 s, then still; ā = 2 rad/s²: h = |0 − 1| / (2·2) = 0.25 s
+    Q = np.array([[0.0], [1.0], [1.0]])
+    tau = np.array([0.0, 1.0, 2.0])
+    at = np.linspace(0.0, 2.0, 2001)
+    q = blended(Q, tau, at, np.array([2.0]))[:, 0]
+    # on the lines outside [0.75, 1.25], the parabola inside: q(1) = 1 + (0 − 1)·0.25² / (4·0.25) = 0.9375
+    np.testing.assert_allclose(q[at <= 0.75], at[at <= 0.75], atol=1e-12)
+    np.testing.assert_allclose(q[at >= 1.25], 1.0, atol=1e-12)
+    assert q[1000] == pytest.approx(0.9375, abs=1e-12)
+    # C¹ with constant acceleration −2 inside (finite differences of the dense samples)
+    dt = at[1] - at[0]
+    v = np.diff(q) / dt
+    acc = np.diff(v) / dt
+    inside = (at[1:-1] > 0.76) & (at[1:-1] < 1.24)
+    np.testing.assert_allclose(acc[inside], -2.0, rtol=1e-6)
+    assert np.abs(np.diff(v)).max() <= 2.0 * dt + 1e-9  # no velocity jump anywhere
+    assert np.abs(v).max() <= 1.0 + 1e-9  # never faster than the faster segment
+    # no limit: the linear path
+    np.testing.assert_allclose(blended(Q, tau, at, None)[:, 0], np.interp(at, tau, Q[:, 0]))
+    # a short segment caps the blend at half of it (the acceleration then exceeds ā, the caller's check decides)
+    short = blended(np.array([[0.0], [0.1], [0.1]]), np.array([0.0, 0.1, 1.0]), at, np.array([0.01]))[:, 0]
+    assert short[at >= 0.15].min() == pytest.approx(0.1)
 
 
 def test_motions_run_forward_in_time_within_the_speed_bound(arm):
