@@ -18,6 +18,9 @@ sweep        the null-space sweep (the IK re-solved sample by sample, clearance 
 posture      the posture optimisation stage (:mod:`planning.arm_posture`) and the detours' start posture
 windows      colliding windows and their valid ends
 ompl_detour  one joint-space OMPL search (validity, dense motion validator, Mahalanobis objective)
+timed_detour the time-aware search in joints × time where that one fails: each state keeps its own time's margin,
+             motions forward in time within the velocity limits, a bidirectional RRT, corners blended within the
+             acceleration limits, the window's ends searched by each sample's own margin and widened
 pose         the tool's orientation held by a detour (the full pose): the search's test, the per-sample turn
 retime       re-timing, pulling back, smoothing and checking a detour in its window
 detour       the detour stage and the fallback to the swept posture

@@ -7,8 +7,12 @@ Each colliding window ``[a, b]`` of the detour start (padded, widened until both
 (the full pose) the search keeps the tool near the window's orientations and each re-timed sample is turned to its
 own (:mod:`planning.arm.pose`).  A detour that cannot be re-timed
 within the joint limits (or smoothed clear of the margin) is planned again with the next seed; the last attempt is
-bidirectional (``RRTConnect``, no objective).  A window that cannot be solved is a reason naming the obstacle, the
-arm shape and the time; its joints are left unchanged, never replaced by a guess.
+bidirectional (``RRTConnect``, no objective).  Where the window has no valid end, is too short, or no search's
+detour can be re-timed and smoothed, the window is planned in joints × time (:mod:`planning.arm.timed_detour`:
+every state keeps the margin of its own time instead of the colliding samples' largest, the ends are the nearest
+samples that keep their own margin, and each attempt widens the window and lowers the speed bound).  A window that
+cannot be solved is a reason naming the obstacle, the arm shape and the time; its joints are left unchanged, never
+replaced by a guess.
 """
 
 from __future__ import annotations

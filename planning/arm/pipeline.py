@@ -8,7 +8,8 @@ the :class:`~planning.arm.problem.ArmProblem` once and hands an :class:`~plannin
 2. :func:`~planning.arm.sweep.sweep_nullspace` — the null-space sweep, the tool on its path; clear: done;
 3. :func:`~planning.arm.posture.optimise_posture_stage` — the posture QP (several start postures); clear: done;
 4. :func:`~planning.arm.posture.choose_detour_start` — the detours start from the best usable posture;
-5. :func:`~planning.arm.detour.detour_windows` — joint-space OMPL detours, re-timed and spliced in;
+5. :func:`~planning.arm.detour.detour_windows` — joint-space OMPL detours, re-timed and spliced in; where they
+   fail, the time-aware search in joints × time (:mod:`planning.arm.timed_detour`) on a window widened as needed;
 6. :func:`~planning.arm.detour.fall_back_to_sweep` — the swept posture when no detour was found; a start in
    collision named as such;
 7. :func:`finish` — the final dense check and the tool trajectory ``fk(joints)`` where the joints changed.
