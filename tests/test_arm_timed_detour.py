@@ -213,11 +213,17 @@ def test_the_detour_stage_falls_back_to_the_time_aware_search(arm, sweep, monkey
     assert res.diagnostics["arm_status"] == "joint-space detour"
     assert "time-aware" in res.diagnostics["arm_ompl_status"]
     (timed,) = res.diagnostics["arm_timed_detours"]
-    assert timed["time_added_s"] == 0.0 and timed["speed_fraction"] in (0.5, 0.4, 0.3)
+    assert timed["speed_fraction"] in (0.5, 0.4, 0.3)
     (window,) = res.windows
     assert (float(t[window[0]]), float(t[window[1]])) == timed["window_s"]
+    # the seconds of the window before and after the colliding samples of the IK joints
+    report = ArmCollisionChecker((WRIST_OBSTACLE,)).check_trajectory(joints, 0.01, Z2 * cov)
+    hit = np.flatnonzero(report.clearance < 0.0)
+    before, after = timed["around_collision_s"]
+    assert before == pytest.approx(t[hit[0]] - t[window[0]]) and after == pytest.approx(t[window[1]] - t[hit[-1]])
+    assert before >= 3 * 0.05 - 1e-9 and after >= 3 * 0.05 - 1e-9  # at least the pad
     fine = ArmCollisionChecker((WRIST_OBSTACLE,), resolution=0.002)
-    assert fine.check_trajectory(res.joints, 0.01, 1.6448536269514722**2 * cov).collision_free
+    assert fine.check_trajectory(res.joints, 0.01, Z2 * cov).collision_free
     ve, ae = joint_limit_violations(t, res.joints, arm.velocity_limit, arm.acceleration_limit)
     assert ve <= 1e-6 and ae <= 1e-6
     assert res.joints.shape == joints.shape  # no time added

@@ -121,10 +121,12 @@ def _timed_detour(problem: ArmProblem, state: ArmState, w: list[int], bad: np.nd
         spliced, fit = fit_window(t, state.planned, a, b, pulled, checker, m, S, arm, problem.tool, held)
         if spliced is None:
             spliced, fit = fit_window(t, state.planned, a, b, target, checker, m, S, arm, problem.tool, held)
-        if spliced is not None:
+        if spliced is not None:  # the plan keeps its duration: the window around the collision is what grew
+            hit = np.flatnonzero(bad[a : b + 1]) + a
             state.diagnostics.setdefault("arm_timed_detours", []).append(
                 {"window_s": (float(t[a]), float(t[b])), "speed_fraction": float(fraction), "attempt": attempt,
-                 "iterations": int(outcome.iterations), "time_added_s": 0.0}
+                 "iterations": int(outcome.iterations),
+                 "around_collision_s": (float(t[hit[0]] - t[a]), float(t[b] - t[hit[-1]]))}
             )  # fmt: skip
             return ([a, b], spliced, target), ""
         why = f"the time-aware detour in [{t[a]:.2f}, {t[b]:.2f}] s {fit}"
