@@ -17,7 +17,7 @@ The package is split so that the weight calibration of Sec 2.2.4 can re-run only
 
 Observations o_t (Sec 2.3.1: "kinematic descriptors … and any available modalities (pose, …)"; our choice,
 configurable with ``observation=``). Available parts: ``"positions"`` (smoothed P̃, d columns), ``"motion"``
-(:func:`motion_columns`: log speed, path rate and net rate over ±0.25 s — what tells holding, working in place and
+(:func:`motion_columns`: log speed, path rate and net rate over ±0.15 s — what tells holding, working in place and
 transporting apart, whatever the velocity profile), ``"velocity"`` (the central-difference velocity of P̃, d
 columns: the heading that tells one transport from another), ``"angular"`` (the world-frame angular velocity of the
 demonstrations' orientations, when they have any — never raw quaternion components, so q and −q give the same

@@ -36,7 +36,9 @@ OBSERVATION_PARTS = (
 )
 DEFAULT_OBSERVATION: tuple[str, ...] = ("motion", "velocity", "angular", "orientation", "channels")
 EQUAL_WEIGHTS = np.full(4, 0.25)
-MOTION_WINDOW_S = 0.25
+#: half-width of the motion columns' window (s): chosen on the dev seeds 0–13 of ``benchmarks.domains.phased``
+#: among 0.1, 0.15, 0.25 and 0.4 s (:func:`motion_columns`; the figures are in issue 12's notes)
+MOTION_WINDOW_S = 0.15
 
 logger = logging.getLogger(__name__)
 
@@ -69,6 +71,11 @@ def motion_columns(
     speed over the window (path rate) is high for transport *and* in-place work; the net displacement over the
     window divided by its duration (net rate) is high only for transport — the pair tells work from transport
     whatever the motion's shape.  All three are translation- and rotation-invariant.
+
+    The window trades noise for blur: every move's rates are smeared over ±``window_s`` into the phases beside it,
+    and the joint HSMM can spend a state on such a smear (the tail of a move's arrival, the start of the work
+    after it) instead of on a real phase — a turn in place, or a short move merged with the rest after it.  At
+    ±0.25 s (the former default) that happened on several dev suites; at ±0.1 s the rates' noise split others.
     """
     p = np.asarray(positions, dtype=float)
     speed = np.linalg.norm(np.asarray(velocity, dtype=float), axis=1)
