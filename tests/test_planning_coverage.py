@@ -147,6 +147,37 @@ def test_cross_validated_factors_recover_the_student_t_ones_on_gaussian_draws():
     assert abs(float(np.mean(inside_joint)) - Q2) < 0.015
 
 
+@pytest.mark.parametrize("n, d", [(5, 1), (5, 3), (6, 2), (8, 3), (12, 3)])
+def test_cross_validated_joint_region_of_a_sample_covariance_model_covers_at_the_nominal_rate(n, d):
+    """The reference for the joint calibration: n Gaussian draws of a known N(μ, Σ) per sample, the model their
+    sample mean and covariance (ν = n − 1).  The cross-validated threshold κ·r² — the inner leave-one-out's
+    distances fitted with c·F_{d,k} and carried from n − 1 to n by one dof — is Hotelling's prediction radius²
+    of n draws (within 2 %, from 60 × 100 samples), and a new draw of the same Gaussian falls inside it at the
+    nominal 95.45 % (Monte Carlo over 60 repeats of 100 independent samples each; the tolerance is 4 standard
+    errors of the repeats’ spread, ±0.9–1.3 %).  n = 5, d = 3 is the hammer's regime: inner models of 4 draws in
+    3-D (k = 1, the heaviest tail) and a carry from ``F_{3,1}`` to ``F_{3,2}``."""
+    rng = np.random.default_rng(SEED + 11)
+    reps, t = 60, 100
+    x = _draws(rng, reps, n, d, t)
+    inside, thresholds = [], []
+    for r in range(reps):
+        demos = x[r, :n]
+        errors = []
+        for j in range(n):
+            mean, cov = _mean_cov(np.delete(demos, j, axis=0)[None])
+            errors.append((demos[j] - mean[0], cov[0], n - 1))
+        cal = cross_validated_calibration(errors, n)
+        threshold = cal.variance_factor * cal.joint_r2
+        mean, cov = _mean_cov(demos[None])
+        _, m2 = normalised_errors(x[r, n] - mean[0], cov[0])
+        inside.append(float(np.mean(m2 <= threshold)))
+        thresholds.append(threshold)
+    assert np.median(thresholds) == pytest.approx(hotelling_r2(n, d), rel=0.02)
+    coverage, se = float(np.mean(inside)), float(np.std(inside, ddof=1) / np.sqrt(reps))
+    assert abs(coverage - Q2) <= 4 * se, (coverage, se)
+    assert se < 0.004  # the check has the resolution it claims (4 se ≤ 1.6 %)
+
+
 @pytest.mark.parametrize("d, k", [(1, 3.0), (3, 2.0), (3, 10.0)])
 def test_scaled_f_fit_recovers_scale_and_degrees_of_freedom(d, k):
     """Maximum likelihood on 20 000 seeded draws of c·F_{d,k}: c and k within a few %; the analytic gradient
