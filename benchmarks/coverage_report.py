@@ -17,6 +17,13 @@ Every region is computed from each fold's training demonstrations only, under th
 a skill (:data:`core.skill.envelopes.DEFAULT_CALIBRATION`).  The folds of one (set, target, model) run in one
 process; ``--jobs`` spreads those runs over processes.  The JSON carries the CPU model, Python, the date and the
 wall time of every run.
+
+Each pooled figure carries two spreads: the standard error over its folds (:func:`fold_standard_error`) and the
+joint region's *resolution* (:func:`nominal_resolution`), the standard error with which an exactly calibrated
+region would be measured on those folds when a held-out demonstration lies wholly inside or outside it — the
+usual case, its error being mostly its own offset.  Six demonstrations measure a joint figure to ± 8.5 %, the
+two test suites (≈ 25 demonstrations) to ± 4 %; when every fold happens to be inside, the fold standard error is
+≈ 0 while the resolution stays.  ``--from`` recomputes the summary of an earlier JSON from its runs.
 """
 
 from __future__ import annotations
@@ -156,7 +163,30 @@ def summary(results: list[dict[str, Any]], dev: list[str], test: list[str],
         acc["folds"] = len(folds)
         acc["se"] = {region: {c: fold_standard_error(w, np.array([f[c][region] for _, f in folds]))
                               for c in acc[region]} for region in ("per_axis", "joint")}
+        acc["resolution"] = nominal_resolution(w, float(results[0].get("confidence", Q2_DEFAULT)))
     return out
+
+
+#: the nominal confidence of the 2σ region, P(|Z| ≤ 2) (what the runs carry; used when one does not)
+Q2_DEFAULT = 0.9544997361036416
+
+
+def nominal_resolution(weights: np.ndarray, confidence: float) -> float:
+    """How finely these folds can measure a joint coverage: the standard error of the sample-weighted mean
+    coverage of a region that is exactly calibrated (``q``) when each held-out demonstration lies inside or
+    outside it as a whole.
+
+    A demonstration's errors are strongly correlated in time (its offset from the mean dominates them), so a
+    held-out demonstration is in effect one draw: with weights ``w_i`` (samples) the mean of K Bernoulli(q) folds
+    has ``SE = √(q(1 − q)·Σ w_i²) / Σ w_i`` (equal weights: ``√(q(1 − q)/K)``, ± 8.5 % at K = 6, ± 3.4 % at
+    K = 38).  Unlike :func:`fold_standard_error` it does not collapse when every fold happens to be wholly
+    inside; it is an upper bound for regions whose demonstrations are partly inside.
+    """
+    w = np.asarray(weights, dtype=float)
+    q = float(confidence)
+    if w.size == 0 or not 0.0 < q < 1.0:
+        return float("nan")
+    return float(np.sqrt(q * (1.0 - q) * np.sum(w**2)) / w.sum())
 
 
 def fold_standard_error(weights: np.ndarray, values: np.ndarray) -> float:
@@ -188,13 +218,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--test-seeds", type=int, default=2, help="simulator test seeds to draw")
     parser.add_argument("--readme", type=Path, default=None,
                         help="rewrite the coverage block of this README (with --from: without re-running)")
-    parser.add_argument("--from", dest="from_json", type=Path, default=None, help="an earlier report's JSON")
+    parser.add_argument("--from", dest="from_json", type=Path, default=None,
+                        help="an earlier report's JSON: its summary recomputed from its runs (no re-run)")
     parser.add_argument("--sets", default="hammer,letters,dev,dev6,test",
                         help="comma-separated subset of hammer, letters, dev, dev6, test")
     args = parser.parse_args(argv)
     if args.from_json is not None:
         report = json.loads(args.from_json.read_text())
+        # the summary again from the runs' folds (the pooling and its standard errors as this version computes them)
+        report["summary"] = summary(report["runs"], [f"simulator:{s}" for s in report.get("dev_seeds", [])],
+                                    [f"simulator:{s}" for s in report.get("test_seeds", [])],
+                                    list(report.get("dev_cuts", [])))
         print(table(report))
+        if args.out is not None:
+            args.out.write_text(json.dumps(report, indent=1) + "\n")
         if args.readme is not None:
             write_readme(args.readme, report)
         return 0
@@ -252,7 +289,11 @@ def readme_block(report: dict[str, Any]) -> str:
                     if acc is not None and not 0.94 <= acc[region][c] <= 0.96:
                         name = MODEL_NAMES[p]
                         se = acc.get("se", {}).get(region, {}).get(c)
-                        spread = f" (± {100 * se:.1f})" if se is not None and np.isfinite(se) else ""
+                        spread = f" (± {100 * se:.1f}" if se is not None and np.isfinite(se) else ""
+                        res = acc.get("resolution") if region == "joint" else None
+                        if spread and res is not None and np.isfinite(res):
+                            spread += f"; resolution ± {100 * res:.1f}"
+                        spread += ")" if spread else ""
                         figure = f"{100 * acc[region][c]:.1f}{spread}"
                         outside.append(f"{key} {name} {t} {region.replace('_', ' ')} {figure}")
     text = (
@@ -261,7 +302,9 @@ def readme_block(report: dict[str, Any]) -> str:
         " / joint (the ellipsoid of the full covariance), in %.  Generated by `python -m benchmarks.coverage_report"
         f" --out docs/coverage.json --readme README.md` on {report['date']} ({report['cpu']}); the calibration was "
         "chosen on the dev seeds.  Outside 94–96 % (± one standard error over the folds, a held-out demonstration "
-        "taken as the unit): " + ("; ".join(outside) if outside else "none") + "."
+        "taken as the unit; for the joint figures also the resolution, the standard error an exactly calibrated "
+        "region would be measured with on these folds if each held-out demonstration lay wholly inside or outside "
+        "it): " + ("; ".join(outside) if outside else "none") + "."
         + _spread_sentence(report)
     )
     lines = [BEGIN, *textwrap.wrap(text, 115, break_on_hyphens=False), "",

@@ -99,3 +99,35 @@ def test_dev_cuts_are_six_demonstrations_of_a_dev_suite():
     assert int(names[1].split(":")[2]) + CUT == len(full)  # the last six
     with pytest.raises(SystemExit):
         _suite(f"simulator:0:{len(full) - CUT + 1}")
+
+
+def test_nominal_resolution_hand_worked_and_in_the_summary():
+    from benchmarks.coverage_report import nominal_resolution
+
+    q = 0.9545
+    # K equal folds: the binomial √(q(1 − q)/K) — six demonstrations measure a joint figure to ± 8.5 %
+    assert nominal_resolution(np.ones(6), q) == pytest.approx(np.sqrt(q * (1 - q) / 6))
+    assert nominal_resolution(np.full(6, 250.0), q) == pytest.approx(0.0851, abs=5e-4)
+    # weights: √(q(1 − q)·(1 + 9)) / 4
+    assert nominal_resolution(np.array([1.0, 3.0]), q) == pytest.approx(np.sqrt(q * (1 - q) * 10) / 4)
+    assert np.isnan(nominal_resolution(np.array([]), q))
+    # every fold wholly inside: the fold standard error collapses, the resolution does not
+    runs = [_run("simulator:5", [(100, 1.0, 1.0), (100, 1.0, 1.0), (200, 1.0, 1.0)])]
+    acc = summary(runs, ["simulator:5"], [])["simulator-dev/position/promp"]
+    assert acc["se"]["joint"]["cross-validated"] == pytest.approx(0.0)
+    assert acc["resolution"] == pytest.approx(np.sqrt(q * (1 - q) * (2 * 100**2 + 200**2)) / 400)
+
+
+def test_from_recomputes_the_summary_of_an_earlier_report(tmp_path):
+    from benchmarks.coverage_report import main
+
+    report = json.loads((ROOT / "docs" / "coverage.json").read_text())
+    stale = dict(report, summary={})
+    src, out = tmp_path / "old.json", tmp_path / "new.json"
+    src.write_text(json.dumps(stale))
+    assert main(["--from", str(src), "--out", str(out)]) == 0
+    new = json.loads(out.read_text())
+    expected = summary(report["runs"], [f"simulator:{s}" for s in report["dev_seeds"]],
+                       [f"simulator:{s}" for s in report["test_seeds"]], report["dev_cuts"])
+    assert new["summary"] == json.loads(json.dumps(expected))
+    assert new["runs"] == report["runs"]
