@@ -23,6 +23,13 @@ band is the skill's in all):
 
 The JSON carries, per (cut, target, model), the joint coverage of each threshold, the pooled quantiles of each
 level and the fitted k; the summary pools the cuts by sample, as the coverage report does.
+
+``--wide FAMILY[,FAMILY…] --seeds LO-HI [--cuts]`` measures instead the skill's calibration itself on many dev
+suites at once (:func:`wide_suite`, :func:`pool`): a handful of suites cannot tell a calibrated joint region from
+one a point or two off, since a held-out demonstration is in effect one draw (the coverage report's
+*resolution*).  It prints the pooled per-axis and joint coverage of every (set, target, model) with the fold
+standard error and the resolution, and the spread of the figure that a draw of two or three of these suites
+gives (:func:`draw_spread`: what the report's test draw and its dev seeds 0–2 are).  Dev seeds only.
 """
 
 from __future__ import annotations
@@ -39,7 +46,8 @@ from scipy import special
 
 from core.primitives.calibration import Q2, cross_validated_calibration, fit_scaled_f, normalised_errors
 
-__all__ = ["THRESHOLDS", "measured_dof_quantile", "geometric_quantile", "study_cut", "main"]
+__all__ = ["THRESHOLDS", "measured_dof_quantile", "geometric_quantile", "study_cut", "wide_suite", "pool",
+           "draw_spread", "main"]
 
 THRESHOLDS = ("one-dof", "measured-dof", "geometric")
 
@@ -113,6 +121,100 @@ def study_cut(name: str, target: str, primitive: str, confidence: float = Q2) ->
             "k_median": [float(x) for x in np.median(np.array(ks), axis=0)], "wall_s": time.perf_counter() - start}
 
 
+def wide_suite(family: str, seed: int, target: str = "position", primitive: str = "promp",
+               start: int | None = None, size: int = 6) -> dict[str, Any]:
+    """Leave-one-out coverage of the skill's calibration (``"cross-validated"``) on one dev suite of a
+    :mod:`benchmarks.domains.phased` family, the true N given (``start``: only ``size`` demonstrations from it)."""
+    from benchmarks.domains.phased import DEV_SEEDS, phased_suite
+    from core.segmentation import segment
+    from planning.coverage import loo_coverage
+
+    if int(seed) >= 10_000 and int(seed) not in DEV_SEEDS:
+        raise SystemExit(f"seed {seed} looks like a test seed: this study reads dev seeds only")
+    suite = phased_suite(family, int(seed))
+    demos = list(suite.demos)
+    if start is not None:
+        demos = demos[int(start):int(start) + size]
+    t0 = time.perf_counter()
+    seg = segment(demos, suite.n_phases, learn_weights=False, random_state=0)
+    rep = loo_coverage(demos, primitive=primitive, target=target, segmentation=seg, random_state=0,
+                       calibrations=("cross-validated",))
+    c = "cross-validated"
+    return {"family": family, "seed": int(seed), "start": start, "target": target, "primitive": primitive,
+            "n_demos": rep.n_demos, "n_phases": rep.n_phases,
+            "folds": [{"samples": f["samples"], "per_axis": f[c]["per_axis"], "joint": f[c]["joint"]}
+                      for f in rep.folds], "wall_s": time.perf_counter() - t0}
+
+
+def pool(rows: list[dict[str, Any]], confidence: float = Q2) -> dict[str, float]:
+    """Sample-weighted per-axis and joint coverage of the folds of ``rows`` (:func:`wide_suite`'s), with the fold
+    standard error of each and the joint figure's resolution (:mod:`benchmarks.coverage_report`)."""
+    from benchmarks.coverage_report import fold_standard_error, nominal_resolution
+
+    folds = [f for r in rows for f in r["folds"]]
+    w = np.array([f["samples"] for f in folds], dtype=float)
+    out: dict[str, float] = {"suites": float(len(rows)), "folds": float(len(folds))}
+    for region in ("per_axis", "joint"):
+        x = np.array([f[region] for f in folds])
+        out[region] = float(x @ w / w.sum())
+        out[f"{region}_se"] = fold_standard_error(w, x)
+    out["resolution"] = nominal_resolution(w, confidence)
+    return out
+
+
+def draw_spread(rows: list[dict[str, Any]], k: int, draws: int = 20_000, seed: int = 0,
+                region: str = "joint") -> dict[str, float]:
+    """The pooled figure of ``k`` suites drawn without replacement from ``rows``: its 5 %, 50 % and 95 % points."""
+    if not 1 <= k <= len(rows):
+        raise ValueError(f"cannot draw {k} of {len(rows)} suites")
+    w = np.array([sum(f["samples"] for f in r["folds"]) for r in rows], dtype=float)
+    inside = np.array([sum(f["samples"] * f[region] for f in r["folds"]) for r in rows])
+    rng = np.random.default_rng(seed)
+    idx = np.array([rng.choice(len(rows), size=k, replace=False) for _ in range(draws)])
+    v = inside[idx].sum(axis=1) / w[idx].sum(axis=1)
+    return {"p05": float(np.quantile(v, 0.05)), "median": float(np.median(v)), "p95": float(np.quantile(v, 0.95))}
+
+
+def _wide(args: argparse.Namespace) -> int:
+    from benchmarks.domains.phased import phased_suite
+    from benchmarks.evaluation import cpu_model
+
+    lo, hi = (int(v) for v in args.seeds.split("-"))
+    rows: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+    for family in args.wide.split(","):
+        for seed in range(lo, hi + 1):
+            m = len(phased_suite(family, seed).demos)
+            for start in ((0, m - 6) if args.cuts else (None,)):
+                for target in args.targets.split(","):
+                    if target == "orientation" and family != "orientation-twist":
+                        continue
+                    for primitive in args.primitives.split(","):
+                        r = wide_suite(family, seed, target, primitive, start)
+                        rows.append(r)
+                        p = pool([r])
+                        print(f"{family}:{seed}:{start} {target:11s} {primitive:5s} M={r['n_demos']:2d} "
+                              f"N={r['n_phases']}  {100 * p['per_axis']:5.1f} / {100 * p['joint']:5.1f}  "
+                              f"({r['wall_s']:.0f} s)", flush=True)
+    summary: dict[str, Any] = {}
+    for key in sorted({f"{r['target']}/{r['primitive']}" for r in rows}):
+        group = [r for r in rows if f"{r['target']}/{r['primitive']}" == key]
+        summary[key] = pool(group)
+        summary[key]["draws"] = {str(k): draw_spread(group, k) for k in (2, 3) if k <= len(group)}
+        s = summary[key]
+        print(f"pooled {key:20s} {len(group)} suites, {int(s['folds'])} folds: per axis {100 * s['per_axis']:.2f} "
+              f"(± {100 * s['per_axis_se']:.2f}), joint {100 * s['joint']:.2f} (± {100 * s['joint_se']:.2f}; "
+              f"resolution ± {100 * s['resolution']:.2f}); joint of 2 / 3 suites drawn: " + "; ".join(
+                  f"{d['p05'] * 100:.1f}–{d['p95'] * 100:.1f} (median {d['median'] * 100:.1f})"
+                  for d in s["draws"].values()), flush=True)
+    if args.out is not None:
+        args.out.write_text(json.dumps({"cpu": cpu_model(), "python": platform.python_version(), "confidence": Q2,
+                                        "wall_s": time.perf_counter() - t0, "families": args.wide.split(","),
+                                        "seeds": args.seeds, "cuts": bool(args.cuts), "summary": summary,
+                                        "runs": rows}, indent=1) + "\n")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     from benchmarks.coverage_report import cut_names
     from benchmarks.domains.phased import DEV_SEEDS
@@ -122,7 +224,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--targets", default="position,orientation")
     parser.add_argument("--primitives", default="promp,gmr")
+    parser.add_argument("--wide", default=None, help="families: the skill's own coverage on many dev suites")
+    parser.add_argument("--seeds", default="0-29", help="dev seeds of --wide, LO-HI")
+    parser.add_argument("--cuts", action="store_true", help="--wide on each suite's first and last 6")
     args = parser.parse_args(argv)
+    if args.wide is not None:
+        return _wide(args)
     rows = []
     t0 = time.perf_counter()
     for seed in DEV_SEEDS:

@@ -55,3 +55,30 @@ def test_measured_dof_gain_is_one_per_draw_for_the_sample_covariance():
         assert c == pytest.approx((1 + 1 / n_j) * d * (n_j - 1) / (n_j - d), rel=0.08)
         ks.append(k)
     assert ks[0] - ks[1] == pytest.approx(1.0, abs=0.35)
+
+
+def _row(folds: list[tuple[int, float, float]]) -> dict:
+    return {"folds": [{"samples": n, "per_axis": a, "joint": j} for n, a, j in folds]}
+
+
+def test_wide_pooling_and_the_spread_of_a_draw_of_suites():
+    from benchmarks.calibration_study import draw_spread, pool
+    from benchmarks.coverage_report import fold_standard_error, nominal_resolution
+
+    rows = [_row([(100, 1.0, 1.0), (300, 0.9, 0.5)]), _row([(600, 0.8, 1.0)])]
+    p = pool(rows)
+    assert p["suites"] == 2 and p["folds"] == 3
+    assert p["per_axis"] == pytest.approx((100 + 270 + 480) / 1000)
+    assert p["joint"] == pytest.approx((100 + 150 + 600) / 1000)
+    w = np.array([100.0, 300.0, 600.0])
+    assert p["joint_se"] == pytest.approx(fold_standard_error(w, np.array([1.0, 0.5, 1.0])))
+    assert p["resolution"] == pytest.approx(nominal_resolution(w, Q2))
+    # three suites of 100 samples at 0.90, 0.95, 1.00: any two drawn pool to 0.925, 0.95 or 0.975
+    suites = [_row([(100, 1.0, v)]) for v in (0.90, 0.95, 1.00)]
+    spread = draw_spread(suites, 2, draws=3000, seed=SEED)
+    assert spread["p05"] == pytest.approx(0.925) and spread["p95"] == pytest.approx(0.975)
+    assert spread["median"] == pytest.approx(0.95)
+    # all of them: one figure, the pooled one
+    assert draw_spread(suites, 3, draws=50)["p05"] == pytest.approx(0.95)
+    with pytest.raises(ValueError):
+        draw_spread(suites, 4)
