@@ -84,7 +84,7 @@ def test_paired_difference_and_its_interval() -> None:
 def test_boundary_margins_respect_viterbi_optimality() -> None:
     from core import segment
 
-    suite = ds.twin_hold_suite(1, cue=0.0, cv=0.08, replicate=1)  # margins of both signs on this one
+    suite = ds.twin_hold_suite(5, cue=0.0, cv=0.08, replicate=1)  # margins of both signs on this one
     seg = segment(list(suite.demos[:6]), n_phases=suite.n_phases, duration="gamma")
     margin, gain, net = ds.boundary_margins(seg)
     assert margin.size == 6 * (suite.n_phases - 1)

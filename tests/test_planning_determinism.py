@@ -38,8 +38,8 @@ def setup():
         "A": PlanRequest(**base, obstacles=obstacles, seed=0),
         "B": PlanRequest(**base, obstacles=obstacles[:1], seed=3),
         "C": PlanRequest(**base),
-        # three windows sharing 0.2 s: 667 iterations each, and the first search (seed 2) uses all of them
-        "D": PlanRequest(**base, obstacles=three, seed=2, planning_time=0.2),
+        # three windows sharing 0.2 s: 667 iterations each, and the first search (seed 3) uses all of them
+        "D": PlanRequest(**base, obstacles=three, seed=3, planning_time=0.2),
     }
     return skill, requests
 
@@ -140,7 +140,7 @@ def test_second_process_under_cpu_load_gives_the_same_plan(setup, tmp_path):
         plan(skill, PlanRequest(**base, obstacles=obstacles[:1], seed=3))
         tr = plan(skill, PlanRequest(**base, obstacles=obstacles, seed=0))
         three = tuple(Sphere(c, r) for c, r in {[(list(o.center), o.radius) for o in requests["D"].obstacles]!r})
-        d = plan(skill, PlanRequest(**base, obstacles=three, seed=2, planning_time=0.2))
+        d = plan(skill, PlanRequest(**base, obstacles=three, seed={requests["D"].seed!r}, planning_time=0.2))
         np.savez({str(out)!r}, position=tr.position, velocity=tr.velocity, acceleration=tr.acceleration,
                  d_position=d.position, d_velocity=d.velocity, d_acceleration=d.acceleration,
                  d_capped=d.diagnostics["ompl_time_capped"], *d.detour_paths)
