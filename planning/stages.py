@@ -657,7 +657,9 @@ def arm(state: PlanState) -> PlanState:
         R = Rotation.from_quat(state.orientations).as_matrix()
     jt = kin.cartesian_to_joint(out.t, out.position, rotations=R)
     if not jt.success:
-        state.reasons.extend(jt.reasons())
+        # the IK's own joint-rate violations are not reasons: both branches below check the joint limits on the
+        # joints the arm keeps (repaired, or the plan infeasible), which may no longer be these (a detour)
+        state.reasons.extend(jt.reasons(rates=False))
     if request.obstacles:
         arm_plan = refine_arm_trajectory(  # the arm's own clearance: not the tool retries' widening
             out.t, out.position, jt.q, list(request.obstacles), clearance=opt.whole_arm_clearance + ARM_CLEARANCE,

@@ -320,8 +320,9 @@ class JointTrajectory:
         """Largest tracking error (m)."""
         return float(self.tracking_error.max()) if self.tracking_error.size else 0.0
 
-    def reasons(self) -> list[str]:
-        """Why the trajectory is not executable as asked (empty when :attr:`success`)."""
+    def reasons(self, *, rates: bool = True) -> list[str]:
+        """Why the trajectory is not executable as asked (empty when :attr:`success`); ``rates=False`` leaves out
+        the joint velocity/acceleration violations (for a caller that checks the limits on the joints it keeps)."""
         out = list(self.reachability.reasons())
         lagging = np.flatnonzero((self.tracking_error > self.tolerance) & self.reachability.reachable)
         if lagging.size:
@@ -331,9 +332,9 @@ class JointTrajectory:
                 "under the joint velocity/acceleration limits "
                 f"(worst {self.tracking_error[lagging].max() * 1000:.1f} mm)"
             )
-        if self.acceleration_violations:
+        if rates and self.acceleration_violations:
             out.append(f"joint acceleration limit exceeded at {self.acceleration_violations} samples")
-        if self.velocity_violations:
+        if rates and self.velocity_violations:
             out.append(f"joint velocity limit exceeded at {self.velocity_violations} samples")
         return out + list(self.notes)
 

@@ -215,6 +215,33 @@ def test_panda_gets_joint_trajectories_and_unreachable_targets_are_reported() ->
     assert any("reach" in r for r in tr2.reasons)
 
 
+def test_the_arms_limits_are_judged_on_the_joints_it_keeps(monkeypatch) -> None:
+    """The IK of the tool path may break a joint's acceleration limit at a few samples; the plan's joints are checked
+    (and repaired) against the limits afterwards, so the IK's own count is not a reason of the plan."""
+    import dataclasses
+
+    from robots.kinematics import ArmKinematics
+
+    t = np.arange(0, 2.0 + 1e-9, 0.02)
+    s = t / 2.0
+    mj = (10 * s**3 - 15 * s**4 + 6 * s**5)[:, None]
+    cov = np.tile(1e-4 * np.eye(3), (t.size, 1, 1))
+    reach = reference_from_arrays(t, [0.45, -0.15, 0.45] + mj * [0.0, 0.3, 0.1], cov)
+    request = PlanRequest(robot="panda", limits=Limits(velocity=0.5, acceleration=2.0, jerk=10.0))
+    real = ArmKinematics.cartesian_to_joint
+
+    def breaking(self, *args, **kwargs):  # the same joints, reported with two acceleration violations
+        return dataclasses.replace(real(self, *args, **kwargs), acceleration_violations=2)
+
+    monkeypatch.setattr(ArmKinematics, "cartesian_to_joint", breaking)
+    tr = plan_reference(reach, request)
+    assert tr.feasible, tr.reasons
+    assert not any("joint acceleration limit exceeded" in r for r in tr.reasons)
+    jt = breaking(ArmKinematics.panda(), t, reach.mean)
+    assert "joint acceleration limit exceeded at 2 samples" in jt.reasons()
+    assert not any("joint acceleration" in r for r in jt.reasons(rates=False))
+
+
 def test_car_plan_in_the_plane_with_a_box() -> None:
     from planning.reference import Box
 
