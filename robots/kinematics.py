@@ -322,7 +322,8 @@ class JointTrajectory:
 
     def reasons(self, *, rates: bool = True) -> list[str]:
         """Why the trajectory is not executable as asked (empty when :attr:`success`); ``rates=False`` leaves out
-        the joint velocity/acceleration violations (for a caller that checks the limits on the joints it keeps)."""
+        the joint velocity/acceleration violations and the notes on how the tracking met the limits (for a caller
+        that checks the limits on the joints it keeps)."""
         out = list(self.reachability.reasons())
         lagging = np.flatnonzero((self.tracking_error > self.tolerance) & self.reachability.reachable)
         if lagging.size:
@@ -336,7 +337,7 @@ class JointTrajectory:
             out.append(f"joint acceleration limit exceeded at {self.acceleration_violations} samples")
         if rates and self.velocity_violations:
             out.append(f"joint velocity limit exceeded at {self.velocity_violations} samples")
-        return out + list(self.notes)
+        return out + (list(self.notes) if rates else [])
 
 
 class ArmKinematics:

@@ -231,15 +231,17 @@ def test_the_arms_limits_are_judged_on_the_joints_it_keeps(monkeypatch) -> None:
     real = ArmKinematics.cartesian_to_joint
 
     def breaking(self, *args, **kwargs):  # the same joints, reported with two acceleration violations
-        return dataclasses.replace(real(self, *args, **kwargs), acceleration_violations=2)
+        note = "acceleration bound relaxed at 2 samples to stay inside joint limits"
+        return dataclasses.replace(real(self, *args, **kwargs), acceleration_violations=2, notes=[note])
 
     monkeypatch.setattr(ArmKinematics, "cartesian_to_joint", breaking)
     tr = plan_reference(reach, request)
     assert tr.feasible, tr.reasons
-    assert not any("joint acceleration limit exceeded" in r for r in tr.reasons)
+    assert not any("acceleration" in r for r in tr.reasons)
     jt = breaking(ArmKinematics.panda(), t, reach.mean)
     assert "joint acceleration limit exceeded at 2 samples" in jt.reasons()
-    assert not any("joint acceleration" in r for r in jt.reasons(rates=False))
+    assert "acceleration bound relaxed at 2 samples to stay inside joint limits" in jt.reasons()
+    assert not any("acceleration" in r for r in jt.reasons(rates=False))
 
 
 def test_car_plan_in_the_plane_with_a_box() -> None:
