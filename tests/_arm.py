@@ -64,3 +64,13 @@ def arm_work(seed: int = 0) -> dict[str, np.ndarray]:
         "status": np.array(res.diagnostics["arm_status"]), "capped": np.array(res.diagnostics["arm_time_capped"]),
         "path": path, "search_capped": np.array(outcome.time_capped), "iterations": np.array(outcome.iterations),
     }  # fmt: skip
+
+
+def random_spreads_and_directions(seed: int, n_spreads: int, n_directions: int) -> tuple[np.ndarray, np.ndarray]:
+    """Seeded random chance-margin spreads S_k (n_spreads, 3, 3; symmetric positive semi-definite, ~1e-3 m²) and
+    unit directions (n_directions, 3): what the spread-bound tests quantify ``nᵀ S n`` over."""
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(n_spreads, 3, 3))
+    S = A @ np.swapaxes(A, 1, 2) * 1e-3
+    n = rng.normal(size=(n_directions, 3))
+    return S, n / np.linalg.norm(n, axis=1, keepdims=True)

@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
-from _arm import WRIST_OBSTACLE, arm_work
+from _arm import WRIST_OBSTACLE, arm_work, random_spreads_and_directions
 
 from planning import PlanRequest
 from planning.arm import (
@@ -105,12 +105,8 @@ def test_dense_check_catches_a_collision_between_samples(arm):
 
 
 def test_bounding_spread_dominates_every_sample():
-    rng = np.random.default_rng(SEED)
-    A = rng.normal(size=(30, 3, 3))
-    S = A @ np.swapaxes(A, 1, 2) * 1e-3
+    S, n = random_spreads_and_directions(SEED, 30, 500)
     bar = bounding_spread(S)
-    n = rng.normal(size=(500, 3))
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
     worst = np.einsum("ni,kij,nj->nk", n, S, n).max(axis=1)
     assert np.all(np.einsum("ni,ij,nj->n", n, bar, n) >= worst - 1e-15)
 

@@ -8,7 +8,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from _arm import WRIST_OBSTACLE
+from _arm import WRIST_OBSTACLE, random_spreads_and_directions
 
 import planning.arm.detour as detour
 import planning.arm.pipeline as pipeline
@@ -35,12 +35,8 @@ def _growing_spread(t: np.ndarray, top: float) -> np.ndarray:
 
 
 def test_local_spreads_bound_each_sample_and_its_neighbours():
-    rng = np.random.default_rng(SEED)
-    A = rng.normal(size=(12, 3, 3))
-    S = A @ np.swapaxes(A, 1, 2) * 1e-3
+    S, n = random_spreads_and_directions(SEED, 12, 400)
     loc = local_spreads(S)
-    n = rng.normal(size=(400, 3))
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
     quad = np.einsum("ni,kij,nj->nk", n, S, n)  # (directions, samples)
     bound = np.einsum("ni,kij,nj->nk", n, loc, n)
     for k in range(12):
