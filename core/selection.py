@@ -53,9 +53,16 @@ in a fit that spends a state on a transition while missing a real phase — whic
 choosing too few phases.  The (N + 1)-state fit often holds every real phase plus one transitional state, so every
 N is fitted once more from that fit with its weakest state (smallest separation) merged into its nearer neighbour
 (:func:`merge_weakest_state`), and the likelier of the two N-state fits is kept (a merge-move restart in the spirit
-of split-and-merge EM, Ueda et al. 2000), for one more EM run per candidate.  Split moves from the (N − 1)-state
-fit (the best single change point of its strongest state) were measured on the same dev suites and added nothing,
-so there are none.
+of split-and-merge EM, Ueda et al. 2000), for one more EM run per candidate.  The largest candidate merges from an
+(N_max + 1)-state fit made for that alone, never a candidate itself, so that it has two starts like the others.
+Split moves from the (N − 1)-state fit (the best single change point of its strongest state) were measured on the
+same dev suites and added nothing, so there are none.
+
+*Second starts above the choice.*  One EM run (or two) per candidate is a weak search beside the alignment's own
+(:mod:`core.segmentation.alignment`: consensus and template restarts); on a suite whose true N is the largest it
+ended in a fit that splits a move's arrival and misses a phase only one channel shows, and N* came out one short.
+With ``restart`` given, the candidate just above N* is refitted from that stronger search's boundaries; when the
+refit is likelier it replaces the candidate and N* is chosen again, upwards until the choice stays.
 
 All candidates share one decimation factor (that of the smallest N, which has the longest phases) so that
 their likelihoods refer to the same observation stream and BIC values are comparable.  The sweep is
@@ -380,6 +387,7 @@ def select_n_phases(
     max_collapsed: float | None = None,
     collapse_factor: float = 1.0,
     refit_merged: bool = True,
+    restart: Callable[[int], list[np.ndarray]] | None = None,
 ) -> SelectionResult:
     """Fit one HSMM per N and choose N* by the effective-sample BIC (default) or the paper's J(N) = ÃE + B̃IC.
 
@@ -418,7 +426,13 @@ def select_n_phases(
     refit_merged : bool
         Fit every N once more from the (N + 1)-state fit with its weakest state merged away
         (:func:`merge_weakest_state`) and keep whichever of the two fits has the higher likelihood (module
-        docstring, "merged restarts"; left-to-right topology only).
+        docstring, "merged restarts"; left-to-right topology only); the largest N merges from one more fit, so
+        ``init_boundaries`` is also called with max(𝒩) + 1.
+    restart : callable N -> list of (N − 1,) int arrays, optional
+        A stronger search's boundaries for N (e.g. the full alignment of :mod:`core.segmentation`), asked for the
+        N just above the choice: the candidate is refitted from them, kept when likelier, and N* chosen again,
+        upwards until the choice stays (module docstring, "second starts above the choice";
+        ``criterion="effective-bic"`` only).
 
     Returns
     -------
@@ -445,29 +459,66 @@ def select_n_phases(
         options["decimation"] = common_decimation(
             [X.shape[0] for X in obs], values[0], int(options.get("duration_budget", 256))
         )
+    ordered = options.get("topology", "left-to-right") == "left-to-right"  # neighbours exist in a fixed order
+    merging = refit_merged and ordered
+    # with merged restarts the largest N needs an (N + 1)-state fit to merge from: fitted, never a candidate
+    fitted = [*values, values[-1] + 1] if merging else values
     tasks = [
         CandidateTask(n, obs, init_boundaries(n) if init_boundaries is not None else None, options, float(dt))
-        for n in values
+        for n in fitted
     ]
     def run(batch: list[CandidateTask]) -> list[CandidateFit]:
         return list(map(fit_candidate, batch)) if executor is None else list(executor.map(fit_candidate, batch))
 
     results: list[CandidateFit] = run(tasks)
-    ordered = options.get("topology", "left-to-right") == "left-to-right"  # neighbours exist in a fixed order
-    if refit_merged and ordered:
-        results = _refit_merged(results, obs, options, float(dt), run)
+    if merging:
+        results = _refit_merged(results, obs, options, float(dt), run)[: len(values)]
+    lengths = [X.shape[0] for X in obs]
+    rule: dict[str, Any] = dict(
+        correlation_time=correlation_time, transition_ratio=transition_ratio, collapse_factor=collapse_factor,
+        min_separation=min_separation if ordered else None, max_collapsed=max_collapsed if ordered else None,
+    )
+    curves = _choice(results, values, lengths, float(dt), **rule)
+    tried: set[int] = set()
+    while restart is not None and criterion == "effective-bic":
+        up = curves["best_bic_eff"] + 1
+        if up not in values or up in tried:
+            break
+        tried.add(up)
+        i = values.index(up)
+        refit = fit_candidate(CandidateTask(up, obs, restart(up), options, float(dt)))
+        if refit.log_likelihood <= results[i].log_likelihood:
+            break
+        results[i] = refit
+        before = curves["best_bic_eff"]
+        curves = _choice(results, values, lengths, float(dt), **rule)
+        if curves["best_bic_eff"] <= before:
+            break
+    best = curves["best_bic_eff"] if criterion == "effective-bic" else curves["best_j"]
+    logger.info("model selection: BIC_eff(N) = %s, separation(N) = %s, J(N) = %s -> N* = %d",
+                np.round(curves["bic_eff"], 1).tolist(), np.round(curves["separation"], 2).tolist(),
+                np.round(curves["j"], 3).tolist(), best)
+    if progress is not None:
+        for i, r in enumerate(results):
+            progress("selection", n_states=r.n_states, ae=r.ae, bic=r.bic, done=i + 1, total=len(results))
+    return SelectionResult(best=best, candidates=results, criterion=criterion, **curves)
+
+
+def _choice(
+    results: list[CandidateFit], values: list[int], lengths: list[int], dt: float, *, correlation_time: float,
+    transition_ratio: float | None, collapse_factor: float, min_separation: float | None,
+    max_collapsed: float | None,
+) -> dict[str, Any]:
+    """Every curve of :class:`SelectionResult` for these fits, and each curve's choice (the module docstring's
+    rules; ``min_separation`` and ``max_collapsed`` None when the topology has no fixed order)."""
     ae = np.array([r.ae for r in results])
     bic = np.array([r.bic for r in results])
     ae_norm, bic_norm, j = joint_criterion(ae, bic)
     n_arr = np.array(values, dtype=int)
-    if progress is not None:
-        for i, r in enumerate(results):
-            progress("selection", n_states=r.n_states, ae=r.ae, bic=r.bic, done=i + 1, total=len(results))
     bic_eff = np.array([
         effective_bic(r.log_likelihood, r.n_parameters, r.n_obs, correlation_time / (dt * r.model.decimation_))
         for r in results
     ])
-    lengths = [X.shape[0] for X in obs]
     separation = np.array([
         transition_separation(state_separation(r.model.means_), _durations(r.boundaries, lengths), transition_ratio)
         for r in results
@@ -476,31 +527,13 @@ def select_n_phases(
         collapsed_fraction(r.boundaries, lengths, r.model.min_duration_ * r.model.decimation_, collapse_factor)
         for r in results
     ])
-    chosen, admitted = choose_admitted(bic_eff, separation, min_separation if ordered else None,
-                                       collapsed, max_collapsed if ordered else None)
-    best_j = int(n_arr[int(np.argmin(j))])  # argmin returns the first (smallest N) on ties
-    best_bic_eff = int(n_arr[chosen])
-    best = best_bic_eff if criterion == "effective-bic" else best_j
-    logger.info("model selection: BIC_eff(N) = %s, separation(N) = %s, J(N) = %s -> N* = %d",
-                np.round(bic_eff, 1).tolist(), np.round(separation, 2).tolist(), np.round(j, 3).tolist(), best)
-    return SelectionResult(
-        n_values=n_arr,
-        ae=ae,
-        bic=bic,
-        ae_norm=ae_norm,
-        bic_norm=bic_norm,
-        j=j,
-        best=best,
-        best_ae=int(n_arr[int(np.argmin(ae))]),
-        best_bic=int(n_arr[int(np.argmin(bic))]),
+    chosen, admitted = choose_admitted(bic_eff, separation, min_separation, collapsed, max_collapsed)
+    return dict(
+        n_values=n_arr, ae=ae, bic=bic, ae_norm=ae_norm, bic_norm=bic_norm, j=j,
+        best_ae=int(n_arr[int(np.argmin(ae))]), best_bic=int(n_arr[int(np.argmin(bic))]),
         log_likelihood=np.array([r.log_likelihood for r in results]),
         n_parameters=np.array([r.n_parameters for r in results]),
-        candidates=results,
         bic_eff=bic_eff,
-        best_j=best_j,
-        best_bic_eff=best_bic_eff,
-        criterion=criterion,
-        separation=separation,
-        admitted=admitted,
-        collapsed=collapsed,
+        best_j=int(n_arr[int(np.argmin(j))]),  # argmin returns the first (smallest N) on ties
+        best_bic_eff=int(n_arr[chosen]), separation=separation, admitted=admitted, collapsed=collapsed,
     )

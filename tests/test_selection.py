@@ -91,7 +91,9 @@ def test_executor_runs_the_sweep_and_the_worker_pickles() -> None:
     obs, _ = _three_phase_data(3)
     ex = CountingExecutor()
     res = select_n_phases(obs, (2, 3), hsmm_options={"n_init": 1, "max_iter": 5}, executor=ex)
-    assert ex.calls == 2 and ex.items == 3  # the sweep, then the merged restart of N = 2 from N = 3
+    # the sweep with its merge source N = 4, then the merged restarts of N = 2 from 3 and N = 3 from 4
+    assert ex.calls == 2 and ex.items == 5
+    assert [c.n_states for c in res.candidates] == [2, 3]  # the merge source is not a candidate
     serial = select_n_phases(obs, (2, 3), hsmm_options={"n_init": 1, "max_iter": 5})
     np.testing.assert_allclose(res.bic, serial.bic)
     np.testing.assert_allclose(res.ae, serial.ae)
@@ -113,7 +115,7 @@ def test_init_boundaries_and_progress_are_used() -> None:
         hsmm_options={"n_init": 1},
         progress=lambda stage, **kw: events.append(dict(kw, stage=stage)),
     )
-    assert seen == [2, 3]
+    assert seen == [2, 3, 4]  # N = 4: the merge source of the largest candidate
     assert [e["n_states"] for e in events] == [2, 3] and events[0]["stage"] == "selection"
     for b_hat, b in zip(res.candidate(3).boundaries, bnd):
         assert np.abs(b_hat - b).max() <= 3
@@ -279,11 +281,13 @@ def test_merged_restarts_never_lower_a_candidates_likelihood() -> None:
     both = select_n_phases(obs, values, hsmm_options=options, correlation_time=1.0)
     assert np.all(both.log_likelihood >= once.log_likelihood)
     assert np.any(both.log_likelihood > once.log_likelihood)  # seed 11: the merged restart of N = 4 is likelier
-    assert both.log_likelihood[-1] == once.log_likelihood[-1]  # the largest N has no (N + 1)-state fit to merge
-    # every kept restart is the fit from the merged (N + 1)-state boundaries, reproduced by hand
-    for i, n in enumerate(values[:-1]):
-        start = merge_weakest_state(once.candidate(n + 1).model.means_, once.candidate(n + 1).boundaries)
-        task_options = dict(options, decimation=once.candidate(n).model.decimation_)
+    # every kept restart is the fit from the merged (N + 1)-state boundaries, reproduced by hand; the largest N
+    # merges from a 6-state fit made for it alone
+    task_options = dict(options, decimation=once.candidate(2).model.decimation_)
+    source = fit_candidate(CandidateTask(values[-1] + 1, obs, None, task_options, 1.0))
+    for i, n in enumerate(values):
+        above = once.candidate(n + 1) if n < values[-1] else source
+        start = merge_weakest_state(above.model.means_, above.boundaries)
         refit = fit_candidate(CandidateTask(n, obs, start, task_options, 1.0))
         expected = max(refit.log_likelihood, once.log_likelihood[i])
         assert both.log_likelihood[i] == pytest.approx(expected, rel=1e-12)
@@ -321,3 +325,47 @@ def test_select_n_phases_reports_and_applies_the_skipped_state_limit() -> None:
         select_n_phases(obs, (2, 3), hsmm_options=options, max_collapsed=1.5)
     with pytest.raises(ConfigurationError, match="collapse_factor"):
         select_n_phases(obs, (2, 3), hsmm_options=options, collapse_factor=0.0)
+
+
+def test_a_likelier_second_start_above_the_choice_changes_it() -> None:
+    obs, bnd = _three_phase_data(4)
+    options = {"n_init": 1, "max_iter": 1, "random_state": 0}  # one E-step: the start decides the fit
+
+    def bad_start(n: int) -> list[np.ndarray]:  # N = 3 started with both boundaries inside the first phase
+        return [np.array([5, 10]) if n == 3 else np.array([b[0]]) for b in bnd]
+
+    asked: list[int] = []
+
+    def true_start(n: int) -> list[np.ndarray]:
+        asked.append(n)
+        return [b.copy() for b in bnd]
+
+    kw = dict(init_boundaries=bad_start, hsmm_options=options, correlation_time=1.0, refit_merged=False)
+    weak = select_n_phases(obs, (2, 3), **kw)  # type: ignore[arg-type]
+    assert weak.best == 2
+    strong = select_n_phases(obs, (2, 3), restart=true_start, **kw)  # type: ignore[arg-type]
+    assert asked == [3] and strong.best == 3
+    # the candidate is exactly the fit from the second start's boundaries, and the curves are recomputed from it
+    refit = fit_candidate(CandidateTask(3, obs, [b.copy() for b in bnd],
+                                        dict(options, decimation=weak.candidate(2).model.decimation_), 1.0))
+    assert strong.candidate(3).log_likelihood == pytest.approx(refit.log_likelihood, rel=1e-12)
+    assert strong.log_likelihood[1] > weak.log_likelihood[1] and strong.log_likelihood[0] == weak.log_likelihood[0]
+    assert strong.bic_eff[1] < strong.bic_eff[0] and strong.best_bic_eff == 3
+
+
+def test_a_less_likely_second_start_changes_nothing() -> None:
+    obs, bnd = _three_phase_data(4)
+    options = {"n_init": 1, "max_iter": 1, "random_state": 0}
+    asked: list[int] = []
+
+    def worse(n: int) -> list[np.ndarray]:
+        asked.append(n)
+        return [3 * np.arange(1, n) for _ in bnd]  # every boundary inside the first phase
+
+    kw = dict(init_boundaries=lambda n: [b.copy() for b in bnd] if n == 3 else None, hsmm_options=options,
+              correlation_time=1.0, refit_merged=False)
+    plain = select_n_phases(obs, (2, 3, 4), **kw)  # type: ignore[arg-type]
+    again = select_n_phases(obs, (2, 3, 4), restart=worse, **kw)  # type: ignore[arg-type]
+    assert asked == [plain.best + 1]  # only the N just above the choice, once
+    np.testing.assert_array_equal(again.log_likelihood, plain.log_likelihood)
+    assert again.best == plain.best

@@ -215,17 +215,31 @@ def segment(
 
         tables: dict[int, PieceTable] = {}
 
-        def init_for(n: int) -> list[np.ndarray]:
+        def init_for(n: int) -> list[np.ndarray]:  # up to n_max + 1: the merge source of the largest N
             return initial_boundaries(
-                inputs, keyframes, n, int(hsmm_options["min_duration"]), keyframe_init, tables, n_max
+                inputs, keyframes, n, int(hsmm_options["min_duration"]), keyframe_init, tables, n_max + 1
             )
 
+        # one decimation for the sweep, its second starts and the alignment at N* (core.selection)
+        if hsmm_options.get("max_duration") is None and hsmm_options.get("decimation", "auto") == "auto":
+            hsmm_options["decimation"] = common_decimation(
+                inputs.lengths, min(int(n) for n in n_values), int(hsmm_options.get("duration_budget", 256))
+            )
         # the sweep fits diagonal covariances unless the caller chose one (module docstring of core.selection)
         sweep_options = dict(hsmm_options)
         sweep_options.setdefault("covariance", SELECTION_COVARIANCE)
         rule = dict(SELECTION_RULE)
         if selection_criterion != "effective-bic":
             rule["correlation_time"] = 0.0
+        aligned: dict[int, Alignment] = {}
+
+        def second_start(n: int) -> list[np.ndarray]:  # the full alignment's search, kept in case N* = n
+            aligned[n] = align(
+                inputs, w0, n, keyframe_options=kf_options, callback=progress, keyframe_init=keyframe_init,
+                **hsmm_options,
+            )
+            return list(aligned[n].boundaries)
+
         selection = select_n_phases(
             observations,
             n_values,
@@ -235,11 +249,14 @@ def segment(
             executor=executor,
             progress=progress,
             criterion=selection_criterion,
+            restart=second_start,
             **rule,
         )
         n_star = selection.best
         hsmm_options.setdefault("decimation", selection.candidate(n_star).model.decimation_)
-        if not learn_weights and sweep_options["covariance"] == hsmm_options.get("covariance", "full"):
+        if not learn_weights and n_star in aligned:
+            alignment = aligned[n_star]
+        elif not learn_weights and sweep_options["covariance"] == hsmm_options.get("covariance", "full"):
             cand = selection.candidate(n_star)
             alignment = Alignment(
                 boundaries=cand.boundaries,
