@@ -7,7 +7,9 @@ For every family of :mod:`benchmarks.domains.phased` and every dev seed, and for
 Manip-Sim at seeds 100.. (half as many), it runs the N sweep of :func:`core.segment` once (diagonal covariances,
 candidates 2..8) and keeps, per candidate N, the log-likelihood, the parameter count, the model steps, the
 decimation, every interior state's :func:`core.selection.state_separation`, D_min and every demonstration's decoded
-phase durations.  These constants only enter the choice, not the fits, so one sweep serves the whole grid: each
+phase durations.  These constants only enter the choice, not the fits — except the second start above the choice
+(:func:`core.selection.select_n_phases`, ``restart``), which the sweep makes for the pipeline's own cell, so other
+cells see the candidates as that cell left them — and one sweep serves the whole grid: each
 cell (c, s, ρ, θ, f) re-chooses N* with :func:`core.selection.effective_bic`,
 :func:`core.selection.transition_separation`, :func:`core.selection.collapsed_fraction` and
 :func:`core.selection.choose_admitted`, exactly as :func:`core.selection.select_n_phases` does, and counts the
