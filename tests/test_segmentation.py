@@ -190,6 +190,59 @@ def test_learn_weights_selects_n_first_then_calibrates_then_realigns(monkeypatch
     assert isinstance(seg.calibration, FakeCalibration)
 
 
+def test_auto_gives_the_n_above_the_choice_a_second_start_and_reuses_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The second start above the choice (core.selection, ``restart``) is the full alignment at N* + 1 with the
+    options of the final alignment, so when N* moves there the final alignment is that one, not a second run."""
+    import core.segmentation.pipeline
+
+    demos, _ = _known_hsmm_demos(3)
+    asked: list[tuple[int, dict]] = []
+    real = core.segmentation.pipeline.align
+
+    def spy(inputs, weights, n_phases, **kw):  # type: ignore[no-untyped-def]
+        asked.append((n_phases, kw))
+        return real(inputs, weights, n_phases, **kw)
+
+    monkeypatch.setattr(core.segmentation.pipeline, "align", spy)
+    seg = segment(demos, n_phases="auto", random_state=SEED, n_values=(2, 3, 4, 5))
+    n_star, sel = seg.n_phases, seg.selection
+    assert sel is not None and n_star == sel.best
+    starts = [n for n, _ in asked]
+    assert starts[0] >= 3 and all(n in sel.n_values.tolist() for n in starts)  # only candidates are asked about
+    assert max(starts) in (n_star, n_star + 1)  # the search went up until the N above the choice did not move it
+    assert starts.count(n_star) == 1  # N* is aligned once: reused from its second start, or aligned at the end
+    assert all(kw == asked[0][1] for _, kw in asked)  # every alignment with one set of options
+    final = real(seg.inputs, seg.weights, n_star, **asked[0][1])
+    for a, b in zip(final.boundaries, seg.alignment.boundaries):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_auto_reuses_the_second_start_when_the_choice_moves_there(monkeypatch: pytest.MonkeyPatch) -> None:
+    import dataclasses
+
+    import core.segmentation.pipeline
+
+    demos, _ = _known_hsmm_demos(3)
+    asked: list[int] = []
+    real_align, real_select = core.segmentation.pipeline.align, core.segmentation.pipeline.select_n_phases
+
+    def spy(inputs, weights, n_phases, **kw):  # type: ignore[no-untyped-def]
+        asked.append(n_phases)
+        return real_align(inputs, weights, n_phases, **kw)
+
+    def select_moving_to_three(observations, n_values, *, restart, **kw):  # type: ignore[no-untyped-def]
+        restart(3)  # as select_n_phases does when the sweep chose 2 and the second start at 3 moved it up
+        return dataclasses.replace(real_select(observations, n_values, **kw), best=3)
+
+    monkeypatch.setattr(core.segmentation.pipeline, "align", spy)
+    monkeypatch.setattr(core.segmentation.pipeline, "select_n_phases", select_moving_to_three)
+    seg = segment(demos, n_phases="auto", random_state=SEED, n_values=(2, 3, 4))
+    assert seg.n_phases == 3 and asked == [3]  # no second alignment at N* = 3
+    again = segment(demos, n_phases=3, random_state=SEED, decimation=seg.model.decimation_, n_init=1)
+    for a, b in zip(again.alignment.boundaries, seg.alignment.boundaries):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_segment_passes_progress_and_rejects_bad_n() -> None:
     demos, _ = _known_hsmm_demos(2)
     stages: set[str] = set()
