@@ -1,7 +1,8 @@
 """How the constants of ``n_phases="auto"`` were chosen: a grid over the effective-sample BIC's correlation time,
 the transitional-state rule (separation and brevity) and the skipped-state limit, scored on dev seeds only.
 
-``python -m benchmarks.selection_study [--out docs/selection_study.json] [--seeds 8]``
+``python -m benchmarks.selection_study [--out docs/selection_study.json] [--seeds 8]``, then
+``python -m benchmarks.selection_study --check 14-27`` (a held-out dev fold, below)
 
 For every family of :mod:`benchmarks.domains.phased` and every dev seed, and for the paper's UAV-, AV- and
 Manip-Sim at seeds 100.. (half as many), it runs the N sweep of :func:`core.segment` once (diagonal covariances,
@@ -18,6 +19,10 @@ seeds are drawn from 10 000 up, and ``benchmarks.profile_learn`` uses UAV-Sim se
 ``SELECTION_CORRELATION_S``, ``SELECTION_MIN_SEPARATION``, ``SELECTION_TRANSITION_RATIO``,
 ``SELECTION_MAX_COLLAPSED`` and ``SELECTION_COLLAPSE_FACTOR`` are the best cell (``tests/test_selection_study.py``
 fails when they are not).  Test seeds are never used here.
+
+A grid chosen on 189 suites is optimistic about the suites it was chosen on.  ``--check A-B`` sweeps the dev seeds
+A..B (and the paper's simulators at 100 + A..), which no choice was made on, and adds to the report how many of
+those suites the chosen cell gets right and the best any cell gets there (``check``); the grid and the cell stay.
 """
 
 from __future__ import annotations
@@ -190,16 +195,48 @@ def dumps(report: dict[str, Any]) -> str:
         if key in ("rows", "grid"):
             body = ",\n".join("  " + json.dumps(item, separators=(",", ":")) for item in value)
             parts.append(f'"{key}": [\n{body}\n ]')
+        elif key == "check":  # its rows one per line too
+            head = {k: v for k, v in value.items() if k != "rows"}
+            body = ",\n".join("   " + json.dumps(item, separators=(",", ":")) for item in value["rows"])
+            parts.append(f'"check": {json.dumps(head)[:-1]}, "rows": [\n{body}\n ]}}')
         else:
             parts.append(f"{json.dumps(key)}: {json.dumps(value)}")
     return "{\n " + ",\n ".join(parts) + "\n}\n"
+
+
+def check(report: dict[str, Any], seeds: Sequence[int], log: Callable[[str], None] = print) -> dict[str, Any]:
+    """The chosen cell on a held-out dev fold: the sweep on ``seeds`` (none of them among the report's), how many of
+    its suites the report's best cell gets right, and the best any cell of the grid gets there."""
+    if set(seeds) & set(report["seeds"]):
+        raise ValueError(f"the check fold must not share seeds with the study's {report['seeds']}")
+    warnings.filterwarnings("ignore", category=RuntimeWarning)
+    rows = sweep_rows(seeds, log)
+    best = report["best"]
+    right = sum(choose(r, best["correlation_time"], best["min_separation"], best["max_collapsed"],
+                       best["collapse_factor"], best["transition_ratio"]) == r["n_true"] for r in rows)
+    return dict(seeds=list(seeds), n_suites=len(rows), right=int(right),
+                best_any_cell=max(c["right"] for c in grid(rows)), rows=rows)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("docs/selection_study.json"))
     parser.add_argument("--seeds", type=int, default=len(STUDY_SEEDS), help="dev seeds 0..K-1")
+    parser.add_argument("--check", default=None, metavar="A-B",
+                        help="only sweep the held-out dev fold A..B and add it to --out's report (the grid and the "
+                             "chosen cell stay)")
     args = parser.parse_args(argv)
+    if args.check is not None:
+        lo, hi = (int(v) for v in args.check.split("-"))
+        report = json.loads(args.out.read_text())
+        report.pop("check", None)
+        report["check"] = check(report, tuple(range(lo, hi + 1)))
+        args.out.write_text(dumps(report))
+        c = report["check"]
+        print(f"held-out dev fold {args.check}: the chosen cell right on {c['right']} of {c['n_suites']} "
+              f"(best any cell {c['best_any_cell']}), against {report['best']['right']} of {report['n_suites']} "
+              f"on the seeds it was chosen on; wrote {args.out}")
+        return 0
     report = run(tuple(range(args.seeds)))
     args.out.write_text(dumps(report))
     best = report["best"]
