@@ -108,3 +108,20 @@ def test_readme_quotes_the_study() -> None:
     assert f"within {SELECTION_MIN_SEPARATION:g} pooled standard deviations" in text
     assert f"at most {SELECTION_COLLAPSE_FACTOR:g} × the shortest allowed duration" in text
     assert f"in more than {SELECTION_MAX_COLLAPSED:.0%}".replace("%", " %") + " of the demonstrations" in text
+
+
+def test_the_held_out_dev_fold_comes_from_its_rows_and_the_readme_quotes_it() -> None:
+    report = json.loads(STUDY.read_text())
+    held = report["check"]
+    assert not set(held["seeds"]) & set(report["seeds"])  # seeds no choice was made on
+    assert {r["seed"] for r in held["rows"]} & set(report["seeds"]) == set()
+    assert all(r["seed"] < 10_000 for r in held["rows"]) and held["n_suites"] == len(held["rows"])
+    cell = report["best"]
+    right = sum(choose(r, cell["correlation_time"], cell["min_separation"], cell["max_collapsed"],
+                       cell["collapse_factor"], cell["transition_ratio"]) == r["n_true"] for r in held["rows"])
+    assert held["right"] == right
+    assert held["best_any_cell"] == max(c["right"] for c in grid(held["rows"]))
+    text = " ".join((STUDY.parents[1] / "README.md").read_text().split())
+    lo, hi = min(held["seeds"]), max(held["seeds"])
+    assert (f"on the held-out dev seeds {lo}–{hi}, which no choice was made on, the same cell is right on "
+            f"{held['right']} of {held['n_suites']} (the best cell there: {held['best_any_cell']};") in text
