@@ -93,6 +93,7 @@ __all__ = [
     "joint_criterion",
     "fit_candidate",
     "common_decimation",
+    "with_common_decimation",
     "state_separation",
     "transition_separation",
     "choose_admitted",
@@ -353,6 +354,15 @@ def common_decimation(lengths: Sequence[int], n_min: int, duration_budget: int =
     return max(1, math.ceil(d_max / duration_budget))
 
 
+
+def with_common_decimation(options: dict[str, Any], lengths: Sequence[int], n_min: int) -> dict[str, Any]:
+    """``options`` with ``decimation`` set to :func:`common_decimation` at the smallest N — unless the caller fixed
+    a decimation or a ``max_duration`` — so that every fit of a sweep sees the same observation stream."""
+    out = dict(options)
+    if out.get("max_duration") is None and out.get("decimation", "auto") == "auto":
+        out["decimation"] = common_decimation(lengths, n_min, int(out.get("duration_budget", 256)))
+    return out
+
 def _refit_merged(
     results: list[CandidateFit], obs: list[np.ndarray], options: dict[str, Any], dt: float,
     run: Callable[[list[CandidateTask]], list[CandidateFit]],
@@ -454,11 +464,7 @@ def select_n_phases(
             f"n_values needs at least two distinct positive integers, got {list(n_values)}"
         )
     obs = [np.asarray(X, dtype=float) for X in observations]
-    options = dict(hsmm_options or {})
-    if options.get("max_duration") is None and options.get("decimation", "auto") == "auto":
-        options["decimation"] = common_decimation(
-            [X.shape[0] for X in obs], values[0], int(options.get("duration_budget", 256))
-        )
+    options = with_common_decimation(dict(hsmm_options or {}), [X.shape[0] for X in obs], values[0])
     ordered = options.get("topology", "left-to-right") == "left-to-right"  # neighbours exist in a fixed order
     merging = refit_merged and ordered
     # with merged restarts the largest N needs an (N + 1)-state fit to merge from: fitted, never a candidate
@@ -479,12 +485,10 @@ def select_n_phases(
         min_separation=min_separation if ordered else None, max_collapsed=max_collapsed if ordered else None,
     )
     curves = _choice(results, values, lengths, float(dt), **rule)
-    tried: set[int] = set()
-    while restart is not None and criterion == "effective-bic":
+    while restart is not None and criterion == "effective-bic":  # N* only moves up, so no N is asked twice
         up = curves["best_bic_eff"] + 1
-        if up not in values or up in tried:
+        if up not in values:
             break
-        tried.add(up)
         i = values.index(up)
         refit = fit_candidate(CandidateTask(up, obs, restart(up), options, float(dt)))
         if refit.log_likelihood <= results[i].log_likelihood:

@@ -27,7 +27,13 @@ from core.segmentation.inputs import (
     SegmentationInputs,
     build_inputs,
 )
-from core.selection import DEFAULT_N_VALUES, SelectionResult, common_decimation, select_n_phases
+from core.selection import (
+    DEFAULT_N_VALUES,
+    SelectionResult,
+    common_decimation,
+    select_n_phases,
+    with_common_decimation,
+)
 
 __all__ = [
     "PhaseDuration",
@@ -221,10 +227,7 @@ def segment(
             )
 
         # one decimation for the sweep, its second starts and the alignment at N* (core.selection)
-        if hsmm_options.get("max_duration") is None and hsmm_options.get("decimation", "auto") == "auto":
-            hsmm_options["decimation"] = common_decimation(
-                inputs.lengths, min(int(n) for n in n_values), int(hsmm_options.get("duration_budget", 256))
-            )
+        hsmm_options = with_common_decimation(hsmm_options, inputs.lengths, min(int(n) for n in n_values))
         # the sweep fits diagonal covariances unless the caller chose one (module docstring of core.selection)
         sweep_options = dict(hsmm_options)
         sweep_options.setdefault("covariance", SELECTION_COVARIANCE)
