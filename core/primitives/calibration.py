@@ -68,19 +68,13 @@ Two derivations, neither tuned to a data set:
     96.2 / 95.7 % (``docs/calibration_study.json``).  Not worth tripling the calibration's fits for that, nor
     sound where the smaller models are degenerate: the one-dof carry stays.
 
-    Measured on many suites (``python -m benchmarks.calibration_study --wide orientation-twist --seeds 0-29
-    [--cuts]``, dev seeds only, ProMP positions): the joint region covered 96.2 % of the 349 held-out
-    demonstrations of 30 suites (M = 8–16; ± 0.7 over the folds, resolution ± 1.3) with the per-axis band at
-    95.4 %, and 95.05 % of the 240 of the 40 six-demonstration cuts of seeds 0–19 (per axis 95.0 %).  Seven in
-    eight held-out demonstrations lie wholly inside the ellipsoid, almost none wholly outside (a design effect of
-    ~260 against independent samples), so two suites drawn from those 30 give 93.1–98.6 % (5–95 %), two cuts
-    86.4–100 %: the report's dev seeds 0–2 (96.3 % at the time) and its test draw of two suites (99.5 %, the 1 %
-    tail) are draws of that spread, not a bias a derivation could be tuned to.  Where the fitted k sits at its
-    upper bound (distances no heavier-tailed than ``χ²_d``; a third of the folds) the region covered 95.0 %;
-    extending the family past the Gaussian to lighter tails (``c·χ²_a/a``, a > d, the likelier of the two fits
-    kept) lowered that to 94.0 % and the pooled figure by 0.4, and the empirical quantile in place of the fitted
-    one (carried by the same ratio) broke down at M = 6 (91.3 %): neither was kept (these three comparisons
-    and the design effect are one-off measurements on the same dev suites, in issue 13's notes).
+    How well the joint region is calibrated is measured over many dev suites by ``python -m
+    benchmarks.calibration_study --wide orientation-twist --seeds 0-29 [--cuts]`` (dev seeds only; its figures are
+    in issue 13's notes, not here).  Most held-out demonstrations lie wholly inside the ellipsoid or wholly
+    outside it, so a suite's joint figure varies far more than its sample count suggests: a report's few suites
+    (and the hammer's six demonstrations) cannot resolve the band, and a derivation tuned to one of them would be
+    tuned to noise.  A lighter-tailed extension of the family and the empirical quantile in place of the fitted
+    one were measured there and not kept.
 
     ``MAX_FOLDS`` (12) caps the cost at twelve extra fits per model (a leave-one-out at M = 24 cost 8 s of CPU
     in ``learn_skill`` on UAV-Sim, against 0.3 s for the one fit); up to 12 demonstrations it is a
