@@ -50,7 +50,10 @@ and keeps the restart with the best likelihood.  EM then refines all boundaries 
 fits once from the consensus of the best-agreeing half of the demonstrations (:func:`~core.segmentation.alignment.
 consensus_fit`: a model fitted to the half whose starts lie closest to the median, Viterbi-decoded on every
 demonstration, then EM on all) and keeps the likelier fit — per-demonstration change points are sometimes a
-whole phase off, and EM from them then drags the well started demonstrations along.  Two more restarts
+whole phase off, and EM from them then drags the well started demonstrations along.  It also restarts from
+every demonstration's template of fractions (:func:`~core.segmentation.alignment.template_fit`) and, from the
+likeliest fit, by merging two neighbouring phases and cutting another in two
+(:func:`~core.segmentation.alignment.split_merge_fit`, kept only if likelier and no more squeezed).  Two more restarts
 at N given were measured on the dev suites and are not used — one from the merged (N + 1)-state fit, one from a
 diagonal-covariance fit's boundaries (the second also hurt the real wiping labels): in both, likelier fits had
 worse boundaries.

@@ -21,6 +21,18 @@ likeliest of all fits is kept.  Ranking the templates by their starting likeliho
 EM iterations mostly do.  The three constants were chosen on the dev seeds 0–13 of ``benchmarks.domains.phased``
 (issue 12's notes): eight templates with eight iterations, the two likeliest continued, doubled the alignment's
 time for the same gain.
+
+Split-and-merge restart (not in the paper; the move of Ueda et al.'s SMEM, 2000, on a left-to-right chain).  Both
+restarts above start from change points, and EM from there can keep one state on a sliver of a move's arrival while
+two real phases share another (a turn in place, or a still phase absorbed by a slow arrival).  From the best fit's
+Viterbi paths, :func:`split_merge_fit` merges two neighbouring phases and cuts another in two — every demonstration
+at its own best two-piece least-squares split of that phase — and ranks every such move by the change of a
+full-covariance Gaussian segment likelihood pooled over the demonstrations.  The ``SPLIT_MERGE_TRY`` best moves get
+``TEMPLATE_SHORT_ITER`` EM iterations and the likeliest is continued to convergence.  It replaces the fit only if it
+is likelier *and* leaves no more demonstrations with a phase of at most ``SQUEEZE`` × D_min samples (a likelier fit
+that buys its likelihood with slivers is what the move exists to undo).  The design and its two constants come from
+a prototype made on the dev seeds 14–41 of ``benchmarks.domains.phased``; this implementation was measured on dev
+seeds 14–27, 42–55 and 56–69 and on Manip-Sim / UAV-Sim seeds 14–19 (issue 12's notes).  Left-to-right only.
 """
 
 from __future__ import annotations
@@ -46,16 +58,21 @@ __all__ = [
     "align",
     "consensus_fit",
     "template_fit",
+    "split_merge_fit",
     "hsmm_defaults",
     "refined_onsets",
     "MAX_TEMPLATES",
     "TEMPLATE_SHORT_ITER",
     "TEMPLATE_KEEP",
+    "SPLIT_MERGE_TRY",
+    "SQUEEZE",
 ]
 
 MAX_TEMPLATES = 4
 TEMPLATE_SHORT_ITER = 5
 TEMPLATE_KEEP = 1
+SPLIT_MERGE_TRY = 3
+SQUEEZE = 1.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -153,6 +170,117 @@ def template_fit(
     return best
 
 
+def _best_split(X: np.ndarray, start: int, stop: int, shortest: int) -> int | None:
+    """The sample at which X[start:stop] splits into two pieces of at least ``shortest`` samples with the least
+    summed squared deviation from their means (columns scaled to unit variance over the segment); None when the
+    segment is too short to split."""
+    seg = X[start:stop]
+    n = seg.shape[0]
+    if n < 2 * shortest:
+        return None
+    seg = seg / np.maximum(seg.std(axis=0), 1e-12)
+    c1 = np.vstack([np.zeros(seg.shape[1]), np.cumsum(seg, axis=0)])
+    c2 = np.concatenate([[0.0], np.cumsum(np.einsum("ij,ij->i", seg, seg))])
+    s = np.arange(shortest, n - shortest + 1)
+    left = c2[s] - np.einsum("ij,ij->i", c1[s], c1[s]) / s
+    rest = c1[n] - c1[s]
+    right = (c2[n] - c2[s]) - np.einsum("ij,ij->i", rest, rest) / (n - s)
+    return start + int(s[int(np.argmin(left + right))])
+
+
+def _segment_cost(count: float, total: np.ndarray, outer: np.ndarray, reg: float) -> float:
+    """−log-likelihood (up to constants) of ``count`` samples under their own full-covariance Gaussian:
+    count / 2 · log det Σ, with Σ from the sums ``total`` and ``outer`` and ``reg`` added to its diagonal."""
+    mean = total / count
+    cov = outer / count - np.outer(mean, mean) + reg * np.eye(mean.size)
+    sign, logdet = np.linalg.slogdet(cov)
+    return 0.5 * count * logdet if sign > 0 else np.inf
+
+
+def _squeezed(model: HSMM, observations: Sequence[np.ndarray], shortest: int) -> tuple[list[np.ndarray], int]:
+    """The Viterbi boundaries of every demonstration, and how many of them hold a phase of at most
+    ``SQUEEZE`` × ``shortest`` samples."""
+    paths = [model.decode(X) for X in observations]
+    limit = SQUEEZE * shortest
+    return [p.boundaries for p in paths], int(sum(bool(np.any(p.durations <= limit)) for p in paths))
+
+
+def split_merge_fit(
+    observations: Sequence[np.ndarray], model: HSMM, n_phases: int, options: dict[str, Any]
+) -> HSMM | None:
+    """The split-and-merge restart (module docstring): a fit that is likelier than ``model`` and squeezes no more
+    demonstrations, started from ``model``'s Viterbi paths with two neighbouring phases merged and another one
+    cut in two; None when there is none (fewer than three phases, no valid move, or no better fit)."""
+    n = int(n_phases)
+    if n < 3 or options.get("topology", "left-to-right") != "left-to-right":
+        return None
+    shortest = max(1, int(options.get("min_duration", 1)))
+    reg = float(HSMM(n, **options).reg_covar)
+    current, squeezed = _squeezed(model, observations, shortest)
+    # pooled sufficient statistics of every current phase, and of each phase's two halves at every demonstration's
+    # best split (the split a phase would get if it were the one cut)
+    edges = [np.concatenate([[0], b, [X.shape[0]]]).astype(int) for b, X in zip(current, observations)]
+    k = observations[0].shape[1]
+    count = np.zeros(n)
+    total = np.zeros((n, k))
+    outer = np.zeros((n, k, k))
+    halves = np.zeros((n, 2)), np.zeros((n, 2, k)), np.zeros((n, 2, k, k))
+    cuts: list[list[int]] = [[] for _ in range(n)]
+    splittable = np.ones(n, dtype=bool)
+    for X, e in zip(observations, edges):
+        for j in range(n):
+            seg = X[e[j]:e[j + 1]]
+            count[j] += seg.shape[0]
+            total[j] += seg.sum(axis=0)
+            outer[j] += seg.T @ seg
+            cut = _best_split(X, int(e[j]), int(e[j + 1]), shortest) if splittable[j] else None
+            if cut is None:
+                splittable[j] = False
+                continue
+            cuts[j].append(cut)
+            for h, piece in enumerate((X[e[j]:cut], X[cut:e[j + 1]])):
+                halves[0][j, h] += piece.shape[0]
+                halves[1][j, h] += piece.sum(axis=0)
+                halves[2][j, h] += piece.T @ piece
+    cost = np.array([_segment_cost(count[j], total[j], outer[j], reg) for j in range(n)])
+    gain = np.full(n, -np.inf)
+    for j in map(int, np.flatnonzero(splittable)):
+        gain[j] = cost[j] - sum(
+            _segment_cost(halves[0][j, h], halves[1][j, h], halves[2][j, h], reg) for h in range(2))
+    moves: list[tuple[float, int, int]] = []
+    for i in range(n - 1):  # merge phases i and i + 1
+        merged = _segment_cost(count[i] + count[i + 1], total[i] + total[i + 1], outer[i] + outer[i + 1], reg)
+        loss = merged - cost[i] - cost[i + 1]
+        for j in range(n):
+            if j in (i, i + 1) or not np.isfinite(gain[j]):
+                continue
+            moves.append((float(gain[j] - loss), i, j))
+    if not moves:
+        return None
+    single = dict(options, n_init=1)
+    short: list[tuple[float, int, list[np.ndarray]]] = []
+    for rank, (_, i, j) in enumerate(sorted(moves, key=lambda m: (-m[0], m[1], m[2]))[:SPLIT_MERGE_TRY]):
+        starts = []
+        for b, c in zip(current, cuts[j]):
+            kept = np.delete(b, i)  # b[i] is the first sample of phase i + 1: dropping it merges i and i + 1
+            starts.append(np.sort(np.append(kept, c)).astype(np.int64))
+        try:
+            fit = HSMM(n, **dict(single, max_iter=TEMPLATE_SHORT_ITER)).fit(observations, init_boundaries=starts)
+        except (DemonstrationError, ConfigurationError):
+            continue
+        short.append((float(fit.log_likelihood_), rank, starts))
+    if not short:
+        return None
+    _, _, starts = max(short, key=lambda item: (item[0], -item[1]))
+    try:
+        fit = HSMM(n, **single).fit(observations, init_boundaries=starts)
+    except (DemonstrationError, ConfigurationError):
+        return None
+    if not fit.log_likelihood_ > model.log_likelihood_:
+        return None
+    return fit if _squeezed(fit, observations, shortest)[1] <= squeezed else None
+
+
 def align(
     inputs: SegmentationInputs,
     weights: np.ndarray | Sequence[float] | None = None,
@@ -181,8 +309,9 @@ def align(
     keyframe_init : {"change-points", "least-squares", "equal-split"}
         How N − 1 of the keyframes become the initial boundaries (module docstring).
     consensus_restart : bool
-        Also fit from the consensus of the best-agreeing half and from the demonstrations' templates (module
-        docstring; only with EM, ``max_iter`` > 0, and three or more demonstrations); the likeliest fit is kept.
+        Also fit from the consensus of the best-agreeing half and from the demonstrations' templates (only with
+        three or more demonstrations), then try the split-and-merge restart from the likeliest fit (module
+        docstring; only with EM, ``max_iter`` > 0); the likeliest fit is kept.
     **hsmm_options
         Keyword arguments of :class:`core.hsmm.HSMM` (topology, duration, n_init, random_state, ...).
     """
@@ -202,6 +331,9 @@ def align(
             alternative = restart(observations, init, int(n_phases), same_stream)
             if alternative is not None and alternative.log_likelihood_ > model.log_likelihood_:
                 model = alternative
+        alternative = split_merge_fit(observations, model, int(n_phases), same_stream)
+        if alternative is not None:
+            model = alternative
     paths = [model.decode(X) for X in observations]
     return Alignment(
         boundaries=[p.boundaries for p in paths],
