@@ -2,7 +2,7 @@
 the transitional-state rule (separation and brevity) and the skipped-state limit, scored on dev seeds only.
 
 ``python -m benchmarks.selection_study [--out docs/selection_study.json] [--seeds 8]``, then
-``python -m benchmarks.selection_study --check 14-27`` (a held-out dev fold, below)
+``python -m benchmarks.selection_study --check 70-83`` (a held-out dev fold, below)
 
 For every family of :mod:`benchmarks.domains.phased` and every dev seed, and for the paper's UAV-, AV- and
 Manip-Sim at seeds 100.. (half as many), it runs the N sweep of :func:`core.segment` once (diagonal covariances,
@@ -23,6 +23,8 @@ fails when they are not).  Test seeds are never used here.
 A grid chosen on 189 suites is optimistic about the suites it was chosen on.  ``--check A-B`` sweeps the dev seeds
 A..B (and the paper's simulators at 100 + A..), which no choice was made on, and adds to the report how many of
 those suites the chosen cell gets right and the best any cell gets there (``check``); the grid and the cell stay.
+The fold must be one that no choice in the pipeline was made on: seeds 14–69 have since been used to design and
+measure the alignment's restarts, so the committed check is seeds 70–83.
 """
 
 from __future__ import annotations
