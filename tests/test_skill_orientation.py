@@ -168,8 +168,10 @@ def test_version_1_skill_files_still_read_and_generate_the_same() -> None:
     assert not skill.has_orientation
     out = skill.generate(goal=expected["goal"])
     np.testing.assert_array_equal(out.t, expected["t"])
-    np.testing.assert_array_equal(out.mean, expected["mean"])
-    np.testing.assert_array_equal(out.std, expected["std"])
+    # to rounding: the stored arrays were written on one CPU, and another CPU's BLAS kernels (AVX2 against
+    # AVX-512) round the same products differently in the last bits (5.7e-15 between an AMD EPYC and an Intel Xeon)
+    np.testing.assert_allclose(out.mean, expected["mean"], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(out.std, expected["std"], rtol=1e-12, atol=1e-14)
     assert out.orientations is None
     assert json.loads(skill.to_json())["format_version"] == FORMAT_VERSION
     with pytest.raises(ConfigurationError, match="learned from demonstrations with orientations"):
