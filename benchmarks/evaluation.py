@@ -44,6 +44,7 @@ __all__ = [
     "pooled_f1",
     "cpu_model",
     "rewrite_block",
+    "parse_seeds",
 ]
 
 
@@ -232,6 +233,15 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def parse_seeds(text: str) -> list[int]:
+    """Seeds from a command line: comma-separated seeds or inclusive ranges, e.g. ``"0-7"`` or ``"0-2,5"``."""
+    out: list[int] = []
+    for part in text.split(","):
+        a, _, b = part.partition("-")
+        out += list(range(int(a), int(b) + 1)) if b else [int(a)]
+    return out
 
 
 def rewrite_block(path: Path | str, begin: str, end: str, block: str) -> None:

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.domains.phased import DEV_SEEDS, FAMILIES, phased_suite
-from benchmarks.evaluation import cpu_model, pooled_f1
+from benchmarks.evaluation import cpu_model, parse_seeds, pooled_f1
 from core.metrics import boundary_tolerance
 
 __all__ = ["build_cache", "load_cache", "threshold_rule", "score", "run", "main"]
@@ -300,17 +300,9 @@ def run(
     )
 
 
-def _seeds(text: str) -> list[int]:
-    out: list[int] = []
-    for part in text.split(","):
-        a, _, b = part.partition("-")
-        out += list(range(int(a), int(b) + 1)) if b else [int(a)]
-    return out
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=_seeds, default=[*DEV_SEEDS, *MORE_DEV_SEEDS])
+    parser.add_argument("--seeds", type=parse_seeds, default=[*DEV_SEEDS, *MORE_DEV_SEEDS])
     parser.add_argument("--cache", type=Path, default=CACHE)
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--no-variants", action="store_true", help="score the rules only, not the fit's variants")

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.domains.phased import FAMILIES, phased_suite
-from benchmarks.evaluation import cpu_model, pooled_f1
+from benchmarks.evaluation import cpu_model, parse_seeds, pooled_f1
 from benchmarks.stats import bca_ci
 
 __all__ = ["without_split_merge", "suite_row", "summarise", "run", "main"]
@@ -96,18 +96,13 @@ def run(seeds: Sequence[int], families: Sequence[str] = tuple(FAMILIES),
     return dict(cpu=cpu_model(), seeds=list(seeds), families=list(families), rows=rows, summary=summarise(rows))
 
 
-def _seed_range(text: str) -> list[int]:
-    lo, _, hi = text.partition("-")
-    return list(range(int(lo), int(hi or lo) + 1))
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", required=True, help="a dev fold, A-B (inclusive)")
     parser.add_argument("--families", default=",".join(FAMILIES))
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
-    seeds = _seed_range(args.seeds)
+    seeds = parse_seeds(args.seeds)
     if any(s >= 10_000 for s in seeds):
         parser.error("dev seeds only (test seeds are drawn from 10 000 up)")
     families = [f for f in args.families.split(",") if f]

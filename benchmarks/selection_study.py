@@ -42,7 +42,7 @@ import numpy as np
 
 from benchmarks.domains import av, manip, uav
 from benchmarks.domains.phased import FAMILIES, phased_suite
-from benchmarks.evaluation import cpu_model
+from benchmarks.evaluation import cpu_model, parse_seeds
 from core.selection import (
     choose_admitted,
     collapsed_fraction,
@@ -229,10 +229,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                              "chosen cell stay)")
     args = parser.parse_args(argv)
     if args.check is not None:
-        lo, hi = (int(v) for v in args.check.split("-"))
         report = json.loads(args.out.read_text())
         report.pop("check", None)
-        report["check"] = check(report, tuple(range(lo, hi + 1)))
+        report["check"] = check(report, tuple(parse_seeds(args.check)))
         args.out.write_text(dumps(report))
         c = report["check"]
         print(f"held-out dev fold {args.check}: the chosen cell right on {c['right']} of {c['n_suites']} "

@@ -354,7 +354,6 @@ def common_decimation(lengths: Sequence[int], n_min: int, duration_budget: int =
     return max(1, math.ceil(d_max / duration_budget))
 
 
-
 def with_common_decimation(options: dict[str, Any], lengths: Sequence[int], n_min: int) -> dict[str, Any]:
     """``options`` with ``decimation`` set to :func:`common_decimation` at the smallest N — unless the caller fixed
     a decimation or a ``max_duration`` — so that every fit of a sweep sees the same observation stream."""
@@ -362,6 +361,7 @@ def with_common_decimation(options: dict[str, Any], lengths: Sequence[int], n_mi
     if out.get("max_duration") is None and out.get("decimation", "auto") == "auto":
         out["decimation"] = common_decimation(lengths, n_min, int(out.get("duration_budget", 256)))
     return out
+
 
 def _refit_merged(
     results: list[CandidateFit], obs: list[np.ndarray], options: dict[str, Any], dt: float,

@@ -32,7 +32,7 @@ def test_summary_by_hand() -> None:
     assert s["seconds"] == {"with": 4.0, "without": 3.0}
 
 
-def test_dev_suite_where_the_restart_changes_nothing_or_helps() -> None:
+def test_a_dev_suite_the_restart_fixes() -> None:
     """A dev suite of the fold the restart was measured on (orientation-twist 21: 0.80 without, 1.00 with)."""
     row = restart_study.suite_row("orientation-twist", 21)
     assert row["with_log_likelihood"] > row["without_log_likelihood"]
@@ -42,3 +42,11 @@ def test_dev_suite_where_the_restart_changes_nothing_or_helps() -> None:
 def test_rejects_test_seeds() -> None:
     with pytest.raises(SystemExit):
         restart_study.main(["--seeds", "10000-10001"])
+
+
+def test_parse_seeds_by_hand() -> None:
+    from benchmarks.evaluation import parse_seeds
+
+    assert parse_seeds("70-83") == list(range(70, 84))
+    assert parse_seeds("0-2,5") == [0, 1, 2, 5]
+    assert parse_seeds("7") == [7]

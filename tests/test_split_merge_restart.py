@@ -35,7 +35,7 @@ def test_segment_cost_is_the_gaussian_negative_log_likelihood_at_its_own_fit() -
     X = rng.normal(size=(40, 2)) @ np.array([[1.0, 0.3], [0.0, 0.5]])
     mean, cov = X.mean(axis=0), np.cov(X.T, bias=True)
     nll = -multivariate_normal(mean, cov).logpdf(X).sum()
-    cost = alignment._segment_cost(40.0, X.sum(axis=0), X.T @ X, 0.0)
+    cost = alignment._gaussian_cost(40.0, X.sum(axis=0), X.T @ X, 0.0)
     assert np.isclose(cost + 40 * (1 + np.log(2 * np.pi)), nll)
 
 
@@ -63,16 +63,22 @@ def test_undoes_a_split_phase_and_a_merged_pair() -> None:
 
 
 def test_keeps_a_fit_that_is_already_right() -> None:
-    """From the true boundaries nothing likelier is found without squeezing a phase: None, or a fit that is
-    likelier and no worse."""
+    """From the true boundaries nothing likelier is found without squeezing a phase: no replacement."""
     obs, truth = four_state_observations(SEED, 6)
     options = dict(n_init=1, decimation=1, min_duration=5)
     right = HSMM(4, **options).fit(obs, init_boundaries=[np.asarray(b, dtype=np.int64) for b in truth])
-    fit = split_merge_fit(obs, right, 4, options)
-    if fit is not None:
-        assert fit.log_likelihood_ > right.log_likelihood_
-        for X, b in zip(obs, truth):
-            assert np.max(np.abs(fit.decode(X).boundaries - np.asarray(b))) <= 4
+    assert split_merge_fit(obs, right, 4, options) is None
+
+
+def test_given_paths_are_the_models_own_decoding() -> None:
+    """Passing the model's Viterbi paths (what align does, to decode once) gives the same fit as decoding here."""
+    obs, truth = four_state_observations(SEED, 5)
+    options = dict(n_init=1, decimation=1, min_duration=5)
+    wrong = [np.array([b[0] // 2, b[0], b[2]], dtype=np.int64) for b in truth]
+    stuck = HSMM(4, **dict(options, max_iter=2)).fit(obs, init_boundaries=wrong)
+    a = split_merge_fit(obs, stuck, 4, options)
+    b = split_merge_fit(obs, stuck, 4, options, paths=[stuck.decode(X) for X in obs])
+    assert a is not None and b is not None and a.log_likelihood_ == b.log_likelihood_
 
 
 def test_refuses_a_likelier_fit_that_squeezes_more_demonstrations(monkeypatch) -> None:
@@ -82,14 +88,15 @@ def test_refuses_a_likelier_fit_that_squeezes_more_demonstrations(monkeypatch) -
     stuck = HSMM(4, **dict(options, max_iter=2)).fit(obs, init_boundaries=wrong)
     calls = []
 
-    def squeezed(model, observations, shortest):  # the given model squeezes none, every other one squeezes all
-        calls.append(model)
-        paths = [model.decode(X) for X in observations]
-        return [p.boundaries for p in paths], 0 if model is stuck else len(paths)
+    given = [stuck.decode(X) for X in obs]
+
+    def squeezed(paths, shortest):  # the given model's paths squeeze none, every other fit's squeeze all
+        calls.append(paths)
+        return 0 if paths is given else len(paths)
 
     monkeypatch.setattr(alignment, "_squeezed", squeezed)
-    assert split_merge_fit(obs, stuck, 4, options) is None
-    assert len(calls) == 2 and calls[0] is stuck
+    assert split_merge_fit(obs, stuck, 4, options, paths=given) is None
+    assert len(calls) == 2 and calls[0] is given
 
 
 def test_deterministic() -> None:

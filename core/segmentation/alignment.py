@@ -188,7 +188,7 @@ def _best_split(X: np.ndarray, start: int, stop: int, shortest: int) -> int | No
     return start + int(s[int(np.argmin(left + right))])
 
 
-def _segment_cost(count: float, total: np.ndarray, outer: np.ndarray, reg: float) -> float:
+def _gaussian_cost(count: float, total: np.ndarray, outer: np.ndarray, reg: float) -> float:
     """−log-likelihood (up to constants) of ``count`` samples under their own full-covariance Gaussian:
     count / 2 · log det Σ, with Σ from the sums ``total`` and ``outer`` and ``reg`` added to its diagonal."""
     mean = total / count
@@ -197,26 +197,28 @@ def _segment_cost(count: float, total: np.ndarray, outer: np.ndarray, reg: float
     return 0.5 * count * logdet if sign > 0 else np.inf
 
 
-def _squeezed(model: HSMM, observations: Sequence[np.ndarray], shortest: int) -> tuple[list[np.ndarray], int]:
-    """The Viterbi boundaries of every demonstration, and how many of them hold a phase of at most
-    ``SQUEEZE`` × ``shortest`` samples."""
-    paths = [model.decode(X) for X in observations]
-    limit = SQUEEZE * shortest
-    return [p.boundaries for p in paths], int(sum(bool(np.any(p.durations <= limit)) for p in paths))
+def _squeezed(paths: Sequence[HSMMPath], shortest: int) -> int:
+    """How many of the Viterbi paths hold a phase of at most ``SQUEEZE`` × ``shortest`` samples."""
+    return int(sum(bool(np.any(p.durations <= SQUEEZE * shortest)) for p in paths))
 
 
 def split_merge_fit(
-    observations: Sequence[np.ndarray], model: HSMM, n_phases: int, options: dict[str, Any]
+    observations: Sequence[np.ndarray], model: HSMM, n_phases: int, options: dict[str, Any],
+    paths: Sequence[HSMMPath] | None = None,
 ) -> HSMM | None:
     """The split-and-merge restart (module docstring): a fit that is likelier than ``model`` and squeezes no more
-    demonstrations, started from ``model``'s Viterbi paths with two neighbouring phases merged and another one
-    cut in two; None when there is none (fewer than three phases, no valid move, or no better fit)."""
+    demonstrations, started from ``model``'s Viterbi paths (``paths``, decoded here when None) with two
+    neighbouring phases merged and another one cut in two; None when there is none (fewer than three phases, no
+    valid move, or no better fit)."""
     n = int(n_phases)
     if n < 3 or options.get("topology", "left-to-right") != "left-to-right":
         return None
     shortest = max(1, int(options.get("min_duration", 1)))
     reg = float(HSMM(n, **options).reg_covar)
-    current, squeezed = _squeezed(model, observations, shortest)
+    if paths is None:
+        paths = [model.decode(X) for X in observations]
+    current = [p.boundaries for p in paths]
+    squeezed = _squeezed(paths, shortest)
     # pooled sufficient statistics of every current phase, and of each phase's two halves at every demonstration's
     # best split (the split a phase would get if it were the one cut)
     edges = [np.concatenate([[0], b, [X.shape[0]]]).astype(int) for b, X in zip(current, observations)]
@@ -224,7 +226,7 @@ def split_merge_fit(
     count = np.zeros(n)
     total = np.zeros((n, k))
     outer = np.zeros((n, k, k))
-    halves = np.zeros((n, 2)), np.zeros((n, 2, k)), np.zeros((n, 2, k, k))
+    half_count, half_total, half_outer = np.zeros((n, 2)), np.zeros((n, 2, k)), np.zeros((n, 2, k, k))
     cuts: list[list[int]] = [[] for _ in range(n)]
     splittable = np.ones(n, dtype=bool)
     for X, e in zip(observations, edges):
@@ -239,17 +241,17 @@ def split_merge_fit(
                 continue
             cuts[j].append(cut)
             for h, piece in enumerate((X[e[j]:cut], X[cut:e[j + 1]])):
-                halves[0][j, h] += piece.shape[0]
-                halves[1][j, h] += piece.sum(axis=0)
-                halves[2][j, h] += piece.T @ piece
-    cost = np.array([_segment_cost(count[j], total[j], outer[j], reg) for j in range(n)])
+                half_count[j, h] += piece.shape[0]
+                half_total[j, h] += piece.sum(axis=0)
+                half_outer[j, h] += piece.T @ piece
+    cost = np.array([_gaussian_cost(count[j], total[j], outer[j], reg) for j in range(n)])
     gain = np.full(n, -np.inf)
     for j in map(int, np.flatnonzero(splittable)):
         gain[j] = cost[j] - sum(
-            _segment_cost(halves[0][j, h], halves[1][j, h], halves[2][j, h], reg) for h in range(2))
+            _gaussian_cost(half_count[j, h], half_total[j, h], half_outer[j, h], reg) for h in range(2))
     moves: list[tuple[float, int, int]] = []
     for i in range(n - 1):  # merge phases i and i + 1
-        merged = _segment_cost(count[i] + count[i + 1], total[i] + total[i + 1], outer[i] + outer[i + 1], reg)
+        merged = _gaussian_cost(count[i] + count[i + 1], total[i] + total[i + 1], outer[i] + outer[i + 1], reg)
         loss = merged - cost[i] - cost[i + 1]
         for j in range(n):
             if j in (i, i + 1) or not np.isfinite(gain[j]):
@@ -278,7 +280,7 @@ def split_merge_fit(
         return None
     if not fit.log_likelihood_ > model.log_likelihood_:
         return None
-    return fit if _squeezed(fit, observations, shortest)[1] <= squeezed else None
+    return fit if _squeezed([fit.decode(X) for X in observations], shortest) <= squeezed else None
 
 
 def align(
@@ -324,17 +326,20 @@ def align(
     options = hsmm_defaults(inputs, int(n_phases), hsmm_options)
     init = initial_boundaries(inputs, keyframes, int(n_phases), int(options["min_duration"]), keyframe_init)
     model = HSMM(int(n_phases), **options).fit(observations, init_boundaries=init, callback=callback)
-    if consensus_restart and int(options.get("max_iter", 100)) > 0:
-        # the same decimation, so that both likelihoods describe one observation stream
-        same_stream = dict(options, decimation=model.decimation_)
+    restarts = consensus_restart and int(options.get("max_iter", 100)) > 0
+    # the same decimation, so that every likelihood describes one observation stream
+    same_stream = dict(options, decimation=model.decimation_)
+    if restarts:
         for restart in (consensus_fit, template_fit):
             alternative = restart(observations, init, int(n_phases), same_stream)
             if alternative is not None and alternative.log_likelihood_ > model.log_likelihood_:
                 model = alternative
-        alternative = split_merge_fit(observations, model, int(n_phases), same_stream)
+    paths = [model.decode(X) for X in observations]
+    if restarts:  # from the paths just decoded, so that the usual case (no better fit) decodes once
+        alternative = split_merge_fit(observations, model, int(n_phases), same_stream, paths=paths)
         if alternative is not None:
             model = alternative
-    paths = [model.decode(X) for X in observations]
+            paths = [model.decode(X) for X in observations]
     return Alignment(
         boundaries=[p.boundaries for p in paths],
         model=model,
